@@ -1,0 +1,283 @@
+//! Small dense linear algebra that glam lacks: symmetric 3x3 matrices in f64 and their
+//! eigen-decomposition (cyclic Jacobi), plus a deterministic hash-based random source.
+//!
+//! Eigenvectors come out in a canonical form (eigenvalues descending, each vector's largest
+//! component positive, right-handed basis) so that equal inputs give equal bytes downstream.
+
+use glam::{DMat3, DVec3};
+
+/// A symmetric 3x3 matrix stored as its upper triangle `[xx, yy, zz, xy, xz, yz]`.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Sym3(pub [f64; 6]);
+
+impl Sym3 {
+    pub const ZERO: Sym3 = Sym3([0.0; 6]);
+    pub const IDENTITY: Sym3 = Sym3([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+
+    /// The outer product `v v^T`.
+    pub fn outer(v: DVec3) -> Sym3 {
+        Sym3([v.x * v.x, v.y * v.y, v.z * v.z, v.x * v.y, v.x * v.z, v.y * v.z])
+    }
+
+    pub fn from_mat(m: &DMat3) -> Sym3 {
+        // Average the two off-diagonal halves so a slightly asymmetric product stays symmetric.
+        Sym3([
+            m.x_axis.x,
+            m.y_axis.y,
+            m.z_axis.z,
+            0.5 * (m.y_axis.x + m.x_axis.y),
+            0.5 * (m.z_axis.x + m.x_axis.z),
+            0.5 * (m.z_axis.y + m.y_axis.z),
+        ])
+    }
+
+    pub fn to_mat(&self) -> DMat3 {
+        let [xx, yy, zz, xy, xz, yz] = self.0;
+        DMat3::from_cols(
+            DVec3::new(xx, xy, xz),
+            DVec3::new(xy, yy, yz),
+            DVec3::new(xz, yz, zz),
+        )
+    }
+
+    /// `R diag(d) R^T` for an orthonormal basis given by its columns.
+    pub fn from_eigen(basis: &DMat3, d: DVec3) -> Sym3 {
+        let r = *basis;
+        Sym3::from_mat(&(r * DMat3::from_diagonal(d) * r.transpose()))
+    }
+
+    pub fn add_scaled(&mut self, other: &Sym3, s: f64) {
+        for i in 0..6 {
+            self.0[i] += other.0[i] * s;
+        }
+    }
+
+    pub fn scale(&self, s: f64) -> Sym3 {
+        let mut out = *self;
+        for v in &mut out.0 {
+            *v *= s;
+        }
+        out
+    }
+
+    pub fn trace(&self) -> f64 {
+        self.0[0] + self.0[1] + self.0[2]
+    }
+
+    /// The quadratic form `v^T M v`.
+    pub fn quad(&self, v: DVec3) -> f64 {
+        let [xx, yy, zz, xy, xz, yz] = self.0;
+        xx * v.x * v.x
+            + yy * v.y * v.y
+            + zz * v.z * v.z
+            + 2.0 * (xy * v.x * v.y + xz * v.x * v.z + yz * v.y * v.z)
+    }
+
+    pub fn det(&self) -> f64 {
+        self.to_mat().determinant()
+    }
+
+    /// Eigen-decomposition `M = V diag(lambda) V^T` by cyclic Jacobi rotations.
+    ///
+    /// Eigenvalues come sorted in descending order; the columns of `V` are canonical (see the
+    /// module comment). Accurate to a few ulps of the largest eigenvalue, also for repeated
+    /// eigenvalues, where any orthonormal basis of the eigenspace is a valid answer.
+    pub fn eigen(&self) -> (DVec3, DMat3) {
+        let mut a = [[0.0f64; 3]; 3];
+        let [xx, yy, zz, xy, xz, yz] = self.0;
+        a[0] = [xx, xy, xz];
+        a[1] = [xy, yy, yz];
+        a[2] = [xz, yz, zz];
+        let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0f64]];
+        for _sweep in 0..50 {
+            let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();
+            let diag = a[0][0].abs() + a[1][1].abs() + a[2][2].abs();
+            if off <= f64::EPSILON * 1e-3 * diag || off == 0.0 {
+                break;
+            }
+            for (p, q) in [(0usize, 1usize), (0, 2), (1, 2)] {
+                let apq = a[p][q];
+                if apq == 0.0 {
+                    continue;
+                }
+                // Rotation angle that annihilates a[p][q] (Golub & Van Loan, alg. 8.4.1).
+                let theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for k in 0..3 {
+                    let akp = a[k][p];
+                    let akq = a[k][q];
+                    a[k][p] = c * akp - s * akq;
+                    a[k][q] = s * akp + c * akq;
+                }
+                for k in 0..3 {
+                    let apk = a[p][k];
+                    let aqk = a[q][k];
+                    a[p][k] = c * apk - s * aqk;
+                    a[q][k] = s * apk + c * aqk;
+                }
+                for row in &mut v {
+                    let vkp = row[p];
+                    let vkq = row[q];
+                    row[p] = c * vkp - s * vkq;
+                    row[q] = s * vkp + c * vkq;
+                }
+            }
+        }
+        let mut order = [0usize, 1, 2];
+        let lambda = [a[0][0], a[1][1], a[2][2]];
+        order.sort_by(|&i, &j| lambda[j].total_cmp(&lambda[i]).then(i.cmp(&j)));
+        let mut cols = [DVec3::ZERO; 3];
+        for (c, &i) in order.iter().enumerate() {
+            cols[c] = canonical_sign(DVec3::new(v[0][i], v[1][i], v[2][i]).normalize());
+        }
+        // Keep the basis right-handed by recomputing the last axis.
+        cols[2] = cols[0].cross(cols[1]).normalize();
+        (
+            DVec3::new(lambda[order[0]], lambda[order[1]], lambda[order[2]]),
+            DMat3::from_cols(cols[0], cols[1], cols[2]),
+        )
+    }
+}
+
+/// Flip `v` so that its component of largest magnitude is positive (ties: the first one).
+pub fn canonical_sign(v: DVec3) -> DVec3 {
+    let a = v.abs();
+    let c = if a.x >= a.y && a.x >= a.z {
+        v.x
+    } else if a.y >= a.z {
+        v.y
+    } else {
+        v.z
+    };
+    if c < 0.0 { -v } else { v }
+}
+
+/// SplitMix64: a tiny, well-mixed generator for deterministic fixtures and per-item seeds.
+#[derive(Debug, Clone)]
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `[0, 1)` with 53 random bits.
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.next_f64()
+    }
+
+    /// A uniformly distributed unit vector.
+    pub fn unit_vector(&mut self) -> DVec3 {
+        let z = self.range(-1.0, 1.0);
+        let phi = self.range(0.0, std::f64::consts::TAU);
+        let r = (1.0 - z * z).max(0.0).sqrt();
+        DVec3::new(r * phi.cos(), r * phi.sin(), z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_rotation(rng: &mut Rng) -> DMat3 {
+        let a = rng.unit_vector();
+        let mut b = rng.unit_vector();
+        b = (b - a * a.dot(b)).normalize();
+        DMat3::from_cols(a, b, a.cross(b))
+    }
+
+    fn check(m: &Sym3, tol: f64) {
+        let (lambda, v) = m.eigen();
+        // Orthonormal, right-handed.
+        let vtv = v.transpose() * v;
+        for i in 0..3 {
+            for j in 0..3 {
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((vtv.col(j)[i] - want).abs() < 1e-12, "V^T V = {vtv:?}");
+            }
+        }
+        assert!((v.determinant() - 1.0).abs() < 1e-12);
+        // Reconstruction against the input, the reference being the matrix itself.
+        let back = Sym3::from_eigen(&v, lambda);
+        let scale = m.0.iter().fold(1e-300f64, |s, x| s.max(x.abs()));
+        for i in 0..6 {
+            assert!(
+                (back.0[i] - m.0[i]).abs() <= tol * scale,
+                "reconstruction of {m:?} gives {back:?}"
+            );
+        }
+        assert!(lambda.x >= lambda.y && lambda.y >= lambda.z);
+        // Each column is an eigenvector: M v = lambda v.
+        for (i, l) in [lambda.x, lambda.y, lambda.z].into_iter().enumerate() {
+            let c = v.col(i);
+            let mv = m.to_mat() * c;
+            assert!((mv - c * l).length() <= tol * scale, "M v != lambda v for {m:?}");
+        }
+    }
+
+    #[test]
+    fn eigen_random_matrices_reconstruct() {
+        let mut rng = Rng::new(7);
+        for _ in 0..2000 {
+            let r = random_rotation(&mut rng);
+            let d = DVec3::new(rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.range(-3.0, 3.0));
+            check(&Sym3::from_eigen(&r, d), 1e-12);
+        }
+    }
+
+    #[test]
+    fn eigen_degenerate_matrices() {
+        let mut rng = Rng::new(11);
+        check(&Sym3::ZERO, 1e-12);
+        check(&Sym3::IDENTITY, 1e-12);
+        for _ in 0..500 {
+            let r = random_rotation(&mut rng);
+            let a = rng.range(0.0, 2.0);
+            // Repeated eigenvalues, rank one and rank two, and tiny spreads.
+            for d in [
+                DVec3::new(a, a, 0.0),
+                DVec3::new(a, 0.0, 0.0),
+                DVec3::new(a, a, a),
+                DVec3::new(a, a * (1.0 + 1e-9), a),
+                DVec3::new(1e-12, 0.0, a),
+            ] {
+                check(&Sym3::from_eigen(&r, d), 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn eigen_of_known_matrix() {
+        // [[2,1,0],[1,2,0],[0,0,5]] has eigenvalues 5, 3, 1 (computed by hand).
+        let m = Sym3([2.0, 2.0, 5.0, 1.0, 0.0, 0.0]);
+        let (l, v) = m.eigen();
+        assert!((l - DVec3::new(5.0, 3.0, 1.0)).length() < 1e-13);
+        assert!((v.col(0) - DVec3::Z).length() < 1e-13);
+        let s = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((v.col(1) - DVec3::new(s, s, 0.0)).length() < 1e-13);
+    }
+
+    #[test]
+    fn rng_is_uniform_enough() {
+        // Mean of U(0,1) is 1/2 with standard error 1/sqrt(12 n); 6 sigma bound.
+        let mut rng = Rng::new(3);
+        let n = 100_000;
+        let mean = (0..n).map(|_| rng.next_f64()).sum::<f64>() / n as f64;
+        assert!((mean - 0.5).abs() < 6.0 / (12.0 * n as f64).sqrt());
+    }
+}

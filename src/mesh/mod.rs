@@ -1,0 +1,250 @@
+//! Mesh import: OBJ (through tobj) and glTF 2.0 (through gltf) into one polygon soup in world
+//! space, with the node transforms applied. Polygons are kept as they are (quads stay quads, for
+//! `vtex map`); `triangles()` fan-splits them for the voxelizer.
+//!
+//! Every input problem becomes an `Error::Input` naming the file and the line (OBJ) or the
+//! accessor / node (glTF); non-finite coordinates are refused. This module does no terminal I/O:
+//! warnings (skipped points and lines, a missing material library) come back in `Mesh::warnings`.
+
+mod gltf_import;
+mod obj;
+
+use crate::error::{Error, Result};
+use glam::{DVec3, Vec2, Vec3};
+use std::path::Path;
+
+/// "No attribute" in `Corner::normal` and `Corner::uv`.
+pub const NONE: u32 = u32::MAX;
+
+/// One corner of a polygon: indices into the mesh's attribute arrays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Corner {
+    pub position: u32,
+    pub normal: u32,
+    pub uv: u32,
+}
+
+/// A polygon: `count` corners from `first` in `Mesh::corners`, and its material.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Face {
+    pub first: u32,
+    pub count: u32,
+    pub material: u32,
+}
+
+/// A material as far as vtex uses it: a name and a linear diffuse colour.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Material {
+    pub name: String,
+    pub color: [f32; 3],
+}
+
+/// A polygon mesh in world space.
+#[derive(Debug, Clone, Default)]
+pub struct Mesh {
+    pub positions: Vec<Vec3>,
+    pub normals: Vec<Vec3>,
+    pub uvs: Vec<Vec2>,
+    pub corners: Vec<Corner>,
+    pub faces: Vec<Face>,
+    /// Always holds at least one material (index 0 is a neutral grey default where none is given).
+    pub materials: Vec<Material>,
+    pub warnings: Vec<String>,
+}
+
+impl Mesh {
+    pub(crate) fn new() -> Mesh {
+        Mesh {
+            materials: vec![default_material()],
+            ..Mesh::default()
+        }
+    }
+
+    /// Number of triangles after fan-splitting every polygon (n-gon: n - 2).
+    pub fn triangle_count(&self) -> usize {
+        self.faces.iter().map(|f| f.count.saturating_sub(2) as usize).sum()
+    }
+
+    /// The fan-split triangles as `[position index; 3]` with their material.
+    pub fn triangles(&self) -> Vec<([u32; 3], u32)> {
+        let mut out = Vec::with_capacity(self.triangle_count());
+        for f in &self.faces {
+            let c = &self.corners[f.first as usize..(f.first + f.count) as usize];
+            for i in 1..c.len().saturating_sub(1) {
+                out.push((
+                    [c[0].position, c[i].position, c[i + 1].position],
+                    f.material,
+                ));
+            }
+        }
+        out
+    }
+
+    /// The axis-aligned bounds of the positions used by faces, or `None` for an empty mesh.
+    pub fn bounds(&self) -> Option<(DVec3, DVec3)> {
+        let mut lo = DVec3::splat(f64::INFINITY);
+        let mut hi = DVec3::splat(f64::NEG_INFINITY);
+        for c in &self.corners {
+            let p = self.positions[c.position as usize].as_dvec3();
+            lo = lo.min(p);
+            hi = hi.max(p);
+        }
+        (lo.x <= hi.x).then_some((lo, hi))
+    }
+
+    /// Total area of the fan-split triangles, in f64.
+    pub fn area(&self) -> f64 {
+        self.triangles()
+            .iter()
+            .map(|(t, _)| {
+                let [a, b, c] = t.map(|i| self.positions[i as usize].as_dvec3());
+                0.5 * (b - a).cross(c - a).length()
+            })
+            .sum()
+    }
+
+    /// Append a polygon; corners must index existing attributes (checked by importers).
+    pub(crate) fn push_face(&mut self, corners: &[Corner], material: u32) {
+        if corners.len() < 3 {
+            return;
+        }
+        self.faces.push(Face {
+            first: self.corners.len() as u32,
+            count: corners.len() as u32,
+            material,
+        });
+        self.corners.extend_from_slice(corners);
+    }
+
+    /// Refuse non-finite attributes: one message naming the first offender.
+    pub(crate) fn check_finite(&self, path: &Path) -> Result<()> {
+        if let Some(i) = self.positions.iter().position(|p| !p.is_finite()) {
+            return Err(Error::input(
+                path,
+                None,
+                format!(
+                    "vertex {} has a non-finite coordinate {:?}",
+                    i + 1,
+                    self.positions[i]
+                ),
+            ));
+        }
+        if let Some(i) = self.normals.iter().position(|n| !n.is_finite()) {
+            return Err(Error::input(
+                path,
+                None,
+                format!("normal {} is not finite: {:?}", i + 1, self.normals[i]),
+            ));
+        }
+        Ok(())
+    }
+}
+
+pub fn default_material() -> Material {
+    Material {
+        name: "default".into(),
+        color: [0.8, 0.8, 0.8],
+    }
+}
+
+/// The mesh formats vtex reads, by file extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MeshFormat {
+    Obj,
+    Gltf,
+    Glb,
+}
+
+impl MeshFormat {
+    pub fn from_path(path: &Path) -> Result<MeshFormat> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("obj") => Ok(MeshFormat::Obj),
+            Some("gltf") => Ok(MeshFormat::Gltf),
+            Some("glb") => Ok(MeshFormat::Glb),
+            other => Err(Error::input(
+                path,
+                None,
+                format!(
+                    "unknown mesh extension {:?}: expected .obj, .gltf or .glb",
+                    other.unwrap_or("")
+                ),
+            )),
+        }
+    }
+}
+
+/// Load a mesh file (OBJ, glTF or GLB, chosen by extension) into world space.
+pub fn load(path: &Path) -> Result<Mesh> {
+    let format = MeshFormat::from_path(path)?;
+    if !path.is_file() {
+        return Err(Error::input(path, None, "no such file"));
+    }
+    let mesh = match format {
+        MeshFormat::Obj => obj::load(path)?,
+        MeshFormat::Gltf | MeshFormat::Glb => gltf_import::load(path)?,
+    };
+    mesh.check_finite(path)?;
+    if mesh.faces.is_empty() {
+        return Err(Error::input(path, None, "the mesh has no faces"));
+    }
+    Ok(mesh)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn asset(name: &str) -> PathBuf {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/assets")
+            .join(name)
+    }
+
+    /// The triangle counts are those in `../shared/assets/LICENSES.md` ("scene tris").
+    #[test]
+    fn shared_assets_import_with_listed_triangle_counts() {
+        let cases = [
+            ("spot_quadrangulated.obj", 5856),
+            ("animal-fox.obj", 568),
+            ("craft_miner.obj", 384),
+            ("GlassVaseFlowers.glb", 14036),
+            ("OrientationTest.gltf", 524),
+            ("Box.gltf", 12),
+        ];
+        for (name, tris) in cases {
+            let path = asset(name);
+            if !path.exists() {
+                eprintln!("skipping {name}: ../shared/assets not present");
+                continue;
+            }
+            let mesh = load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(mesh.triangle_count(), tris, "{name}");
+        }
+    }
+
+    #[test]
+    fn box_gltf_is_the_unit_cube() {
+        let path = asset("Box.gltf");
+        if !path.exists() {
+            return;
+        }
+        let mesh = load(&path).expect("Box.gltf loads");
+        // A closed unit cube: exact area 6; bounds [-0.5, 0.5]^3 after the -90 degree X rotation.
+        assert!((mesh.area() - 6.0).abs() < 1e-5);
+        let (lo, hi) = mesh.bounds().expect("non-empty");
+        assert!((lo + DVec3::splat(0.5)).length() < 1e-6, "{lo}");
+        assert!((hi - DVec3::splat(0.5)).length() < 1e-6, "{hi}");
+    }
+
+    #[test]
+    fn unknown_extension_is_refused() {
+        let e = load(Path::new("mesh.stl")).unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+        assert!(e.message().contains("mesh.stl"), "{e}");
+    }
+}

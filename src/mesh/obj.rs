@@ -1,0 +1,170 @@
+//! OBJ import through tobj, polygons kept whole. tobj reports errors without a place, so the
+//! reader is wrapped to count the lines it has consumed: the line number of an error is the line
+//! tobj was parsing when it failed.
+
+use super::{Corner, Material, Mesh, NONE};
+use crate::error::{Error, Result};
+use glam::{Vec2, Vec3};
+use std::cell::Cell;
+use std::fs::File;
+use std::io::{BufRead, BufReader, Read};
+use std::path::Path;
+use std::rc::Rc;
+
+/// A `BufRead` that counts the newlines it hands out.
+struct LineCounter<R> {
+    inner: R,
+    lines: Rc<Cell<usize>>,
+}
+
+impl<R: BufRead> Read for LineCounter<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.lines
+            .set(self.lines.get() + buf[..n].iter().filter(|&&b| b == b'\n').count());
+        Ok(n)
+    }
+}
+
+impl<R: BufRead> BufRead for LineCounter<R> {
+    fn fill_buf(&mut self) -> std::io::Result<&[u8]> {
+        self.inner.fill_buf()
+    }
+    fn consume(&mut self, amt: usize) {
+        if let Ok(buf) = self.inner.fill_buf() {
+            let n = buf[..amt.min(buf.len())]
+                .iter()
+                .filter(|&&b| b == b'\n')
+                .count();
+            self.lines.set(self.lines.get() + n);
+        }
+        self.inner.consume(amt);
+    }
+}
+
+pub(super) fn load(path: &Path) -> Result<Mesh> {
+    let file = File::open(path).map_err(|e| Error::input(path, None, e))?;
+    let lines = Rc::new(Cell::new(0usize));
+    let mut reader = LineCounter {
+        inner: BufReader::new(file),
+        lines: lines.clone(),
+    };
+    let options = tobj::LoadOptions {
+        triangulate: false,
+        single_index: false,
+        ignore_points: true,
+        ignore_lines: true,
+        ..Default::default()
+    };
+    let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+    let mtl_warnings = std::cell::RefCell::new(Vec::new());
+    let result = tobj::load_obj_buf(&mut reader, &options, |mtl: &Path| {
+        let mtl_path = dir.join(mtl);
+        let r = tobj::load_mtl(&mtl_path);
+        if let Err(e) = &r {
+            mtl_warnings.borrow_mut().push(format!(
+                "{}: material library {}: {e}; using default colours",
+                path.display(),
+                mtl_path.display()
+            ));
+        }
+        r
+    });
+    let (models, materials) = match result {
+        Ok(r) => r,
+        Err(tobj::LoadError::ReadError) => {
+            return Err(Error::input(
+                path,
+                Some(&(lines.get() + 1).to_string()),
+                "read error (not UTF-8 text?)",
+            ));
+        }
+        Err(e) => {
+            // The failing line was consumed with its newline, unless it was the last line.
+            let line = lines.get().max(1);
+            return Err(Error::input(path, Some(&line.to_string()), e));
+        }
+    };
+
+    let mut mesh = Mesh::new();
+    mesh.warnings = mtl_warnings.into_inner();
+    let materials = materials.unwrap_or_default();
+    let material_base = mesh.materials.len() as u32;
+    for m in &materials {
+        mesh.materials.push(Material {
+            name: m.name.clone(),
+            color: m.diffuse.unwrap_or(super::default_material().color),
+        });
+    }
+    for model in &models {
+        let m = &model.mesh;
+        let pos_base = mesh.positions.len() as u32;
+        let nrm_base = mesh.normals.len() as u32;
+        let uv_base = mesh.uvs.len() as u32;
+        mesh.positions.extend(
+            m.positions
+                .chunks_exact(3)
+                .map(|p| Vec3::new(p[0], p[1], p[2])),
+        );
+        mesh.normals
+            .extend(m.normals.chunks_exact(3).map(|n| Vec3::new(n[0], n[1], n[2])));
+        mesh.uvs
+            .extend(m.texcoords.chunks_exact(2).map(|t| Vec2::new(t[0], t[1])));
+        let material = match m.material_id {
+            Some(id) if id < materials.len() => material_base + id as u32,
+            _ => 0,
+        };
+        let n_pos = (m.positions.len() / 3) as u32;
+        let arities: Vec<u32> = if m.face_arities.is_empty() {
+            vec![3; m.indices.len() / 3]
+        } else {
+            m.face_arities.clone()
+        };
+        let has_n = m.normal_indices.len() == m.indices.len();
+        let has_t = m.texcoord_indices.len() == m.indices.len();
+        let mut start = 0usize;
+        let mut corners = Vec::new();
+        for &arity in &arities {
+            let end = start + arity as usize;
+            if end > m.indices.len() {
+                return Err(Error::input(
+                    path,
+                    None,
+                    format!("object {:?}: face list is truncated", model.name),
+                ));
+            }
+            corners.clear();
+            for k in start..end {
+                let p = m.indices[k];
+                if p >= n_pos {
+                    return Err(Error::input(
+                        path,
+                        None,
+                        format!(
+                            "object {:?}: face vertex index {} out of range (the object has {} vertices)",
+                            model.name,
+                            p + 1,
+                            n_pos
+                        ),
+                    ));
+                }
+                corners.push(Corner {
+                    position: pos_base + p,
+                    normal: if has_n {
+                        nrm_base + m.normal_indices[k]
+                    } else {
+                        NONE
+                    },
+                    uv: if has_t {
+                        uv_base + m.texcoord_indices[k]
+                    } else {
+                        NONE
+                    },
+                });
+            }
+            mesh.push_face(&corners, material);
+            start = end;
+        }
+    }
+    Ok(mesh)
+}

@@ -186,7 +186,11 @@ mod tests {
         let b = (b - a * a.dot(b)).normalize();
         Ellipsoid {
             basis: DMat3::from_cols(a, b, a.cross(b)),
-            lengths: DVec3::new(rng.range(0.05, 2.0), rng.range(0.05, 2.0), rng.range(0.05, 2.0)),
+            lengths: DVec3::new(
+                rng.range(0.05, 2.0),
+                rng.range(0.05, 2.0),
+                rng.range(0.05, 2.0),
+            ),
         }
         .normalised()
     }
@@ -226,7 +230,10 @@ mod tests {
         let mut rng = Rng::new(2);
         for _ in 0..200 {
             let e = random_ellipsoid(&mut rng);
-            let mean: f64 = (0..3).map(|i| e.projected_area(e.basis.col(i))).sum::<f64>() / 3.0;
+            let mean: f64 = (0..3)
+                .map(|i| e.projected_area(e.basis.col(i)))
+                .sum::<f64>()
+                / 3.0;
             assert!((mean - 1.0).abs() < 1e-12);
         }
         let s = Ellipsoid::sphere();
@@ -238,7 +245,10 @@ mod tests {
         let mut rng = Rng::new(3);
         for _ in 0..300 {
             let e = random_ellipsoid(&mut rng);
-            for back in [Ellipsoid::from_q_inv(&e.q_inv()), Ellipsoid::from_sggx(&e.sggx())] {
+            for back in [
+                Ellipsoid::from_q_inv(&e.q_inv()),
+                Ellipsoid::from_sggx(&e.sggx()),
+            ] {
                 for _ in 0..4 {
                     let w = rng.unit_vector();
                     let (a, b) = (e.projected_area(w), back.projected_area(w));

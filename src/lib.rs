@@ -1,11 +1,17 @@
 //! vtex: volumetric texels after Neyret, *A General and Multiscale Model for Volumetric Textures*
 //! (Graphics Interface 1995). Each stage is a module that takes data and returns data:
 //! `mesh` (import), `voxelize` (triangles into density + ellipsoid leaves), `format` (the bytes of
-//! every file). The command line in `bin/vtex.rs` only parses flags and prints.
+//! every file), `samples` (the paper's sample geometry, generated). The command line in
+//! `bin/vtex.rs` only parses flags, calls one library function and prints.
 
+pub mod bench;
 pub mod ellipsoid;
 pub mod error;
+pub mod format;
 pub mod math;
 pub mod mesh;
+pub mod progress;
+pub mod samples;
+pub mod voxelize;
 
 pub use error::{Error, Result};

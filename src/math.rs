@@ -16,7 +16,14 @@ impl Sym3 {
 
     /// The outer product `v v^T`.
     pub fn outer(v: DVec3) -> Sym3 {
-        Sym3([v.x * v.x, v.y * v.y, v.z * v.z, v.x * v.y, v.x * v.z, v.y * v.z])
+        Sym3([
+            v.x * v.x,
+            v.y * v.y,
+            v.z * v.z,
+            v.x * v.y,
+            v.x * v.z,
+            v.y * v.z,
+        ])
     }
 
     pub fn from_mat(m: &DMat3) -> Sym3 {
@@ -82,6 +89,7 @@ impl Sym3 {
     /// Eigenvalues come sorted in descending order; the columns of `V` are canonical (see the
     /// module comment). Accurate to a few ulps of the largest eigenvalue, also for repeated
     /// eigenvalues, where any orthonormal basis of the eigenspace is a valid answer.
+    #[allow(clippy::needless_range_loop)] // index form mirrors the textbook rotation
     pub fn eigen(&self) -> (DVec3, DMat3) {
         let mut a = [[0.0f64; 3]; 3];
         let [xx, yy, zz, xy, xz, yz] = self.0;
@@ -226,7 +234,10 @@ mod tests {
         for (i, l) in [lambda.x, lambda.y, lambda.z].into_iter().enumerate() {
             let c = v.col(i);
             let mv = m.to_mat() * c;
-            assert!((mv - c * l).length() <= tol * scale, "M v != lambda v for {m:?}");
+            assert!(
+                (mv - c * l).length() <= tol * scale,
+                "M v != lambda v for {m:?}"
+            );
         }
     }
 
@@ -235,7 +246,11 @@ mod tests {
         let mut rng = Rng::new(7);
         for _ in 0..2000 {
             let r = random_rotation(&mut rng);
-            let d = DVec3::new(rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.range(-3.0, 3.0));
+            let d = DVec3::new(
+                rng.range(-3.0, 3.0),
+                rng.range(-3.0, 3.0),
+                rng.range(-3.0, 3.0),
+            );
             check(&Sym3::from_eigen(&r, d), 1e-12);
         }
     }

@@ -45,8 +45,11 @@ pub(super) fn load(path: &Path) -> Result<Mesh> {
         }
     };
     // Depth-first walk with an explicit stack; the depth guard refuses cyclic hierarchies.
-    let mut stack: Vec<(gltf::Node, DMat4, usize)> =
-        roots.into_iter().rev().map(|n| (n, DMat4::IDENTITY, 0)).collect();
+    let mut stack: Vec<(gltf::Node, DMat4, usize)> = roots
+        .into_iter()
+        .rev()
+        .map(|n| (n, DMat4::IDENTITY, 0))
+        .collect();
     let mut skipped = 0usize;
     while let Some((node, parent, depth)) = stack.pop() {
         if depth > 256 {
@@ -81,14 +84,21 @@ pub(super) fn load(path: &Path) -> Result<Mesh> {
 fn check_glb_header(path: &Path, bytes: &[u8]) -> Result<()> {
     if bytes.starts_with(b"glTF") {
         if bytes.len() < 12 {
-            return Err(Error::input(path, Some("offset 0x0"), "GLB header truncated: expected 12 bytes"));
+            return Err(Error::input(
+                path,
+                Some("offset 0x0"),
+                "GLB header truncated: expected 12 bytes",
+            ));
         }
         let length = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize;
         if length < 12 || length > bytes.len() {
             return Err(Error::input(
                 path,
                 Some("offset 0x8"),
-                format!("GLB declares length {length}; the file has {} bytes", bytes.len()),
+                format!(
+                    "GLB declares length {length}; the file has {} bytes",
+                    bytes.len()
+                ),
             ));
         }
     }
@@ -102,7 +112,8 @@ fn check_accessor(
     a: &gltf::Accessor,
     buffers: &[gltf::buffer::Data],
 ) -> Result<()> {
-    let bad = |why: String| Error::input(path, Some(&format!("{place}, accessor {}", a.index())), why);
+    let bad =
+        |why: String| Error::input(path, Some(&format!("{place}, accessor {}", a.index())), why);
     if a.sparse().is_some() {
         return Err(bad("sparse accessors are not supported".into()));
     }
@@ -115,13 +126,18 @@ fn check_accessor(
     let size = a.size();
     let stride = view.stride().unwrap_or(size);
     if stride < size {
-        return Err(bad(format!("byteStride {stride} is smaller than the element size {size}")));
+        return Err(bad(format!(
+            "byteStride {stride} is smaller than the element size {size}"
+        )));
     }
     let end = (a.count() - 1)
         .checked_mul(stride)
         .and_then(|x| x.checked_add(size))
         .and_then(|x| x.checked_add(a.offset()));
-    let buffer_len = buffers.get(view.buffer().index()).map(|b| b.0.len()).unwrap_or(0);
+    let buffer_len = buffers
+        .get(view.buffer().index())
+        .map(|b| b.0.len())
+        .unwrap_or(0);
     let view_end = view.offset().checked_add(view.length());
     match (end, view_end) {
         (Some(end), Some(view_end)) if end <= view.length() && view_end <= buffer_len => Ok(()),
@@ -145,7 +161,10 @@ fn add_primitive(
     world: &DMat4,
 ) -> Result<usize> {
     let mode = prim.mode();
-    if !matches!(mode, Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan) {
+    if !matches!(
+        mode,
+        Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+    ) {
         return Ok(1);
     }
     let bad = |why: &str| Error::input(path, Some(place), why);
@@ -187,7 +206,9 @@ fn add_primitive(
     };
     let n = positions.len() as u32;
     if let Some(&i) = indices.iter().find(|&&i| i >= n) {
-        return Err(bad(&format!("index {i} out of range: the primitive has {n} vertices")));
+        return Err(bad(&format!(
+            "index {i} out of range: the primitive has {n} vertices"
+        )));
     }
     if normals.as_ref().is_some_and(|v| v.len() != positions.len())
         || uvs.as_ref().is_some_and(|v| v.len() != positions.len())
@@ -217,12 +238,20 @@ fn add_primitive(
     }
     let corner = |i: u32| Corner {
         position: pos_base + i,
-        normal: if normals.is_some() { nrm_base + i } else { NONE },
+        normal: if normals.is_some() {
+            nrm_base + i
+        } else {
+            NONE
+        },
         uv: if uvs.is_some() { uv_base + i } else { NONE },
     };
     let material = prim.material().index().map(|i| i as u32 + 1).unwrap_or(0);
     let mut push = |a: u32, b: u32, c: u32| {
-        let tri = if flip { [corner(a), corner(c), corner(b)] } else { [corner(a), corner(b), corner(c)] };
+        let tri = if flip {
+            [corner(a), corner(c), corner(b)]
+        } else {
+            [corner(a), corner(b), corner(c)]
+        };
         mesh.push_face(&tri, material);
     };
     let k = indices.len();

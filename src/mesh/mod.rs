@@ -60,9 +60,30 @@ impl Mesh {
         }
     }
 
+    /// A mesh of polygons over `positions` (each polygon a list of position indices), one material.
+    pub fn from_polygons(positions: Vec<Vec3>, polygons: &[Vec<u32>]) -> Mesh {
+        let mut mesh = Mesh::new();
+        mesh.positions = positions;
+        for poly in polygons {
+            let corners: Vec<Corner> = poly
+                .iter()
+                .map(|&p| Corner {
+                    position: p,
+                    normal: NONE,
+                    uv: NONE,
+                })
+                .collect();
+            mesh.push_face(&corners, 0);
+        }
+        mesh
+    }
+
     /// Number of triangles after fan-splitting every polygon (n-gon: n - 2).
     pub fn triangle_count(&self) -> usize {
-        self.faces.iter().map(|f| f.count.saturating_sub(2) as usize).sum()
+        self.faces
+            .iter()
+            .map(|f| f.count.saturating_sub(2) as usize)
+            .sum()
     }
 
     /// The fan-split triangles as `[position index; 3]` with their material.

@@ -54,7 +54,6 @@ pub(super) fn load(path: &Path) -> Result<Mesh> {
         single_index: false,
         ignore_points: true,
         ignore_lines: true,
-        ..Default::default()
     };
     let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     let mtl_warnings = std::cell::RefCell::new(Vec::new());
@@ -106,8 +105,11 @@ pub(super) fn load(path: &Path) -> Result<Mesh> {
                 .chunks_exact(3)
                 .map(|p| Vec3::new(p[0], p[1], p[2])),
         );
-        mesh.normals
-            .extend(m.normals.chunks_exact(3).map(|n| Vec3::new(n[0], n[1], n[2])));
+        mesh.normals.extend(
+            m.normals
+                .chunks_exact(3)
+                .map(|n| Vec3::new(n[0], n[1], n[2])),
+        );
         mesh.uvs
             .extend(m.texcoords.chunks_exact(2).map(|t| Vec2::new(t[0], t[1])));
         let material = match m.material_id {

@@ -1,0 +1,345 @@
+//! The container shared by `.vleaf`, `.vtex` and later formats (spec: `formats/container.md`).
+//!
+//! ```text
+//! offset  size  field
+//! 0       8     magic (per format)
+//! 8       4     version            u32
+//! 12      4     header_bytes       u32  everything up to the first section, header checksum included
+//! 16      4     flags              u32  per format
+//! 20      4     section_count      u32
+//! 24      4     fixed_bytes        u32  length F of the format's fixed fields
+//! 28      F     fixed fields       per format
+//! 28+F    48*k  section table: id [u8;4], codec u32 (0 raw, 1 zstd), offset u64, stored_len u64,
+//!               raw_len u64, checksum [u8;16] (BLAKE3 of the stored bytes, truncated)
+//! ..      16    header checksum (BLAKE3 of every header byte before it, truncated)
+//! ```
+//! Sections follow, in table order, each at its offset. Nothing is allocated from a length in the
+//! file before that length has been checked against the file size or a fixed cap.
+
+use crate::error::{Error, Result};
+use std::io::Read;
+use std::path::Path;
+
+pub const PREAMBLE_BYTES: usize = 28;
+pub const SECTION_ENTRY_BYTES: usize = 48;
+pub const CHECKSUM_BYTES: usize = 16;
+/// zstd level for sections: a good ratio while compressing at hundreds of MB/s.
+pub const ZSTD_LEVEL: i32 = 9;
+/// Cap on one section's decompressed size (and on the section count): larger is refused.
+pub const MAX_RAW_SECTION: u64 = 8 << 30;
+pub const MAX_SECTIONS: u32 = 64;
+
+pub const CODEC_RAW: u32 = 0;
+pub const CODEC_ZSTD: u32 = 1;
+
+fn checksum(bytes: &[u8]) -> [u8; CHECKSUM_BYTES] {
+    let h = blake3::hash(bytes);
+    let mut out = [0u8; CHECKSUM_BYTES];
+    out.copy_from_slice(&h.as_bytes()[..CHECKSUM_BYTES]);
+    out
+}
+
+/// A container to be written.
+pub struct Writer<'a> {
+    pub magic: [u8; 8],
+    pub version: u32,
+    pub flags: u32,
+    pub fixed: Vec<u8>,
+    pub sections: Vec<([u8; 4], &'a [u8])>,
+}
+
+impl Writer<'_> {
+    /// The file's bytes. Sections are compressed in parallel; the output does not depend on it.
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        use rayon::prelude::*;
+        let stored: Vec<Result<Vec<u8>>> = self
+            .sections
+            .par_iter()
+            .map(|(_, raw)| {
+                zstd::bulk::compress(raw, ZSTD_LEVEL)
+                    .map_err(|e| Error::failure(format!("zstd compression failed: {e}")))
+            })
+            .collect();
+        let stored: Vec<Vec<u8>> = stored.into_iter().collect::<Result<_>>()?;
+        let header_bytes = PREAMBLE_BYTES
+            + self.fixed.len()
+            + SECTION_ENTRY_BYTES * self.sections.len()
+            + CHECKSUM_BYTES;
+        let mut out =
+            Vec::with_capacity(header_bytes + stored.iter().map(|s| s.len()).sum::<usize>());
+        out.extend_from_slice(&self.magic);
+        out.extend_from_slice(&self.version.to_le_bytes());
+        out.extend_from_slice(&(header_bytes as u32).to_le_bytes());
+        out.extend_from_slice(&self.flags.to_le_bytes());
+        out.extend_from_slice(&(self.sections.len() as u32).to_le_bytes());
+        out.extend_from_slice(&(self.fixed.len() as u32).to_le_bytes());
+        out.extend_from_slice(&self.fixed);
+        let mut offset = header_bytes as u64;
+        for ((id, raw), s) in self.sections.iter().zip(&stored) {
+            out.extend_from_slice(id);
+            out.extend_from_slice(&CODEC_ZSTD.to_le_bytes());
+            out.extend_from_slice(&offset.to_le_bytes());
+            out.extend_from_slice(&(s.len() as u64).to_le_bytes());
+            out.extend_from_slice(&(raw.len() as u64).to_le_bytes());
+            out.extend_from_slice(&checksum(s));
+            offset += s.len() as u64;
+        }
+        let sum = checksum(&out);
+        out.extend_from_slice(&sum);
+        for s in &stored {
+            out.extend_from_slice(s);
+        }
+        Ok(out)
+    }
+}
+
+/// One section's table entry.
+#[derive(Debug, Clone, Copy)]
+pub struct Section {
+    pub id: [u8; 4],
+    pub codec: u32,
+    pub offset: u64,
+    pub stored_len: u64,
+    pub raw_len: u64,
+    pub checksum: [u8; CHECKSUM_BYTES],
+    /// Where this entry sits in the file (for messages).
+    pub entry_offset: usize,
+}
+
+/// A container read and checked: header fields, fixed fields, section table.
+pub struct Reader<'a> {
+    pub path: &'a Path,
+    pub bytes: &'a [u8],
+    pub version: u32,
+    pub flags: u32,
+    pub fixed: &'a [u8],
+    pub sections: Vec<Section>,
+}
+
+fn u32_at(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+fn u64_at(b: &[u8], at: usize) -> u64 {
+    let mut a = [0u8; 8];
+    a.copy_from_slice(&b[at..at + 8]);
+    u64::from_le_bytes(a)
+}
+
+impl<'a> Reader<'a> {
+    /// Check the header in numbered steps: 1 magic, 2 version, 3 sizes, 4 header checksum,
+    /// 5 section table bounds. Section payloads are checked when read.
+    pub fn open(
+        path: &'a Path,
+        bytes: &'a [u8],
+        magic: &[u8; 8],
+        format_name: &str,
+        version: u32,
+        history: &str,
+        fixed_bytes: usize,
+    ) -> Result<Reader<'a>> {
+        let err = |at: usize, why: String| {
+            Error::input(path, Some(&format!("header, offset {at:#x}")), why)
+        };
+        // 1. Magic.
+        if bytes.len() < 8 || &bytes[..8] != magic {
+            let got: Vec<u8> = bytes.iter().take(8).copied().collect();
+            return Err(err(
+                0,
+                format!(
+                    "not a {format_name} file: expected magic {:?}, got {:?}",
+                    String::from_utf8_lossy(magic),
+                    String::from_utf8_lossy(&got)
+                ),
+            ));
+        }
+        if bytes.len() < PREAMBLE_BYTES {
+            return Err(err(
+                8,
+                format!(
+                    "truncated header: {} bytes, expected at least {PREAMBLE_BYTES}",
+                    bytes.len()
+                ),
+            ));
+        }
+        // 2. Version.
+        let found = u32_at(bytes, 8);
+        if found != version {
+            return Err(err(
+                8,
+                format!(
+                    "{format_name} version {found} is not supported: this vtex reads version {version} ({history})"
+                ),
+            ));
+        }
+        // 3. Sizes.
+        let header_bytes = u32_at(bytes, 12) as usize;
+        let flags = u32_at(bytes, 16);
+        let count = u32_at(bytes, 20);
+        let fixed_len = u32_at(bytes, 24) as usize;
+        if fixed_len != fixed_bytes {
+            return Err(err(
+                24,
+                format!("fixed header is {fixed_len} bytes; expected {fixed_bytes}"),
+            ));
+        }
+        if count > MAX_SECTIONS {
+            return Err(err(
+                20,
+                format!("{count} sections; at most {MAX_SECTIONS} are allowed"),
+            ));
+        }
+        let want =
+            PREAMBLE_BYTES + fixed_len + SECTION_ENTRY_BYTES * count as usize + CHECKSUM_BYTES;
+        if header_bytes != want {
+            return Err(err(
+                12,
+                format!(
+                    "header size {header_bytes} does not match {count} sections: expected {want}"
+                ),
+            ));
+        }
+        if bytes.len() < header_bytes {
+            return Err(err(
+                bytes.len(),
+                format!(
+                    "truncated header: the file has {} bytes, the header needs {header_bytes}",
+                    bytes.len()
+                ),
+            ));
+        }
+        // 4. Header checksum.
+        let sum_at = header_bytes - CHECKSUM_BYTES;
+        if checksum(&bytes[..sum_at]) != bytes[sum_at..header_bytes] {
+            return Err(err(
+                sum_at,
+                "header checksum mismatch: the header is corrupt".into(),
+            ));
+        }
+        // 5. Section table.
+        let mut sections = Vec::with_capacity(count as usize);
+        let table = PREAMBLE_BYTES + fixed_len;
+        for i in 0..count as usize {
+            let at = table + i * SECTION_ENTRY_BYTES;
+            let mut id = [0u8; 4];
+            id.copy_from_slice(&bytes[at..at + 4]);
+            let mut sum = [0u8; CHECKSUM_BYTES];
+            sum.copy_from_slice(&bytes[at + 32..at + 48]);
+            let s = Section {
+                id,
+                codec: u32_at(bytes, at + 4),
+                offset: u64_at(bytes, at + 8),
+                stored_len: u64_at(bytes, at + 16),
+                raw_len: u64_at(bytes, at + 24),
+                checksum: sum,
+                entry_offset: at,
+            };
+            let end = s.offset.checked_add(s.stored_len);
+            if s.offset < header_bytes as u64 || end.is_none_or(|e| e > bytes.len() as u64) {
+                return Err(Error::input(
+                    path,
+                    Some(&format!("section {}, offset {:#x}", id_name(&id), s.offset)),
+                    format!(
+                        "section of {} bytes lies outside the file ({} bytes): truncated?",
+                        s.stored_len,
+                        bytes.len()
+                    ),
+                ));
+            }
+            if s.raw_len > MAX_RAW_SECTION || (s.codec == CODEC_RAW && s.raw_len != s.stored_len) {
+                return Err(Error::input(
+                    path,
+                    Some(&format!(
+                        "section {}, entry at offset {at:#x}",
+                        id_name(&id)
+                    )),
+                    format!("implausible section size {} bytes", s.raw_len),
+                ));
+            }
+            if s.codec != CODEC_RAW && s.codec != CODEC_ZSTD {
+                return Err(Error::input(
+                    path,
+                    Some(&format!(
+                        "section {}, entry at offset {at:#x}",
+                        id_name(&id)
+                    )),
+                    format!("unknown codec {}", s.codec),
+                ));
+            }
+            sections.push(s);
+        }
+        Ok(Reader {
+            path,
+            bytes,
+            version: found,
+            flags,
+            fixed: &bytes[PREAMBLE_BYTES..PREAMBLE_BYTES + fixed_len],
+            sections,
+        })
+    }
+
+    /// An error at a place inside the named section.
+    pub fn section_error(&self, id: &[u8; 4], why: impl std::fmt::Display) -> Error {
+        let off = self
+            .sections
+            .iter()
+            .find(|s| &s.id == id)
+            .map(|s| s.offset)
+            .unwrap_or(0);
+        Error::input(
+            self.path,
+            Some(&format!("section {}, offset {off:#x}", id_name(id))),
+            why,
+        )
+    }
+
+    /// The decompressed bytes of section `id`, checksum verified; an error if it is absent.
+    pub fn section(&self, id: &[u8; 4]) -> Result<Vec<u8>> {
+        let s = *self.sections.iter().find(|s| &s.id == id).ok_or_else(|| {
+            Error::input(
+                self.path,
+                None,
+                format!("section {} is missing", id_name(id)),
+            )
+        })?;
+        let stored = &self.bytes[s.offset as usize..(s.offset + s.stored_len) as usize];
+        if checksum(stored) != s.checksum {
+            return Err(self.section_error(id, "checksum mismatch: the section is corrupt"));
+        }
+        if s.codec == CODEC_RAW {
+            return Ok(stored.to_vec());
+        }
+        // Stream-decode so memory follows the real data, never the declared size.
+        let mut out = Vec::new();
+        let decoder = zstd::stream::read::Decoder::new(stored)
+            .map_err(|e| self.section_error(id, format!("zstd: {e}")))?;
+        decoder
+            .take(s.raw_len + 1)
+            .read_to_end(&mut out)
+            .map_err(|e| self.section_error(id, format!("zstd: {e}")))?;
+        if out.len() as u64 != s.raw_len {
+            return Err(self.section_error(
+                id,
+                format!(
+                    "decompressed to {} bytes; the table says {}",
+                    out.len(),
+                    s.raw_len
+                ),
+            ));
+        }
+        Ok(out)
+    }
+
+    /// Total stored (compressed) bytes of the sections.
+    pub fn stored_bytes(&self) -> u64 {
+        self.sections.iter().map(|s| s.stored_len).sum()
+    }
+
+    pub fn raw_bytes(&self) -> u64 {
+        self.sections.iter().map(|s| s.raw_len).sum()
+    }
+}
+
+pub fn id_name(id: &[u8; 4]) -> String {
+    String::from_utf8_lossy(id).trim_end().to_string()
+}

@@ -1,0 +1,221 @@
+//! The leaves file (`.vleaf`, spec: `formats/vleaf.md`): the sparse output of `vtex voxelize`,
+//! one column section per leaf field, on the shared container.
+
+use super::columns::{get_f32, get_sorted_u32, put_f32, put_sorted_u32};
+use super::container::{Reader, Writer};
+use crate::ellipsoid::StoredEllipsoid;
+use crate::error::{Error, Result};
+use crate::voxelize::{DensityMode, Leaf, Leaves, check_resolution};
+use glam::DVec3;
+use std::path::Path;
+
+pub const MAGIC: [u8; 8] = *b"VTEXLEAF";
+/// Version 1 ("leaves-1"): the first release.
+pub const VERSION: u32 = 1;
+pub const HISTORY: &str = "1 = leaves-1, the first";
+pub const FIXED_BYTES: usize = 4 + 8 + 48 + 4 + 4;
+
+pub const FLAG_CYCLIC: u32 = 1;
+pub const FLAG_SOLID: u32 = 2;
+
+const KEYS: [u8; 4] = *b"KEYS";
+const RHO: [u8; 4] = *b"RHO ";
+const AREA: [u8; 4] = *b"AREA";
+const ALBEDO: [u8; 4] = *b"ALBD";
+const ROTATION: [u8; 4] = *b"ROTN";
+const LENGTHS: [u8; 4] = *b"LENS";
+
+/// The bytes of a leaves file.
+pub fn encode(leaves: &Leaves) -> Result<Vec<u8>> {
+    let l = &leaves.leaves;
+    let keys = put_sorted_u32(&l.iter().map(|x| x.key).collect::<Vec<_>>());
+    let rho = put_f32(&l.iter().map(|x| x.rho).collect::<Vec<_>>());
+    let area = put_f32(&l.iter().map(|x| x.area).collect::<Vec<_>>());
+    let albedo = put_f32(&l.iter().flat_map(|x| x.albedo).collect::<Vec<_>>());
+    let rotation = put_f32(
+        &l.iter()
+            .flat_map(|x| x.ellipsoid.rotation)
+            .collect::<Vec<_>>(),
+    );
+    let lengths = put_f32(
+        &l.iter()
+            .flat_map(|x| x.ellipsoid.lengths)
+            .collect::<Vec<_>>(),
+    );
+    let mut fixed = Vec::with_capacity(FIXED_BYTES);
+    fixed.extend_from_slice(&leaves.resolution.to_le_bytes());
+    fixed.extend_from_slice(&(l.len() as u64).to_le_bytes());
+    for v in [leaves.bounds.0, leaves.bounds.1] {
+        for a in 0..3 {
+            fixed.extend_from_slice(&v[a].to_le_bytes());
+        }
+    }
+    let density = match leaves.density {
+        DensityMode::Area => 0u32,
+        DensityMode::Coverage => 1,
+    };
+    fixed.extend_from_slice(&density.to_le_bytes());
+    fixed.extend_from_slice(&0u32.to_le_bytes());
+    let mut flags = 0;
+    if leaves.cyclic {
+        flags |= FLAG_CYCLIC;
+    }
+    if leaves.solid {
+        flags |= FLAG_SOLID;
+    }
+    Writer {
+        magic: MAGIC,
+        version: VERSION,
+        flags,
+        fixed,
+        sections: vec![
+            (KEYS, &keys),
+            (RHO, &rho),
+            (AREA, &area),
+            (ALBEDO, &albedo),
+            (ROTATION, &rotation),
+            (LENGTHS, &lengths),
+        ],
+    }
+    .to_bytes()
+}
+
+/// The header of a leaves file, without its sections.
+pub struct LeavesHeader<'a> {
+    pub reader: Reader<'a>,
+    pub resolution: u32,
+    pub count: u64,
+    pub bounds: (DVec3, DVec3),
+    pub density: DensityMode,
+}
+
+fn f64_at(b: &[u8], at: usize) -> f64 {
+    let mut a = [0u8; 8];
+    a.copy_from_slice(&b[at..at + 8]);
+    f64::from_le_bytes(a)
+}
+
+/// Read and check the header of a leaves file.
+pub fn open<'a>(path: &'a Path, bytes: &'a [u8]) -> Result<LeavesHeader<'a>> {
+    let reader = Reader::open(
+        path,
+        bytes,
+        &MAGIC,
+        "vtex leaves",
+        VERSION,
+        HISTORY,
+        FIXED_BYTES,
+    )?;
+    let f = reader.fixed;
+    let bad = |at: usize, why: String| {
+        Error::input(
+            path,
+            Some(&format!(
+                "header, offset {:#x}",
+                super::container::PREAMBLE_BYTES + at
+            )),
+            why,
+        )
+    };
+    let resolution = u32::from_le_bytes([f[0], f[1], f[2], f[3]]);
+    check_resolution(resolution).map_err(|e| bad(0, e.to_string()))?;
+    let count = u64::from_le_bytes([f[4], f[5], f[6], f[7], f[8], f[9], f[10], f[11]]);
+    let cells = (resolution as u64).pow(3);
+    if count > cells {
+        return Err(bad(
+            4,
+            format!("{count} leaves in a {resolution}^3 grid of {cells} voxels"),
+        ));
+    }
+    let lo = DVec3::new(f64_at(f, 12), f64_at(f, 20), f64_at(f, 28));
+    let hi = DVec3::new(f64_at(f, 36), f64_at(f, 44), f64_at(f, 52));
+    if !(lo.is_finite() && hi.is_finite() && lo.cmplt(hi).all()) {
+        return Err(bad(12, format!("bounds {lo} .. {hi} are not a box")));
+    }
+    let density = match u32::from_le_bytes([f[60], f[61], f[62], f[63]]) {
+        0 => DensityMode::Area,
+        1 => DensityMode::Coverage,
+        d => return Err(bad(60, format!("unknown density mode {d}"))),
+    };
+    Ok(LeavesHeader {
+        reader,
+        resolution,
+        count,
+        bounds: (lo, hi),
+        density,
+    })
+}
+
+/// Read a whole leaves file, every field checked.
+pub fn decode(path: &Path, bytes: &[u8]) -> Result<Leaves> {
+    let h = open(path, bytes)?;
+    let r = &h.reader;
+    let n = h.count as usize;
+    let keys_raw = r.section(&KEYS)?;
+    let keys = get_sorted_u32(&keys_raw, n)
+        .map_err(|(at, why)| r.section_error(&KEYS, format!("byte {at} of the data: {why}")))?;
+    let column = |id: &[u8; 4], width: usize| -> Result<Vec<f32>> {
+        let raw = r.section(id)?;
+        let v =
+            get_f32(&raw).ok_or_else(|| r.section_error(id, "length is not a multiple of 4"))?;
+        if v.len() != n * width {
+            return Err(r.section_error(
+                id,
+                format!(
+                    "{} values; expected {n} leaves x {width} = {}",
+                    v.len(),
+                    n * width
+                ),
+            ));
+        }
+        Ok(v)
+    };
+    let rho = column(&RHO, 1)?;
+    let area = column(&AREA, 1)?;
+    let albedo = column(&ALBEDO, 3)?;
+    let rotation = column(&ROTATION, 4)?;
+    let lengths = column(&LENGTHS, 3)?;
+    let limit = (h.resolution as u64).pow(3);
+    let mut leaves = Vec::with_capacity(n);
+    for i in 0..n {
+        let (x, y, z) = crate::voxelize::morton_decode(keys[i]);
+        if (x.max(y).max(z) as u64) >= h.resolution as u64 || keys[i] as u64 >= limit {
+            return Err(
+                r.section_error(&KEYS, format!("leaf {i}: key {} outside the grid", keys[i]))
+            );
+        }
+        let e = StoredEllipsoid {
+            rotation: [
+                rotation[4 * i],
+                rotation[4 * i + 1],
+                rotation[4 * i + 2],
+                rotation[4 * i + 3],
+            ],
+            lengths: [lengths[3 * i], lengths[3 * i + 1], lengths[3 * i + 2]],
+        };
+        if !e.is_valid() {
+            return Err(r.section_error(&ROTATION, format!("leaf {i}: invalid ellipsoid {e:?}")));
+        }
+        if !(rho[i].is_finite() && rho[i] >= 0.0) {
+            return Err(r.section_error(
+                &RHO,
+                format!("leaf {i}: density {} is not finite and >= 0", rho[i]),
+            ));
+        }
+        leaves.push(Leaf {
+            key: keys[i],
+            rho: rho[i],
+            area: area[i],
+            albedo: [albedo[3 * i], albedo[3 * i + 1], albedo[3 * i + 2]],
+            ellipsoid: e,
+        });
+    }
+    Ok(Leaves {
+        resolution: h.resolution,
+        bounds: h.bounds,
+        cyclic: r.flags & FLAG_CYCLIC != 0,
+        solid: r.flags & FLAG_SOLID != 0,
+        density: h.density,
+        leaves,
+    })
+}

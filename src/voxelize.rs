@@ -1,0 +1,1000 @@
+//! Voxelization: triangles into sparse leaves of density + ellipsoid (DESIGN.md, "Voxelizing
+//! geometry into leaves").
+//!
+//! The mesh's box (or the user's) is mapped to the unit reference volume, scaled to the leaf grid
+//! `N^3`. Each triangle is cut exactly by the grid planes — first into slabs along x, each slab
+//! along y, each bar along z — so that every piece lies in one voxel and the work follows the
+//! number of voxels a triangle touches, not its bounding box. Per voxel the pieces give:
+//! - the clipped area (input units, for reporting, and texture units, for the model),
+//! - the area-weighted second moment of the normal `M = sum a n n^T` (two-sided), whose
+//!   eigenvectors are the ellipsoid's axes `e_i`,
+//! - the exact projected area per unit area along each axis, `p_i = sum a |n . e_i| / sum a`,
+//!   which sets the ellipsoid's lengths (its apparent surface along `e_i` is proportional to `p_i`),
+//! - the area-weighted albedo from the material colours.
+//!
+//! Density (`rho`, per unit length of the reference volume) is chosen so that `rho sigma(w)` is the
+//! extinction of the pieces along `w`: `rho = A / V * mean(p_i)` (`DensityMode::Area`, the
+//! microflake value). `DensityMode::Coverage` (the default) then raises it so that the voxel's
+//! transmittance along its most-covered axis is `1 - coverage` (coverage capped at 0.99): an
+//! opaque surface crossing a voxel blocks 99% of the light across it, not the `1 - 1/e` that the
+//! area value gives.
+//!
+//! Determinism: pieces are sorted by (voxel, triangle) before they are summed, so the result does
+//! not depend on how rayon split the work.
+
+use crate::ellipsoid::{Ellipsoid, StoredEllipsoid};
+use crate::error::{Error, Result};
+use crate::math::Sym3;
+use crate::mesh::Mesh;
+use crate::progress::Progress;
+use glam::{DVec3, Vec3};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Largest leaf resolution accepted.
+pub const MAX_RESOLUTION: u32 = 1024;
+/// Default cap on stored leaves (and on clipped pieces held at once): about 3 GiB of memory.
+pub const DEFAULT_MAX_VOXELS: u64 = 64 << 20;
+/// Coverage at which `DensityMode::Coverage` stops raising the density (transmittance 1%).
+pub const MAX_COVERAGE: f64 = 0.99;
+
+/// How the density of a voxel is derived from its clipped area.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DensityMode {
+    /// Microflake extinction: area per volume times mean projected area per unit area.
+    Area,
+    /// Area density raised so that transmittance across the voxel is `1 - coverage`.
+    Coverage,
+}
+
+#[derive(Debug, Clone)]
+pub struct VoxelizeOptions {
+    /// Leaf resolution `N`, a power of two in `1..=1024`.
+    pub resolution: u32,
+    /// The box mapped to the reference volume; the mesh's bounds when `None`.
+    pub bounds: Option<(DVec3, DVec3)>,
+    /// Fill the inside of closed meshes.
+    pub solid: bool,
+    /// Wrap geometry across the `u` and `v` sides so the texel tiles.
+    pub cyclic: bool,
+    pub density: DensityMode,
+    pub max_voxels: u64,
+}
+
+impl Default for VoxelizeOptions {
+    fn default() -> Self {
+        VoxelizeOptions {
+            resolution: 64,
+            bounds: None,
+            solid: false,
+            cyclic: false,
+            density: DensityMode::Coverage,
+            max_voxels: DEFAULT_MAX_VOXELS,
+        }
+    }
+}
+
+/// One occupied leaf voxel.
+#[derive(Debug, Clone, Copy, PartialEq, bincode::Encode, bincode::Decode)]
+pub struct Leaf {
+    /// Morton code of the voxel's `(x, y, z)` (see `morton_encode`).
+    pub key: u32,
+    /// Density `rho`, per unit length of the reference volume.
+    pub rho: f32,
+    /// Clipped surface area inside the voxel, in the input's own units (0 for solid fill).
+    pub area: f32,
+    /// Linear RGB albedo.
+    pub albedo: [f32; 3],
+    pub ellipsoid: StoredEllipsoid,
+}
+
+/// The sparse leaves of a texel, sorted by Morton key.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Leaves {
+    pub resolution: u32,
+    /// The box of the input mapped to the unit reference volume.
+    pub bounds: (DVec3, DVec3),
+    pub cyclic: bool,
+    /// Whether `--solid` filled the inside.
+    pub solid: bool,
+    pub density: DensityMode,
+    pub leaves: Vec<Leaf>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct VoxelizeStats {
+    pub triangles: usize,
+    pub voxels: usize,
+    /// Voxels filled as inside by `--solid` without surface in them.
+    pub solid_voxels: usize,
+    /// Total clipped area, input units.
+    pub area: f64,
+    pub pieces: usize,
+}
+
+/// Interleave the low 10 bits of `x, y, z` (x in the lowest bit).
+pub fn morton_encode(x: u32, y: u32, z: u32) -> u32 {
+    fn spread(v: u32) -> u32 {
+        let mut v = v & 0x3ff;
+        v = (v | (v << 16)) & 0x030000ff;
+        v = (v | (v << 8)) & 0x0300f00f;
+        v = (v | (v << 4)) & 0x030c30c3;
+        v = (v | (v << 2)) & 0x09249249;
+        v
+    }
+    spread(x) | (spread(y) << 1) | (spread(z) << 2)
+}
+
+pub fn morton_decode(key: u32) -> (u32, u32, u32) {
+    fn compact(v: u32) -> u32 {
+        let mut v = v & 0x09249249;
+        v = (v | (v >> 2)) & 0x030c30c3;
+        v = (v | (v >> 4)) & 0x0300f00f;
+        v = (v | (v >> 8)) & 0x030000ff;
+        v = (v | (v >> 16)) & 0x3ff;
+        v
+    }
+    (compact(key), compact(key >> 1), compact(key >> 2))
+}
+
+/// Check a leaf resolution: a power of two from 1 to `MAX_RESOLUTION`.
+pub fn check_resolution(n: u32) -> Result<()> {
+    if n == 0 || !n.is_power_of_two() || n > MAX_RESOLUTION {
+        return Err(Error::usage(format!(
+            "resolution {n} is not a power of two from 1 to {MAX_RESOLUTION}"
+        )));
+    }
+    Ok(())
+}
+
+/// The box mapped to the reference volume: the given one, or the mesh's bounds with any flat
+/// axis widened to the largest extent (centred), so that a flat sample still has a volume.
+pub fn reference_box(mesh: &Mesh, bounds: Option<(DVec3, DVec3)>) -> Result<(DVec3, DVec3)> {
+    if let Some((lo, hi)) = bounds {
+        if !(lo.is_finite() && hi.is_finite() && lo.cmplt(hi).all()) {
+            return Err(Error::usage(format!(
+                "bounds {lo} .. {hi} are not a box: expected x0 < x1, y0 < y1, z0 < z1"
+            )));
+        }
+        return Ok((lo, hi));
+    }
+    let (lo, hi) = mesh
+        .bounds()
+        .ok_or_else(|| Error::usage("the mesh has no vertices"))?;
+    let ext = hi - lo;
+    let max = ext.max_element();
+    if max.is_nan() || max <= 0.0 {
+        return Err(Error::usage("the mesh's bounding box has no extent"));
+    }
+    let mut lo2 = lo;
+    let mut hi2 = hi;
+    for a in 0..3 {
+        if ext[a] <= max * 1e-6 {
+            let c = 0.5 * (lo[a] + hi[a]);
+            lo2[a] = c - 0.5 * max;
+            hi2[a] = c + 0.5 * max;
+        }
+    }
+    Ok((lo2, hi2))
+}
+
+/// A convex polygon with a fixed capacity: a triangle cut by six planes has at most 9 corners.
+#[derive(Clone, Copy)]
+struct Poly {
+    v: [DVec3; 12],
+    n: usize,
+}
+
+impl Poly {
+    const EMPTY: Poly = Poly {
+        v: [DVec3::ZERO; 12],
+        n: 0,
+    };
+
+    fn push(&mut self, p: DVec3) {
+        if self.n < self.v.len() {
+            self.v[self.n] = p;
+            self.n += 1;
+        }
+    }
+
+    fn range(&self, axis: usize) -> (f64, f64) {
+        let mut lo = f64::INFINITY;
+        let mut hi = f64::NEG_INFINITY;
+        for p in &self.v[..self.n] {
+            lo = lo.min(p[axis]);
+            hi = hi.max(p[axis]);
+        }
+        (lo, hi)
+    }
+
+    /// Split by the plane `p[axis] = c` into the parts below and above (Sutherland–Hodgman).
+    fn split(&self, axis: usize, c: f64) -> (Poly, Poly) {
+        let mut below = Poly::EMPTY;
+        let mut above = Poly::EMPTY;
+        for i in 0..self.n {
+            let a = self.v[i];
+            let b = self.v[(i + 1) % self.n];
+            let da = a[axis] - c;
+            let db = b[axis] - c;
+            if da <= 0.0 {
+                below.push(a);
+            }
+            if da >= 0.0 {
+                above.push(a);
+            }
+            if (da < 0.0 && db > 0.0) || (da > 0.0 && db < 0.0) {
+                let t = da / (da - db);
+                let mut p = a + (b - a) * t;
+                p[axis] = c;
+                below.push(p);
+                above.push(p);
+            }
+        }
+        (below, above)
+    }
+
+    /// The area vector `1/2 sum (v_i - v_0) x (v_i+1 - v_0)`.
+    fn area_vector(&self) -> DVec3 {
+        let mut a = DVec3::ZERO;
+        for i in 1..self.n.saturating_sub(1) {
+            a += (self.v[i] - self.v[0]).cross(self.v[i + 1] - self.v[0]);
+        }
+        0.5 * a
+    }
+}
+
+/// One triangle's part inside one voxel.
+#[derive(Clone, Copy)]
+struct Piece {
+    key: u32,
+    triangle: u32,
+    /// Area in input units.
+    area_in: f32,
+    /// Area vector in texture units (its length is the area).
+    area_vec: Vec3,
+}
+
+/// Pieces of area below this (grid units, a voxel face is 1) are rounding noise from cuts
+/// through vertices and edges; dropping them loses at most 1e-9 of a voxel face each.
+const MIN_PIECE_AREA: f64 = 1e-9;
+
+struct Grid {
+    n: u32,
+    lo: DVec3,
+    ext: DVec3,
+    cyclic: bool,
+}
+
+impl Grid {
+    fn to_grid(&self, p: DVec3) -> DVec3 {
+        (p - self.lo) / self.ext * self.n as f64
+    }
+
+    /// The voxel index along an axis, wrapped (cyclic u, v) or `None` when outside.
+    fn cell(&self, i: i64, axis: usize) -> Option<u32> {
+        let n = self.n as i64;
+        if self.cyclic && axis < 2 {
+            Some(i.rem_euclid(n) as u32)
+        } else if (0..n).contains(&i) {
+            Some(i as u32)
+        } else {
+            None
+        }
+    }
+
+    /// Integer slab range `[lo, hi]` a polygon spans along `axis`.
+    fn slabs(poly: &Poly, axis: usize) -> (i64, i64) {
+        let (a, b) = poly.range(axis);
+        let lo = a.floor() as i64;
+        let hi = (b.ceil() as i64 - 1).max(lo);
+        (lo, hi)
+    }
+
+    /// Cut one triangle (grid coordinates) into per-voxel pieces.
+    fn clip(&self, tri: [DVec3; 3], index: u32, out: &mut Vec<Piece>) {
+        let mut poly = Poly::EMPTY;
+        for p in tri {
+            poly.push(p);
+        }
+        let n2 = (self.n as f64) * (self.n as f64);
+        let cof = DVec3::new(
+            self.ext.y * self.ext.z,
+            self.ext.x * self.ext.z,
+            self.ext.x * self.ext.y,
+        ) / n2;
+        self.for_each_cell(poly, 0, [0; 3], &mut |cell, piece| {
+            let a = piece.area_vector();
+            if a.length() < MIN_PIECE_AREA {
+                return;
+            }
+            out.push(Piece {
+                key: morton_encode(cell[0], cell[1], cell[2]),
+                triangle: index,
+                area_in: (a * cof).length() as f32,
+                area_vec: (a / n2).as_vec3(),
+            });
+        });
+    }
+
+    fn for_each_cell(
+        &self,
+        poly: Poly,
+        axis: usize,
+        mut cell: [u32; 3],
+        f: &mut impl FnMut([u32; 3], &Poly),
+    ) {
+        let (lo, hi) = Grid::slabs(&poly, axis);
+        let mut rest = poly;
+        for i in lo..=hi {
+            let piece = if i < hi {
+                let (below, above) = rest.split(axis, (i + 1) as f64);
+                rest = above;
+                below
+            } else {
+                rest
+            };
+            if piece.n < 3 {
+                continue;
+            }
+            let Some(c) = self.cell(i, axis) else {
+                continue;
+            };
+            cell[axis] = c;
+            if axis == 2 {
+                f(cell, &piece);
+            } else {
+                self.for_each_cell(piece, axis + 1, cell, f);
+            }
+        }
+    }
+}
+
+/// Voxelize a mesh into sparse leaves.
+pub fn voxelize(
+    mesh: &Mesh,
+    options: &VoxelizeOptions,
+    progress: &dyn Progress,
+) -> Result<(Leaves, VoxelizeStats)> {
+    check_resolution(options.resolution)?;
+    let (lo, hi) = reference_box(mesh, options.bounds)?;
+    let grid = Grid {
+        n: options.resolution,
+        lo,
+        ext: hi - lo,
+        cyclic: options.cyclic,
+    };
+    let triangles = mesh.triangles();
+
+    // Cut every triangle into pieces, in parallel, keeping the chunks in order.
+    const CHUNK: usize = 256;
+    progress.start("clipping", triangles.len() as u64);
+    let held = AtomicU64::new(0);
+    let chunks: Vec<Result<Vec<Piece>>> = triangles
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(c, tris)| {
+            let mut out = Vec::new();
+            for (k, (t, _)) in tris.iter().enumerate() {
+                let p = t.map(|i| grid.to_grid(mesh.positions[i as usize].as_dvec3()));
+                grid.clip(p, (c * CHUNK + k) as u32, &mut out);
+            }
+            let total = held.fetch_add(out.len() as u64, Ordering::Relaxed) + out.len() as u64;
+            progress.advance(tris.len() as u64);
+            if total > options.max_voxels {
+                return Err(too_many(total, options.max_voxels));
+            }
+            Ok(out)
+        })
+        .collect();
+    progress.finish();
+    let mut pieces = Vec::with_capacity(held.load(Ordering::Relaxed) as usize);
+    for c in chunks {
+        pieces.extend(c?);
+    }
+    let piece_count = pieces.len();
+
+    // Sum the pieces of each voxel in (voxel, triangle) order: deterministic at any thread count.
+    pieces.par_sort_unstable_by_key(|p| ((p.key as u64) << 32) | p.triangle as u64);
+    let n = options.resolution as f64;
+    let colors: Vec<[f32; 3]> = mesh.materials.iter().map(|m| m.color).collect();
+    let mut leaves: Vec<Leaf> = pieces
+        .par_chunk_by(|a, b| a.key == b.key)
+        .map(|group| surface_leaf(group, &triangles, &colors, n, options.density))
+        .collect();
+    drop(pieces);
+    let area: f64 = leaves.iter().map(|l| l.area as f64).sum();
+    let surface_voxels = leaves.len();
+
+    let mut solid_voxels = 0;
+    if options.solid {
+        let interior = fill_interior(mesh, &triangles, &grid, &colors, options, &leaves)?;
+        solid_voxels = interior.len();
+        leaves.extend(interior);
+        leaves.par_sort_unstable_by_key(|l| l.key);
+    }
+    let stats = VoxelizeStats {
+        triangles: triangles.len(),
+        voxels: leaves.len(),
+        solid_voxels,
+        area,
+        pieces: piece_count,
+    };
+    debug_assert_eq!(surface_voxels + solid_voxels, leaves.len());
+    Ok((
+        Leaves {
+            resolution: options.resolution,
+            bounds: (lo, hi),
+            cyclic: options.cyclic,
+            solid: options.solid,
+            density: options.density,
+            leaves,
+        },
+        stats,
+    ))
+}
+
+fn too_many(count: u64, cap: u64) -> Error {
+    Error::usage(format!(
+        "the texel needs more than {count} voxels, over the cap of {cap}: lower -r or raise --max-voxels"
+    ))
+}
+
+/// The leaf of one voxel from its pieces (all with the same key, sorted by triangle).
+fn surface_leaf(
+    group: &[Piece],
+    triangles: &[([u32; 3], u32)],
+    colors: &[[f32; 3]],
+    n: f64,
+    density: DensityMode,
+) -> Leaf {
+    let mut area_t = 0.0f64;
+    let mut area_in = 0.0f64;
+    let mut moment = Sym3::ZERO;
+    let mut albedo = DVec3::ZERO;
+    for p in group {
+        let a = p.area_vec.as_dvec3();
+        let len = a.length();
+        area_t += len;
+        area_in += p.area_in as f64;
+        // a n n^T = (a_vec a_vec^T) / |a_vec|
+        moment.add_scaled(&Sym3::outer(a), 1.0 / len);
+        let c = colors[triangles[p.triangle as usize].1 as usize];
+        albedo += Vec3::from_array(c).as_dvec3() * len;
+    }
+    let (_, basis) = moment.eigen();
+    // Exact projected area per unit area along each principal axis (two-sided pieces).
+    let mut p = DVec3::ZERO;
+    for piece in group {
+        let a = piece.area_vec.as_dvec3();
+        for i in 0..3 {
+            p[i] += a.dot(basis.col(i)).abs();
+        }
+    }
+    p /= area_t;
+    let ellipsoid = Ellipsoid::from_axis_areas(basis, p);
+    let mean_p = (p.x + p.y + p.z) / 3.0;
+    let mut rho = area_t * n * n * n * mean_p;
+    if density == DensityMode::Coverage {
+        // Optical depth across the voxel along its most-covered axis is the coverage c there.
+        let c = area_t * n * n * p.max_element();
+        let depth = -(1.0 - c.min(MAX_COVERAGE)).ln();
+        if c > 0.0 {
+            rho *= (depth / c).max(1.0);
+        }
+    }
+    Leaf {
+        key: group[0].key,
+        rho: rho as f32,
+        area: area_in as f32,
+        albedo: (albedo / area_t).as_vec3().to_array(),
+        ellipsoid: ellipsoid.to_stored(),
+    }
+}
+
+/// Density of a voxel filled as inside: transmittance `1 - MAX_COVERAGE` across one voxel.
+pub fn solid_density(resolution: u32) -> f32 {
+    (-(1.0 - MAX_COVERAGE).ln() * resolution as f64) as f32
+}
+
+/// Interior voxels of a closed mesh that hold no surface: a voxel is inside when the winding
+/// number of the mesh around its centre, counted along the +z column through it, is non-zero.
+fn fill_interior(
+    mesh: &Mesh,
+    triangles: &[([u32; 3], u32)],
+    grid: &Grid,
+    colors: &[[f32; 3]],
+    options: &VoxelizeOptions,
+    surface: &[Leaf],
+) -> Result<Vec<Leaf>> {
+    let n = grid.n as usize;
+    // Crossings of each column (i, j) through voxel centres: (z in grid units, +1/-1, material).
+    let crossings: Vec<Vec<(u32, f64, i32, u32)>> = triangles
+        .par_chunks(1024)
+        .map(|tris| {
+            let mut out = Vec::new();
+            for (t, material) in tris {
+                let p = t.map(|i| grid.to_grid(mesh.positions[i as usize].as_dvec3()));
+                column_crossings(&p, grid, *material, &mut out);
+            }
+            out
+        })
+        .collect();
+    let mut by_column: Vec<(u32, f64, i32, u32)> = crossings.into_iter().flatten().collect();
+    by_column
+        .par_sort_unstable_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)).then(a.2.cmp(&b.2)));
+
+    // Count first, so the cap refuses before anything is allocated for the fill.
+    let mut runs: Vec<(u32, u32, u32, u32)> = Vec::new(); // (column, z0, z1, material)
+    let mut count = 0u64;
+    for col in by_column.chunk_by(|a, b| a.0 == b.0) {
+        let mut winding = 0;
+        for w in col.windows(2) {
+            winding += w[0].2;
+            if winding != 0 {
+                // Voxel centres k + 0.5 in (z0, z1).
+                let z0 = (w[0].1 - 0.5).ceil().max(0.0) as u32;
+                let z1 = ((w[1].1 - 0.5).floor() as i64 + 1).clamp(0, n as i64) as u32;
+                if z1 > z0 {
+                    runs.push((w[0].0, z0, z1, w[0].3));
+                    count += (z1 - z0) as u64;
+                }
+            }
+        }
+    }
+    if count + surface.len() as u64 > options.max_voxels {
+        return Err(too_many(count + surface.len() as u64, options.max_voxels));
+    }
+    let rho = solid_density(grid.n);
+    let sphere = Ellipsoid::sphere().to_stored();
+    let mut out = Vec::with_capacity(count as usize);
+    for (col, z0, z1, material) in runs {
+        let (i, j) = (col % n as u32, col / n as u32);
+        for k in z0..z1 {
+            let key = morton_encode(i, j, k);
+            if surface.binary_search_by_key(&key, |l| l.key).is_ok() {
+                continue;
+            }
+            out.push(Leaf {
+                key,
+                rho,
+                area: 0.0,
+                albedo: colors[material as usize],
+                ellipsoid: sphere,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Where a triangle crosses the vertical lines through voxel centres `(i + .5, j + .5)`.
+/// Edges use a half-open rule (a centre on an edge belongs to one side only) so that a column
+/// through a shared edge of a closed mesh counts exactly one crossing.
+fn column_crossings(
+    p: &[DVec3; 3],
+    grid: &Grid,
+    material: u32,
+    out: &mut Vec<(u32, f64, i32, u32)>,
+) {
+    let n = grid.n as i64;
+    let area2 = (p[1].x - p[0].x) * (p[2].y - p[0].y) - (p[2].x - p[0].x) * (p[1].y - p[0].y);
+    if area2 == 0.0 {
+        return;
+    }
+    let sign = if area2 > 0.0 { 1 } else { -1 };
+    let (xmin, xmax) = (
+        p[0].x.min(p[1].x).min(p[2].x),
+        p[0].x.max(p[1].x).max(p[2].x),
+    );
+    let (ymin, ymax) = (
+        p[0].y.min(p[1].y).min(p[2].y),
+        p[0].y.max(p[1].y).max(p[2].y),
+    );
+    let i0 = ((xmin - 0.5).ceil() as i64).max(0);
+    let i1 = ((xmax - 0.5).floor() as i64).min(n - 1);
+    let j0 = ((ymin - 0.5).ceil() as i64).max(0);
+    let j1 = ((ymax - 0.5).floor() as i64).min(n - 1);
+    // Edge function with a top-left style tie rule, oriented so the inside is positive.
+    let edge = |a: DVec3, b: DVec3, x: f64, y: f64| -> bool {
+        let (ex, ey) = ((b.x - a.x) * sign as f64, (b.y - a.y) * sign as f64);
+        let w = ex * (y - a.y) - ey * (x - a.x);
+        w > 0.0 || (w == 0.0 && (ey < 0.0 || (ey == 0.0 && ex > 0.0)))
+    };
+    for j in j0..=j1 {
+        let y = j as f64 + 0.5;
+        for i in i0..=i1 {
+            let x = i as f64 + 0.5;
+            if edge(p[0], p[1], x, y) && edge(p[1], p[2], x, y) && edge(p[2], p[0], x, y) {
+                // Barycentric height of the plane at (x, y).
+                let l1 =
+                    ((x - p[0].x) * (p[2].y - p[0].y) - (p[2].x - p[0].x) * (y - p[0].y)) / area2;
+                let l2 =
+                    ((p[1].x - p[0].x) * (y - p[0].y) - (x - p[0].x) * (p[1].y - p[0].y)) / area2;
+                let z = p[0].z + l1 * (p[1].z - p[0].z) + l2 * (p[2].z - p[0].z);
+                // Facing -z means the column enters the solid here (outward normals).
+                out.push(((j * n + i) as u32, z, -sign, material));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::progress::Silent;
+    use glam::{DMat3, Vec3};
+
+    fn quad(corners: [DVec3; 4]) -> Mesh {
+        Mesh::from_polygons(
+            corners.iter().map(|p| p.as_vec3()).collect(),
+            &[vec![0, 1, 2, 3]],
+        )
+    }
+
+    fn run(mesh: &Mesh, options: &VoxelizeOptions) -> (Leaves, VoxelizeStats) {
+        voxelize(mesh, options, &Silent).expect("voxelize succeeds")
+    }
+
+    /// The ellipsoid axis with the shortest (or longest) length, and the length ratio.
+    fn axes(l: &Leaf) -> (DVec3, DVec3, f64) {
+        let e = l.ellipsoid.to_ellipsoid();
+        let (mut imin, mut imax) = (0, 0);
+        for i in 0..3 {
+            if e.lengths[i] < e.lengths[imin] {
+                imin = i;
+            }
+            if e.lengths[i] > e.lengths[imax] {
+                imax = i;
+            }
+        }
+        (e.basis.col(imin), e.basis.col(imax), e.anisotropy())
+    }
+
+    /// A closed UV sphere mesh.
+    fn sphere_mesh(c: DVec3, r: f64, seg: u32, stacks: u32) -> Mesh {
+        let mut pos = vec![(c - DVec3::Z * r).as_vec3()];
+        for k in 1..stacks {
+            let th = PI_F * k as f64 / stacks as f64;
+            for s in 0..seg {
+                let ph = std::f64::consts::TAU * s as f64 / seg as f64;
+                pos.push(
+                    (c + DVec3::new(th.sin() * ph.cos(), th.sin() * ph.sin(), -th.cos()) * r)
+                        .as_vec3(),
+                );
+            }
+        }
+        pos.push((c + DVec3::Z * r).as_vec3());
+        let top = pos.len() as u32 - 1;
+        let ring = |k: u32, s: u32| 1 + k * seg + (s % seg);
+        let mut polys = Vec::new();
+        for s in 0..seg {
+            polys.push(vec![0, ring(0, s + 1), ring(0, s)]);
+            for k in 0..stacks - 2 {
+                polys.push(vec![
+                    ring(k, s),
+                    ring(k, s + 1),
+                    ring(k + 1, s + 1),
+                    ring(k + 1, s),
+                ]);
+            }
+            polys.push(vec![ring(stacks - 2, s), ring(stacks - 2, s + 1), top]);
+        }
+        Mesh::from_polygons(pos, &polys)
+    }
+    const PI_F: f64 = std::f64::consts::PI;
+
+    #[test]
+    fn morton_round_trips() {
+        for (x, y, z) in [(0, 0, 0), (1, 2, 3), (1023, 0, 511), (1023, 1023, 1023)] {
+            assert_eq!(morton_decode(morton_encode(x, y, z)), (x, y, z));
+        }
+        assert!(morton_encode(1, 0, 0) < morton_encode(0, 1, 0));
+    }
+
+    #[test]
+    fn unit_square_gives_flat_voxels_with_unit_total_area() {
+        let mesh = quad([
+            DVec3::new(0.0, 0.0, 0.0),
+            DVec3::new(1.0, 0.0, 0.0),
+            DVec3::new(1.0, 1.0, 0.0),
+            DVec3::new(0.0, 1.0, 0.0),
+        ]);
+        let (leaves, stats) = run(
+            &mesh,
+            &VoxelizeOptions {
+                resolution: 64,
+                ..Default::default()
+            },
+        );
+        let n = leaves.leaves.len() as f64;
+        assert!((n - 4096.0).abs() <= 0.01 * 4096.0, "{n} voxels");
+        let area: f64 = leaves.leaves.iter().map(|l| l.area as f64).sum();
+        assert!((area - 1.0).abs() < 1e-6, "area {area}");
+        assert!((stats.area - 1.0).abs() < 1e-6);
+        for l in &leaves.leaves {
+            let (short, _, ratio) = axes(l);
+            assert!(short.dot(DVec3::Z).abs() > 0.9999, "short axis {short}");
+            assert!(ratio >= 10.0, "ratio {ratio}");
+        }
+    }
+
+    #[test]
+    fn tilted_square_area_is_exact_at_odd_angles() {
+        // A square of side 0.7 tilted about two axes: its area (0.49) is independent of the grid.
+        let r = DMat3::from_rotation_x(0.3) * DMat3::from_rotation_y(0.7);
+        let c = DVec3::splat(0.5);
+        let pts = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+            .map(|(x, y)| c + r * DVec3::new(x * 0.35, y * 0.35, 0.0));
+        let bounds = Some((DVec3::ZERO, DVec3::ONE));
+        for n in [8, 32, 128] {
+            let (_, stats) = run(
+                &quad(pts),
+                &VoxelizeOptions {
+                    resolution: n,
+                    bounds,
+                    ..Default::default()
+                },
+            );
+            assert!(
+                (stats.area - 0.49).abs() < 1e-6,
+                "N={n}: area {}",
+                stats.area
+            );
+        }
+    }
+
+    #[test]
+    fn thin_cylinder_walls_give_needles_along_the_axis() {
+        // An open 16-sided tube along z of radius 0.02 inside the unit box: each voxel holds
+        // several facets whose normals span the xy plane, so the ellipsoid is a needle along z.
+        let sides = 16;
+        let mut pos = Vec::new();
+        for z in [0.1f32, 0.9] {
+            for s in 0..sides {
+                let a = std::f32::consts::TAU * s as f32 / sides as f32;
+                pos.push(Vec3::new(0.5 + 0.02 * a.cos(), 0.5 + 0.02 * a.sin(), z));
+            }
+        }
+        let polys: Vec<Vec<u32>> = (0..sides)
+            .map(|s| vec![s, (s + 1) % sides, sides + (s + 1) % sides, sides + s])
+            .collect();
+        let mesh = Mesh::from_polygons(pos, &polys);
+        let opts = VoxelizeOptions {
+            resolution: 16,
+            bounds: Some((DVec3::ZERO, DVec3::ONE)),
+            ..Default::default()
+        };
+        let (leaves, _) = run(&mesh, &opts);
+        assert!(!leaves.leaves.is_empty());
+        for l in &leaves.leaves {
+            let (_, long, ratio) = axes(l);
+            assert!(long.dot(DVec3::Z).abs() > 0.999, "long axis {long}");
+            assert!(ratio >= 10.0, "ratio {ratio}");
+        }
+    }
+
+    #[test]
+    fn sphere_clipped_areas_sum_to_the_mesh_area() {
+        let mesh = sphere_mesh(DVec3::splat(0.5), 0.37, 24, 12);
+        let want = mesh.area();
+        for n in [16, 64] {
+            let (leaves, stats) = run(
+                &mesh,
+                &VoxelizeOptions {
+                    resolution: n,
+                    bounds: Some((DVec3::ZERO, DVec3::ONE)),
+                    ..Default::default()
+                },
+            );
+            let sum: f64 = leaves.leaves.iter().map(|l| l.area as f64).sum();
+            // f32 storage of each leaf's area: relative error below 1e-7 each.
+            assert!((sum - want).abs() < 1e-6 * want, "N={n}: {sum} vs {want}");
+            assert!((stats.area - want).abs() < 1e-6 * want);
+        }
+    }
+
+    #[test]
+    fn rotating_the_input_rotates_the_ellipsoids() {
+        // A square through the centre of a cube-shaped box, then the same square rotated about
+        // the box centre: every leaf's short axis follows the rotated normal.
+        let c = DVec3::splat(0.5);
+        let pts = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+            .map(|(x, y)| DVec3::new(x * 0.3, y * 0.3, 0.013));
+        let bounds = Some((DVec3::ZERO, DVec3::ONE));
+        let opts = VoxelizeOptions {
+            resolution: 32,
+            bounds,
+            ..Default::default()
+        };
+        for r in [
+            DMat3::from_rotation_x(0.5),
+            DMat3::from_rotation_y(-1.1) * DMat3::from_rotation_z(0.4),
+        ] {
+            let (leaves, stats) = run(&quad(pts.map(|p| c + r * p)), &opts);
+            let normal = r * DVec3::Z;
+            assert!((stats.area - 0.36).abs() < 1e-6);
+            for l in &leaves.leaves {
+                let (short, _, _) = axes(l);
+                assert!(
+                    short.dot(normal).abs() > 0.9999,
+                    "short {short} vs normal {normal}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn cyclic_texels_wrap_without_a_seam() {
+        // A vertical strip crossing the x = 1 side: cyclic keeps all its area, and shifting the
+        // geometry by whole voxels shifts the leaves cyclically, with nothing lost at the side.
+        let n = 16u32;
+        let strip = |x0: f64| {
+            quad([
+                DVec3::new(x0, 0.3, 0.1),
+                DVec3::new(x0 + 0.4, 0.5, 0.1),
+                DVec3::new(x0 + 0.4, 0.5, 0.8),
+                DVec3::new(x0, 0.3, 0.8),
+            ])
+        };
+        let bounds = Some((DVec3::ZERO, DVec3::ONE));
+        let cyc = VoxelizeOptions {
+            resolution: n,
+            bounds,
+            cyclic: true,
+            ..Default::default()
+        };
+        let flat = VoxelizeOptions {
+            cyclic: false,
+            ..cyc.clone()
+        };
+        let full = strip(0.1).area();
+        let (a, sa) = run(&strip(0.8), &cyc);
+        let (_, sb) = run(&strip(0.8), &flat);
+        assert!(
+            (sa.area - full).abs() < 1e-6,
+            "cyclic keeps the area: {} vs {full}",
+            sa.area
+        );
+        assert!(sb.area < full * 0.6, "non-cyclic crops at the side");
+        // Shift by 5 voxels in x (0.8 -> 0.8 + 5/16 wraps past the side).
+        let (b, _) = run(&strip(0.8 + 5.0 / n as f64), &cyc);
+        assert_eq!(a.leaves.len(), b.leaves.len());
+        let mut shifted: Vec<(u32, f32)> = a
+            .leaves
+            .iter()
+            .map(|l| {
+                let (x, y, z) = morton_decode(l.key);
+                (morton_encode((x + 5) % n, y, z), l.area)
+            })
+            .collect();
+        shifted.sort_by_key(|s| s.0);
+        for (s, l) in shifted.iter().zip(&b.leaves) {
+            assert_eq!(s.0, l.key);
+            assert!(
+                (s.1 - l.area).abs() < 1e-6 * full as f32,
+                "{} vs {}",
+                s.1,
+                l.area
+            );
+        }
+    }
+
+    #[test]
+    fn solid_fill_matches_the_box_volume() {
+        // A closed cube [0.2, 0.8]^3 in the unit box at N = 32 spans grid [6.4, 25.6]: voxel
+        // centres k + 0.5 for k = 6..=25 lie inside, 20 per axis, 20^3 in all.
+        let lo = DVec3::splat(0.2);
+        let hi = DVec3::splat(0.8);
+        let c = |i: usize| {
+            DVec3::new(
+                if i & 1 != 0 { hi.x } else { lo.x },
+                if i & 2 != 0 { hi.y } else { lo.y },
+                if i & 4 != 0 { hi.z } else { lo.z },
+            )
+        };
+        let pos: Vec<Vec3> = (0..8).map(|i| c(i).as_vec3()).collect();
+        let faces = [
+            [0, 2, 3, 1],
+            [4, 5, 7, 6],
+            [0, 1, 5, 4],
+            [2, 6, 7, 3],
+            [0, 4, 6, 2],
+            [1, 3, 7, 5],
+        ];
+        let mesh = Mesh::from_polygons(pos, &faces.map(|f| f.to_vec()));
+        let opts = VoxelizeOptions {
+            resolution: 32,
+            bounds: Some((DVec3::ZERO, DVec3::ONE)),
+            solid: true,
+            ..Default::default()
+        };
+        let (leaves, stats) = run(&mesh, &opts);
+        // Count voxels with centres strictly inside by brute force.
+        let inside = |k: u32| {
+            let x = (k as f64 + 0.5) / 32.0;
+            x > 0.2 && x < 0.8
+        };
+        let mut want = 0;
+        for z in 0..32 {
+            for y in 0..32 {
+                for x in 0..32 {
+                    if inside(x) && inside(y) && inside(z) {
+                        let key = morton_encode(x, y, z);
+                        if leaves.leaves.binary_search_by_key(&key, |l| l.key).is_err() {
+                            panic!("voxel {x},{y},{z} inside but not filled");
+                        }
+                        want += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(want, 20 * 20 * 20);
+        assert!(stats.solid_voxels > 0 && stats.voxels >= want);
+        assert!(leaves.leaves.windows(2).all(|w| w[0].key < w[1].key));
+    }
+
+    #[test]
+    fn output_is_identical_at_one_and_two_threads() {
+        let mesh = sphere_mesh(DVec3::new(0.4, 0.5, 0.55), 0.33, 32, 16);
+        let opts = VoxelizeOptions {
+            resolution: 64,
+            ..Default::default()
+        };
+        let bytes = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            pool.install(|| crate::format::leaves::encode(&run(&mesh, &opts).0).expect("encode"))
+        };
+        assert_eq!(bytes(1), bytes(2));
+    }
+
+    #[test]
+    fn voxel_cap_is_enforced() {
+        let mesh = sphere_mesh(DVec3::splat(0.5), 0.4, 16, 8);
+        let opts = VoxelizeOptions {
+            resolution: 128,
+            max_voxels: 1000,
+            ..Default::default()
+        };
+        let err = voxelize(&mesh, &opts, &Silent).unwrap_err();
+        assert_eq!(err.exit_code(), 2);
+        assert!(err.message().contains("cap"), "{err}");
+    }
+
+    #[test]
+    fn opaque_surface_blocks_most_light_across_its_voxel() {
+        let mesh = quad([
+            DVec3::new(0.0, 0.0, 0.5),
+            DVec3::new(1.0, 0.0, 0.5),
+            DVec3::new(1.0, 1.0, 0.5),
+            DVec3::new(0.0, 1.0, 0.5),
+        ]);
+        let bounds = Some((DVec3::ZERO, DVec3::ONE));
+        let n = 16;
+        for (mode, want) in [
+            (DensityMode::Coverage, 1.0 - MAX_COVERAGE),
+            (DensityMode::Area, (-1.0f64).exp()),
+        ] {
+            let (leaves, _) = run(
+                &mesh,
+                &VoxelizeOptions {
+                    resolution: n,
+                    bounds,
+                    density: mode,
+                    ..Default::default()
+                },
+            );
+            for l in &leaves.leaves {
+                // Transmittance across one voxel along the normal: exp(-rho sigma(z) / N).
+                let sigma = l.ellipsoid.to_ellipsoid().projected_area(DVec3::Z);
+                let t = (-(l.rho as f64) * sigma / n as f64).exp();
+                assert!(
+                    (t - want).abs() < 1e-3,
+                    "{mode:?}: transmittance {t}, want {want}"
+                );
+            }
+        }
+    }
+}

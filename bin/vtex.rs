@@ -175,10 +175,10 @@ fn voxelize(args: &VoxelizeArgs, common: &Common) -> Result<()> {
     let bounds = match &args.bounds {
         Some(b) => {
             let v = parse_floats::<6>("bounds", b)?;
-            Some((
-                glam::DVec3::new(v[0], v[1], v[2]),
-                glam::DVec3::new(v[3], v[4], v[5]),
-            ))
+            let lo = glam::DVec3::new(v[0], v[1], v[2]);
+            let hi = glam::DVec3::new(v[3], v[4], v[5]);
+            vtex::voxelize::check_bounds(lo, hi)?;
+            Some((lo, hi))
         }
         None => None,
     };
@@ -196,6 +196,7 @@ fn voxelize(args: &VoxelizeArgs, common: &Common) -> Result<()> {
         max_voxels: args.max_voxels,
     };
     let (leaves, stats) = vtex::voxelize::voxelize(&mesh, &options, &Bar::new(common))?;
+    warn(common, &stats.warnings);
     let bytes = vtex::format::leaves::encode(&leaves)?;
     vtex::format::write_atomic(&args.output, &bytes)?;
     let seconds = start.elapsed().as_secs_f64();
@@ -274,11 +275,23 @@ fn run(cli: Cli) -> Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
+    // A panic is a bug in vtex, never an answer to bad input: report it on one line, exit 1.
+    std::panic::set_hook(Box::new(|info| {
+        let what = info
+            .payload()
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| info.payload().downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        let place = info.location().map(|l| format!(" at {l}")).unwrap_or_default();
+        eprintln!("vtex: error: internal error{place}: {what} (a bug: please report it)");
+    }));
+    match std::panic::catch_unwind(|| run(cli)) {
+        Ok(Ok(())) => ExitCode::SUCCESS,
+        Ok(Err(e)) => {
             eprintln!("vtex: error: {e}");
             ExitCode::from(e.exit_code() as u8)
         }
+        Err(_) => ExitCode::from(1),
     }
 }

@@ -110,6 +110,7 @@ pub struct VoxelizeStats {
     /// Total clipped area, input units.
     pub area: f64,
     pub pieces: usize,
+    pub warnings: Vec<String>,
 }
 
 /// Interleave the low 10 bits of `x, y, z` (x in the lowest bit).
@@ -147,15 +148,21 @@ pub fn check_resolution(n: u32) -> Result<()> {
     Ok(())
 }
 
+/// Check a user-given box: finite, with `x0 < x1`, `y0 < y1`, `z0 < z1`.
+pub fn check_bounds(lo: DVec3, hi: DVec3) -> Result<()> {
+    if !(lo.is_finite() && hi.is_finite() && lo.cmplt(hi).all()) {
+        return Err(Error::usage(format!(
+            "--bounds {lo} .. {hi} is not a box: expected x0 < x1, y0 < y1, z0 < z1"
+        )));
+    }
+    Ok(())
+}
+
 /// The box mapped to the reference volume: the given one, or the mesh's bounds with any flat
 /// axis widened to the largest extent (centred), so that a flat sample still has a volume.
 pub fn reference_box(mesh: &Mesh, bounds: Option<(DVec3, DVec3)>) -> Result<(DVec3, DVec3)> {
     if let Some((lo, hi)) = bounds {
-        if !(lo.is_finite() && hi.is_finite() && lo.cmplt(hi).all()) {
-            return Err(Error::usage(format!(
-                "bounds {lo} .. {hi} are not a box: expected x0 < x1, y0 < y1, z0 < z1"
-            )));
-        }
+        check_bounds(lo, hi)?;
         return Ok((lo, hi));
     }
     let (lo, hi) = mesh
@@ -283,9 +290,15 @@ impl Grid {
         }
     }
 
-    /// Integer slab range `[lo, hi]` a polygon spans along `axis`.
-    fn slabs(poly: &Poly, axis: usize) -> (i64, i64) {
+    /// Integer slab range `[lo, hi]` a polygon spans along `axis`. A polygon lying flat on the
+    /// box's far side (a closed mesh's face on its own bounds) belongs to the last slab, not to
+    /// the one outside.
+    fn slabs(&self, poly: &Poly, axis: usize) -> (i64, i64) {
         let (a, b) = poly.range(axis);
+        let n = self.n as f64;
+        if a == b && a == n && !(self.cyclic && axis < 2) {
+            return (self.n as i64 - 1, self.n as i64 - 1);
+        }
         let lo = a.floor() as i64;
         let hi = (b.ceil() as i64 - 1).max(lo);
         (lo, hi)
@@ -324,7 +337,7 @@ impl Grid {
         mut cell: [u32; 3],
         f: &mut impl FnMut([u32; 3], &Poly),
     ) {
-        let (lo, hi) = Grid::slabs(&poly, axis);
+        let (lo, hi) = self.slabs(&poly, axis);
         let mut rest = poly;
         for i in lo..=hi {
             let piece = if i < hi {
@@ -407,7 +420,14 @@ pub fn voxelize(
     let surface_voxels = leaves.len();
 
     let mut solid_voxels = 0;
+    let mut warnings = Vec::new();
     if options.solid {
+        let open = mesh.boundary_edges();
+        if open > 0 {
+            warnings.push(format!(
+                "--solid: the mesh has {open} boundary edge(s), so it is not closed; the inside is filled by winding number and may leak"
+            ));
+        }
         let interior = fill_interior(mesh, &triangles, &grid, &colors, options, &leaves)?;
         solid_voxels = interior.len();
         leaves.extend(interior);
@@ -419,6 +439,7 @@ pub fn voxelize(
         solid_voxels,
         area,
         pieces: piece_count,
+        warnings,
     };
     debug_assert_eq!(surface_voxels + solid_voxels, leaves.len());
     Ok((

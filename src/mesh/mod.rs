@@ -113,6 +113,33 @@ impl Mesh {
         (lo.x <= hi.x).then_some((lo, hi))
     }
 
+    /// Edges used by exactly one polygon, after welding vertices with bit-identical positions:
+    /// 0 for a closed mesh.
+    pub fn boundary_edges(&self) -> usize {
+        use std::collections::HashMap;
+        let mut weld: HashMap<[u32; 3], u32> = HashMap::new();
+        let ids: Vec<u32> = self
+            .positions
+            .iter()
+            .map(|p| {
+                let n = weld.len() as u32;
+                *weld.entry(p.to_array().map(f32::to_bits)).or_insert(n)
+            })
+            .collect();
+        let mut edges: HashMap<(u32, u32), u32> = HashMap::new();
+        for f in &self.faces {
+            let c = &self.corners[f.first as usize..(f.first + f.count) as usize];
+            for i in 0..c.len() {
+                let a = ids[c[i].position as usize];
+                let b = ids[c[(i + 1) % c.len()].position as usize];
+                if a != b {
+                    *edges.entry((a.min(b), a.max(b))).or_insert(0) += 1;
+                }
+            }
+        }
+        edges.values().filter(|&&k| k == 1).count()
+    }
+
     /// Total area of the fan-split triangles, in f64.
     pub fn area(&self) -> f64 {
         self.triangles()

@@ -74,7 +74,7 @@ pub(super) fn load(path: &Path) -> Result<Mesh> {
         Err(tobj::LoadError::ReadError) => {
             return Err(Error::input(
                 path,
-                Some(&(lines.get() + 1).to_string()),
+                Some(&lines.get().max(1).to_string()),
                 "read error (not UTF-8 text?)",
             ));
         }

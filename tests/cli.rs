@@ -32,7 +32,11 @@ fn vtex(dir: &Path, args: &[&str]) -> Output {
 }
 
 fn json(out: &Output) -> Value {
-    assert!(out.status.success(), "vtex failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "vtex failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("stdout is one JSON object")
 }
 
@@ -47,8 +51,16 @@ fn assert_input_error(dir: &Path, out: &Output, needle: &str) {
     assert_eq!(err.lines().count(), 1, "one line: {err}");
     assert!(err.starts_with("vtex: error: "), "{err}");
     assert!(err.contains(needle), "{err:?} should contain {needle:?}");
-    let left: Vec<_> = std::fs::read_dir(dir).expect("dir").flatten().map(|e| e.file_name()).collect();
-    assert!(left.iter().all(|n| !n.to_string_lossy().ends_with(".vleaf")), "files left: {left:?}");
+    let left: Vec<_> = std::fs::read_dir(dir)
+        .expect("dir")
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert!(
+        left.iter()
+            .all(|n| !n.to_string_lossy().ends_with(".vleaf")),
+        "files left: {left:?}"
+    );
 }
 
 mod voxelize {
@@ -60,7 +72,18 @@ mod voxelize {
         let lawn = fixture("samples/lawn.obj");
         let out = vtex(
             dir.path(),
-            &["voxelize", lawn.to_str().unwrap(), "-r", "64", "--cyclic", "--bounds", "0,0,0,1,1,1", "-o", "lawn.vleaf", "--json"],
+            &[
+                "voxelize",
+                lawn.to_str().unwrap(),
+                "-r",
+                "64",
+                "--cyclic",
+                "--bounds",
+                "0,0,0,1,1,1",
+                "-o",
+                "lawn.vleaf",
+                "--json",
+            ],
         );
         let v = json(&out);
         for key in ["triangles", "voxels", "area", "resolution", "seconds"] {
@@ -70,7 +93,11 @@ mod voxelize {
         assert_eq!(v["triangles"], 352);
         assert!(v["voxels"].as_u64().unwrap() > 0);
         assert!(dir.path().join("lawn.vleaf").exists());
-        assert!(out.stderr.is_empty(), "nothing on stderr off a terminal: {}", stderr(&out));
+        assert!(
+            out.stderr.is_empty(),
+            "nothing on stderr off a terminal: {}",
+            stderr(&out)
+        );
     }
 
     #[test]
@@ -79,7 +106,11 @@ mod voxelize {
         let bush = fixture("samples/bush.obj");
         let b = bush.to_str().unwrap();
         for (t, name) in [(1, "a.vleaf"), (2, "b.vleaf")] {
-            let out = vtex_in(dir.path(), &["voxelize", b, "-r", "64", "-o", name, "-q"], Some(t));
+            let out = vtex_in(
+                dir.path(),
+                &["voxelize", b, "-r", "64", "-o", name, "-q"],
+                Some(t),
+            );
             assert!(out.status.success(), "{}", stderr(&out));
         }
         let a = std::fs::read(dir.path().join("a.vleaf")).unwrap();
@@ -90,9 +121,27 @@ mod voxelize {
     #[test]
     fn every_shared_asset_voxelizes() {
         let dir = tempfile::tempdir().expect("tempdir");
-        for name in ["spot_quadrangulated.obj", "animal-fox.obj", "craft_miner.obj", "GlassVaseFlowers.glb", "OrientationTest.gltf", "Box.gltf"] {
+        for name in [
+            "spot_quadrangulated.obj",
+            "animal-fox.obj",
+            "craft_miner.obj",
+            "GlassVaseFlowers.glb",
+            "OrientationTest.gltf",
+            "Box.gltf",
+        ] {
             let Some(p) = asset(name) else { continue };
-            let v = json(&vtex(dir.path(), &["voxelize", p.to_str().unwrap(), "-r", "32", "-o", "x.vleaf", "--json"]));
+            let v = json(&vtex(
+                dir.path(),
+                &[
+                    "voxelize",
+                    p.to_str().unwrap(),
+                    "-r",
+                    "32",
+                    "-o",
+                    "x.vleaf",
+                    "--json",
+                ],
+            ));
             assert!(v["voxels"].as_u64().unwrap() > 0, "{name}");
         }
     }
@@ -102,11 +151,34 @@ mod voxelize {
     fn closed_box_keeps_faces_on_its_bounds() {
         let Some(p) = asset("Box.gltf") else { return };
         let dir = tempfile::tempdir().expect("tempdir");
-        let v = json(&vtex(dir.path(), &["voxelize", p.to_str().unwrap(), "-r", "16", "-o", "b.vleaf", "--json"]));
+        let v = json(&vtex(
+            dir.path(),
+            &[
+                "voxelize",
+                p.to_str().unwrap(),
+                "-r",
+                "16",
+                "-o",
+                "b.vleaf",
+                "--json",
+            ],
+        ));
         let area = v["area"].as_f64().unwrap();
         assert!((area - 6.0).abs() < 1e-5, "area {area}, the cube's is 6");
         // Solid: every voxel of the 16^3 grid is inside or on the surface.
-        let v = json(&vtex(dir.path(), &["voxelize", p.to_str().unwrap(), "-r", "16", "--solid", "-o", "b.vleaf", "--json"]));
+        let v = json(&vtex(
+            dir.path(),
+            &[
+                "voxelize",
+                p.to_str().unwrap(),
+                "-r",
+                "16",
+                "--solid",
+                "-o",
+                "b.vleaf",
+                "--json",
+            ],
+        ));
         assert_eq!(v["voxels"], 16 * 16 * 16);
     }
 
@@ -140,21 +212,62 @@ mod voxelize {
             (&["voxelize", "empty.obj", "-o", "o.vleaf"], "no faces"),
             (&["voxelize", "binary.obj", "-o", "o.vleaf"], "binary.obj"),
             (&["voxelize", "short.glb", "-o", "o.vleaf"], "short.glb"),
-            (&["voxelize", "mesh.stl", "-o", "o.vleaf"], "unknown mesh extension"),
-            (&["voxelize", "missing.obj", "-o", "o.vleaf"], "missing.obj: no such file"),
-            (&["voxelize", "parse.obj", "-r", "100", "-o", "o.vleaf"], "power of two"),
-            (&["voxelize", "index.obj", "--bounds", "0,0,0,1,1", "-o", "o.vleaf"], "expected 6"),
-            (&["voxelize", "index.obj", "--bounds", "0,0,0,-1,1,1", "-o", "o.vleaf"], "not a box"),
+            (
+                &["voxelize", "mesh.stl", "-o", "o.vleaf"],
+                "unknown mesh extension",
+            ),
+            (
+                &["voxelize", "missing.obj", "-o", "o.vleaf"],
+                "missing.obj: no such file",
+            ),
+            (
+                &["voxelize", "parse.obj", "-r", "100", "-o", "o.vleaf"],
+                "power of two",
+            ),
+            (
+                &[
+                    "voxelize",
+                    "index.obj",
+                    "--bounds",
+                    "0,0,0,1,1",
+                    "-o",
+                    "o.vleaf",
+                ],
+                "expected 6",
+            ),
+            (
+                &[
+                    "voxelize",
+                    "index.obj",
+                    "--bounds",
+                    "0,0,0,-1,1,1",
+                    "-o",
+                    "o.vleaf",
+                ],
+                "not a box",
+            ),
         ];
         for (args, needle) in cases {
             assert_input_error(d, &vtex(d, args), needle);
         }
         if d.join("truncated.glb").exists() {
-            assert_input_error(d, &vtex(d, &["voxelize", "truncated.glb", "-o", "o.vleaf"]), "offset 0x8");
-            assert_input_error(d, &vtex(d, &["voxelize", "flipped.glb", "-o", "o.vleaf"]), "flipped.glb");
+            assert_input_error(
+                d,
+                &vtex(d, &["voxelize", "truncated.glb", "-o", "o.vleaf"]),
+                "offset 0x8",
+            );
+            assert_input_error(
+                d,
+                &vtex(d, &["voxelize", "flipped.glb", "-o", "o.vleaf"]),
+                "flipped.glb",
+            );
         }
         if d.join("OrientationTest.gltf").exists() {
-            assert_input_error(d, &vtex(d, &["voxelize", "OrientationTest.gltf", "-o", "o.vleaf"]), "buffer");
+            assert_input_error(
+                d,
+                &vtex(d, &["voxelize", "OrientationTest.gltf", "-o", "o.vleaf"]),
+                "buffer",
+            );
         }
         // A usage error from the flag parser also exits 2.
         assert_eq!(vtex(d, &["voxelize"]).status.code(), Some(2));

@@ -51,45 +51,50 @@ impl Ellipsoid {
     }
 
     /// The ellipsoid whose apparent surface along each principal axis `e_i` (the columns of
-    /// `basis`) is proportional to `p_i`, normalised. Areas under `MIN_AREA_RATIO * max` are
-    /// raised to it, which keeps flat and needle-like primitives finite.
+    /// `basis`) is `pi p_i`, not normalised. Areas under `MIN_AREA_RATIO * max` are raised to it,
+    /// which keeps flat and needle-like primitives finite.
     ///
-    /// Solves `l2 l3 = k p1, l1 l3 = k p2, l1 l2 = k p3`, i.e. `l1 = k' sqrt(p2 p3 / p1)` and so on.
+    /// Solves `l2 l3 = p1, l1 l3 = p2, l1 l2 = p3`: `l1 = sqrt(p2 p3 / p1)` and so on.
     pub fn from_axis_areas(basis: DMat3, p: DVec3) -> Ellipsoid {
         let max = p.max_element();
         if !(max > 0.0 && max.is_finite()) {
             return Ellipsoid::sphere();
         }
-        let p = (p / max).max(DVec3::splat(MIN_AREA_RATIO));
+        let p = p.max(DVec3::splat(MIN_AREA_RATIO * max));
         let lengths = DVec3::new(
             (p.y * p.z / p.x).sqrt(),
             (p.x * p.z / p.y).sqrt(),
             (p.x * p.y / p.z).sqrt(),
         );
-        Ellipsoid { basis, lengths }.normalised()
+        Ellipsoid { basis, lengths }
     }
 
-    /// The ellipsoid of an inverse quadratic form `A = Q^-1 = R L^2 R^T` (any scale), normalised.
+    /// The ellipsoid of an inverse quadratic form `A = Q^-1 = R L^2 R^T`, not normalised. Squared
+    /// lengths under `MIN_AREA_RATIO^2` of the largest are raised to it.
     pub fn from_q_inv(a: &Sym3) -> Ellipsoid {
         let (lambda, basis) = a.eigen();
-        let floor = lambda.x.max(0.0) * MIN_AREA_RATIO * MIN_AREA_RATIO;
-        let l2 = lambda.max(DVec3::splat(floor));
         if !(lambda.x > 0.0 && lambda.x.is_finite()) {
             return Ellipsoid::sphere();
         }
+        let l2 = lambda.max(DVec3::splat(lambda.x * MIN_AREA_RATIO * MIN_AREA_RATIO));
         Ellipsoid {
             basis,
             lengths: DVec3::new(l2.x.sqrt(), l2.y.sqrt(), l2.z.sqrt()),
         }
-        .normalised()
     }
 
-    /// The ellipsoid of an SGGX matrix `S` (any scale), normalised. The eigenvalues of `S` are the
-    /// squared apparent surfaces along its eigenvectors.
+    /// The ellipsoid of an SGGX matrix `S`, not normalised. The eigenvalues of `S` are the squared
+    /// apparent surfaces (over pi) along its eigenvectors.
     pub fn from_sggx(s: &Sym3) -> Ellipsoid {
         let (lambda, basis) = s.eigen();
         let p = lambda.max(DVec3::ZERO);
         Ellipsoid::from_axis_areas(basis, DVec3::new(p.x.sqrt(), p.y.sqrt(), p.z.sqrt()))
+    }
+
+    /// The apparent surfaces over pi along the principal axes, `(l2 l3, l1 l3, l1 l2)`.
+    pub fn axis_areas(&self) -> DVec3 {
+        let l = self.lengths;
+        DVec3::new(l.y * l.z, l.x * l.z, l.x * l.y)
     }
 
     /// `A = Q^-1 = R diag(l^2) R^T`.
@@ -267,7 +272,15 @@ mod tests {
             e.projected_area(DVec3::Y),
             e.projected_area(DVec3::Z),
         );
-        // Proportional to p, with mean 1.
+        assert!((got - p * PI).length() < 1e-12, "{got} vs {p} pi");
+        assert!((e.axis_areas() - p).length() < 1e-12);
+        // Normalised: proportional to p, with mean 1.
+        let n = e.normalised();
+        let got = DVec3::new(
+            n.projected_area(DVec3::X),
+            n.projected_area(DVec3::Y),
+            n.projected_area(DVec3::Z),
+        );
         let want = p * (3.0 / (p.x + p.y + p.z));
         assert!((got - want).length() < 1e-12, "{got} vs {want}");
     }

@@ -493,7 +493,7 @@ fn surface_leaf(
         }
     }
     p /= area_t;
-    let ellipsoid = Ellipsoid::from_axis_areas(basis, p);
+    let ellipsoid = Ellipsoid::from_axis_areas(basis, p).normalised();
     let mean_p = (p.x + p.y + p.z) / 3.0;
     let mut rho = area_t * n * n * n * mean_p;
     if density == DensityMode::Coverage {

@@ -42,6 +42,22 @@ enum Command {
         after_help = "Example:\n  vtex voxelize fixtures/samples/bush.obj -r 256 -o bush.vleaf --json"
     )]
     Voxelize(VoxelizeArgs),
+    /// Filter leaves up an octree (every level kept) into a compressed texel (.vtex).
+    #[command(after_help = "Example:\n  vtex filter lawn.vleaf -o lawn.vtex --json")]
+    Filter(FilterArgs),
+    /// Voxelize a mesh and filter it into a texel in one go (the flags of both).
+    #[command(after_help = "Example:\n  vtex bake fixtures/samples/bush.obj -r 256 -o bush.vtex")]
+    Bake(BakeArgs),
+    /// Statistics of a .vleaf or .vtex file: one summary line, or a per-level table with -l.
+    /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
+    #[command(after_help = "Example:\n  vtex inspect -l lawn.vtex")]
+    Inspect {
+        /// A .vleaf or .vtex file.
+        file: PathBuf,
+        /// Add the per-level table.
+        #[arg(short = 'l', long = "levels")]
+        levels: bool,
+    },
     /// Write the paper's sample meshes and base meshes (the committed fixtures) into a folder.
     #[command(after_help = "Example:\n  vtex samples -o fixtures")]
     Samples {
@@ -67,18 +83,25 @@ enum Command {
 #[derive(Clone, Copy, ValueEnum)]
 enum BenchWhat {
     Voxelize,
+    Filter,
 }
 
 #[derive(Args)]
 struct VoxelizeArgs {
     /// Input mesh: .obj, .gltf or .glb.
     input: PathBuf,
-    /// Leaf resolution N (a power of two, 1 to 1024).
-    #[arg(short, long, default_value_t = 64)]
-    resolution: u32,
     /// Output leaves file.
     #[arg(short, long)]
     output: PathBuf,
+    #[command(flatten)]
+    voxel: VoxelFlags,
+}
+
+#[derive(Args)]
+struct VoxelFlags {
+    /// Leaf resolution N (a power of two, 1 to 1024).
+    #[arg(short, long, default_value_t = 64)]
+    resolution: u32,
     /// Box mapped to the reference volume, `x0,y0,z0,x1,y1,z1` (default: the mesh's bounds).
     #[arg(long, allow_hyphen_values = true)]
     bounds: Option<String>,
@@ -95,6 +118,60 @@ struct VoxelizeArgs {
     /// Refuse a texel that needs more voxels than this.
     #[arg(long, default_value_t = vtex::voxelize::DEFAULT_MAX_VOXELS)]
     max_voxels: u64,
+}
+
+#[derive(Args)]
+struct FilterArgs {
+    /// Input leaves file (from `vtex voxelize`).
+    input: PathBuf,
+    /// Output texel (.vtex).
+    #[arg(short, long)]
+    output: PathBuf,
+    #[command(flatten)]
+    filter: FilterFlags,
+}
+
+#[derive(Args)]
+struct FilterFlags {
+    /// How a parent's ellipsoid is made from its children's (see formats/vtex.md for the
+    /// measured errors): `sggx-reproject` (default, the most accurate), `sggx`, `neyret` (the
+    /// paper's).
+    #[arg(long, value_enum, default_value_t = RuleArg::SggxReproject)]
+    rule: RuleArg,
+    /// Merge a subtree into one node when every leaf below stays within this bound: density
+    /// within a relative T, albedo within T, apparent surface within T in every direction.
+    /// 0 (default) merges only identical subtrees.
+    #[arg(long, default_value_t = 0.0)]
+    tolerance: f64,
+    /// Diffuse Phong coefficient stored in the texel.
+    #[arg(long, default_value_t = 1.0)]
+    kd: f32,
+    /// Specular Phong coefficient stored in the texel.
+    #[arg(long, default_value_t = 0.0)]
+    ks: f32,
+    /// Phong exponent stored in the texel.
+    #[arg(long, default_value_t = 20.0)]
+    shininess: f32,
+}
+
+#[derive(Args)]
+struct BakeArgs {
+    /// Input mesh: .obj, .gltf or .glb.
+    input: PathBuf,
+    /// Output texel (.vtex).
+    #[arg(short, long)]
+    output: PathBuf,
+    #[command(flatten)]
+    voxel: VoxelFlags,
+    #[command(flatten)]
+    filter: FilterFlags,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum RuleArg {
+    SggxReproject,
+    Sggx,
+    Neyret,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -169,10 +246,10 @@ fn parse_floats<const K: usize>(flag: &str, text: &str) -> Result<[f64; K]> {
     Ok(out)
 }
 
-fn voxelize(args: &VoxelizeArgs, common: &Common) -> Result<()> {
-    let start = Instant::now();
-    vtex::voxelize::check_resolution(args.resolution)?;
-    let bounds = match &args.bounds {
+/// Validate the voxelization flags (before any file is read) and build the options.
+fn voxelize_options(f: &VoxelFlags) -> Result<vtex::voxelize::VoxelizeOptions> {
+    vtex::voxelize::check_resolution(f.resolution)?;
+    let bounds = match &f.bounds {
         Some(b) => {
             let v = parse_floats::<6>("bounds", b)?;
             let lo = glam::DVec3::new(v[0], v[1], v[2]);
@@ -182,52 +259,180 @@ fn voxelize(args: &VoxelizeArgs, common: &Common) -> Result<()> {
         }
         None => None,
     };
-    let mesh = vtex::mesh::load(&args.input)?;
-    warn(common, &mesh.warnings);
-    let options = vtex::voxelize::VoxelizeOptions {
-        resolution: args.resolution,
+    Ok(vtex::voxelize::VoxelizeOptions {
+        resolution: f.resolution,
         bounds,
-        solid: args.solid,
-        cyclic: args.cyclic,
-        density: match args.density {
+        solid: f.solid,
+        cyclic: f.cyclic,
+        density: match f.density {
             DensityArg::Coverage => vtex::voxelize::DensityMode::Coverage,
             DensityArg::Area => vtex::voxelize::DensityMode::Area,
         },
-        max_voxels: args.max_voxels,
+        max_voxels: f.max_voxels,
+    })
+}
+
+/// Validate the filter flags and build the options and shading defaults.
+fn filter_options(f: &FilterFlags) -> Result<(vtex::octree::BuildOptions, vtex::format::vtex::Phong)> {
+    use vtex::octree::FilterRule;
+    if !(f.tolerance >= 0.0 && f.tolerance.is_finite()) {
+        return Err(Error::usage(format!("--tolerance {}: expected a finite number >= 0", f.tolerance)));
+    }
+    for (name, v) in [("kd", f.kd), ("ks", f.ks), ("shininess", f.shininess)] {
+        if !(v >= 0.0 && v.is_finite()) {
+            return Err(Error::usage(format!("--{name} {v}: expected a finite number >= 0")));
+        }
+    }
+    let rule = match f.rule {
+        RuleArg::SggxReproject => FilterRule::SggxReproject,
+        RuleArg::Sggx => FilterRule::Sggx,
+        RuleArg::Neyret => FilterRule::Neyret,
     };
+    Ok((
+        vtex::octree::BuildOptions {
+            rule,
+            tolerance: f.tolerance,
+        },
+        vtex::format::vtex::Phong {
+            kd: f.kd,
+            ks: f.ks,
+            shininess: f.shininess,
+        },
+    ))
+}
+
+fn print_json_or(common: &Common, value: serde_json::Value, line: impl FnOnce() -> String) {
+    if common.json {
+        println!("{value}");
+    } else if !common.quiet {
+        println!("{}", line());
+    }
+}
+
+fn voxelize(args: &VoxelizeArgs, common: &Common) -> Result<()> {
+    let start = Instant::now();
+    let options = voxelize_options(&args.voxel)?;
+    let mesh = vtex::mesh::load(&args.input)?;
+    warn(common, &mesh.warnings);
     let (leaves, stats) = vtex::voxelize::voxelize(&mesh, &options, &Bar::new(common))?;
     warn(common, &stats.warnings);
     let bytes = vtex::format::leaves::encode(&leaves)?;
     vtex::format::write_atomic(&args.output, &bytes)?;
     let seconds = start.elapsed().as_secs_f64();
-    if common.json {
-        println!(
-            "{}",
-            json!({
-                "input": args.input.display().to_string(),
-                "output": args.output.display().to_string(),
-                "triangles": stats.triangles,
-                "voxels": stats.voxels,
-                "solid_voxels": stats.solid_voxels,
-                "pieces": stats.pieces,
-                "area": stats.area,
-                "resolution": args.resolution,
-                "bounds": [leaves.bounds.0.to_array(), leaves.bounds.1.to_array()],
-                "file_bytes": bytes.len(),
-                "seconds": seconds,
-            })
-        );
-    } else if !common.quiet {
-        println!(
+    let value = json!({
+        "input": args.input.display().to_string(),
+        "output": args.output.display().to_string(),
+        "triangles": stats.triangles,
+        "voxels": stats.voxels,
+        "solid_voxels": stats.solid_voxels,
+        "pieces": stats.pieces,
+        "area": stats.area,
+        "resolution": options.resolution,
+        "bounds": [leaves.bounds.0.to_array(), leaves.bounds.1.to_array()],
+        "file_bytes": bytes.len(),
+        "seconds": seconds,
+    });
+    print_json_or(common, value, || {
+        format!(
             "{}: {} triangles -> {} voxels at {}^3 (area {:.6}), {} bytes in {:.3} s",
             args.output.display(),
             stats.triangles,
             stats.voxels,
-            args.resolution,
+            options.resolution,
             stats.area,
             bytes.len(),
             seconds
-        );
+        )
+    });
+    Ok(())
+}
+
+/// Filter leaves into a texel, write it, and report.
+fn filter_and_write(
+    leaves: &vtex::voxelize::Leaves,
+    flags: &FilterFlags,
+    output: &std::path::Path,
+    common: &Common,
+    start: Instant,
+    extra: serde_json::Value,
+) -> Result<()> {
+    let (options, phong) = filter_options(flags)?;
+    let octree = vtex::octree::build(leaves, &options)?;
+    let texel = vtex::format::vtex::Texel { octree, phong };
+    let bytes = vtex::format::vtex::encode(&texel)?;
+    vtex::format::write_atomic(output, &bytes)?;
+    let t = &texel.octree;
+    let seconds = start.elapsed().as_secs_f64();
+    let mut value = json!({
+        "output": output.display().to_string(),
+        "resolution": t.resolution,
+        "levels": t.levels(),
+        "leaves": t.leaf_count,
+        "stored_nodes": t.stored_nodes(),
+        "compression": t.compression(),
+        "rule": t.rule.name(),
+        "tolerance": t.tolerance,
+        "file_bytes": bytes.len(),
+        "bytes_per_node": bytes.len() as f64 / t.stored_nodes() as f64,
+        "seconds": seconds,
+    });
+    if let (Some(v), Some(e)) = (value.as_object_mut(), extra.as_object()) {
+        for (k, x) in e {
+            v.insert(k.clone(), x.clone());
+        }
+    }
+    print_json_or(common, value, || {
+        format!(
+            "{}: {}^3, {} levels, {} leaves -> {} stored nodes (compression {:.2}%), {} bytes in {:.3} s",
+            output.display(),
+            t.resolution,
+            t.levels(),
+            t.leaf_count,
+            t.stored_nodes(),
+            100.0 * t.compression(),
+            bytes.len(),
+            seconds
+        )
+    });
+    Ok(())
+}
+
+fn filter(args: &FilterArgs, common: &Common) -> Result<()> {
+    let start = Instant::now();
+    filter_options(&args.filter)?;
+    let bytes = vtex::format::read_file(&args.input)?;
+    let leaves = vtex::format::leaves::decode(&args.input, &bytes)?;
+    let extra = json!({ "input": args.input.display().to_string() });
+    filter_and_write(&leaves, &args.filter, &args.output, common, start, extra)
+}
+
+fn bake(args: &BakeArgs, common: &Common) -> Result<()> {
+    let start = Instant::now();
+    let options = voxelize_options(&args.voxel)?;
+    filter_options(&args.filter)?;
+    let mesh = vtex::mesh::load(&args.input)?;
+    warn(common, &mesh.warnings);
+    let (leaves, stats) = vtex::voxelize::voxelize(&mesh, &options, &Bar::new(common))?;
+    warn(common, &stats.warnings);
+    let extra = json!({
+        "input": args.input.display().to_string(),
+        "triangles": stats.triangles,
+        "voxels": stats.voxels,
+        "area": stats.area,
+    });
+    filter_and_write(&leaves, &args.filter, &args.output, common, start, extra)
+}
+
+fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> {
+    let report = vtex::inspect::inspect(file)?;
+    if common.json {
+        let v = serde_json::to_value(&report).map_err(|e| Error::failure(format!("json: {e}")))?;
+        println!("{v}");
+    } else {
+        println!("{}", report.summary());
+        if levels {
+            print!("{}", report.table());
+        }
     }
     Ok(())
 }
@@ -236,6 +441,9 @@ fn run(cli: Cli) -> Result<()> {
     let common = cli.common.clone();
     match cli.command {
         Command::Voxelize(args) => voxelize(&args, &common),
+        Command::Filter(args) => filter(&args, &common),
+        Command::Bake(args) => bake(&args, &common),
+        Command::Inspect { file, levels } => inspect(&file, levels, &common),
         Command::Samples { output } => {
             let written = vtex::samples::write_all(&output)?;
             if common.json {
@@ -257,6 +465,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let report = match what {
                 BenchWhat::Voxelize => vtex::bench::voxelize(&assets, repeat.max(1))?,
+                BenchWhat::Filter => vtex::bench::filter(repeat.max(1))?,
             };
             if common.json {
                 println!(

@@ -2,102 +2,150 @@
 //! check — nothing here asserts a time. Numbers are only meaningful from a release build.
 
 use crate::error::Result;
+use crate::octree::{BuildOptions, FilterRule, build, hemisphere_directions, rule_error};
 use crate::progress::Silent;
 use crate::voxelize::{VoxelizeOptions, voxelize as run_voxelize};
-use serde_json::json;
-use std::path::Path;
+use serde_json::{Map, Value, json};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// One benchmark case's result.
+/// One benchmark case: a name and named figures.
 pub struct BenchResult {
     pub case: String,
-    pub triangles: usize,
-    pub voxels: usize,
-    pub pieces: usize,
-    /// Best wall time of the voxelization alone.
-    pub seconds: f64,
-    /// Best wall time of import + voxelization + encoding the leaves file.
-    pub total_seconds: f64,
-    pub file_bytes: usize,
-    pub threads: usize,
+    pub values: Map<String, Value>,
 }
 
 impl BenchResult {
-    pub fn line(&self) -> String {
-        format!(
-            "{:<34} {:>7} tris {:>9} voxels {:>9} pieces  voxelize {:>7.3} s ({:>6.2} M pieces/s)  total {:>7.3} s  {:>9} B  [{} threads]",
-            self.case,
-            self.triangles,
-            self.voxels,
-            self.pieces,
-            self.seconds,
-            self.pieces as f64 / self.seconds / 1e6,
-            self.total_seconds,
-            self.file_bytes,
-            self.threads
-        )
+    fn new(case: String, values: Value) -> BenchResult {
+        BenchResult {
+            case,
+            values: values.as_object().cloned().unwrap_or_default(),
+        }
     }
 
-    pub fn to_json(&self) -> serde_json::Value {
-        json!({
-            "case": self.case,
-            "triangles": self.triangles,
-            "voxels": self.voxels,
-            "pieces": self.pieces,
-            "seconds": self.seconds,
-            "total_seconds": self.total_seconds,
-            "file_bytes": self.file_bytes,
-            "threads": self.threads,
-        })
+    pub fn line(&self) -> String {
+        let mut s = format!("{:<36}", self.case);
+        for (k, v) in &self.values {
+            match v.as_f64() {
+                Some(f) if v.is_f64() => s += &format!(" {k}={f:.4}"),
+                _ => s += &format!(" {k}={v}"),
+            }
+        }
+        s
     }
+
+    pub fn to_json(&self) -> Value {
+        let mut m = self.values.clone();
+        m.insert("case".into(), Value::String(self.case.clone()));
+        Value::Object(m)
+    }
+}
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples").join(name)
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// Best wall time of `f` over `repeat` runs, with the last result.
+fn best_of<T>(repeat: u32, mut f: impl FnMut() -> Result<T>) -> Result<(f64, T)> {
+    let mut best = f64::INFINITY;
+    let mut last = None;
+    for _ in 0..repeat.max(1) {
+        let t = Instant::now();
+        let r = f()?;
+        best = best.min(t.elapsed().as_secs_f64());
+        last = Some(r);
+    }
+    Ok((best, last.expect("repeat >= 1 runs at least once")))
 }
 
 /// Voxelize the shared assets and the fixtures at the resolutions.
 pub fn voxelize(assets: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
-    let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples");
     let cases = [
         (assets.join("GlassVaseFlowers.glb"), 256u32),
         (assets.join("spot_quadrangulated.obj"), 512),
-        (fixtures.join("lawn.obj"), 128),
-        (fixtures.join("bush.obj"), 256),
+        (fixture("lawn.obj"), 128),
+        (fixture("bush.obj"), 256),
     ];
     let mut out = Vec::new();
     for (path, n) in cases {
-        let options = VoxelizeOptions {
-            resolution: n,
-            ..Default::default()
-        };
-        let mut best = f64::INFINITY;
-        let mut best_total = f64::INFINITY;
-        let mut last = None;
-        for _ in 0..repeat {
-            let t0 = Instant::now();
+        let options = VoxelizeOptions { resolution: n, ..Default::default() };
+        let mesh = crate::mesh::load(&path)?;
+        let (seconds, (leaves, stats)) = best_of(repeat, || run_voxelize(&mesh, &options, &Silent))?;
+        let (total, bytes) = best_of(repeat, || {
             let mesh = crate::mesh::load(&path)?;
-            let t1 = Instant::now();
-            let (leaves, stats) = run_voxelize(&mesh, &options, &Silent)?;
-            let t2 = Instant::now();
-            let bytes = crate::format::leaves::encode(&leaves)?;
-            let t3 = Instant::now();
-            best = best.min((t2 - t1).as_secs_f64());
-            best_total = best_total.min((t3 - t0).as_secs_f64());
-            last = Some((stats, bytes.len()));
-        }
-        if let Some((stats, file_bytes)) = last {
-            out.push(BenchResult {
-                case: format!(
-                    "{} N={n}",
-                    path.file_name()
-                        .map(|f| f.to_string_lossy().into_owned())
-                        .unwrap_or_default()
-                ),
-                triangles: stats.triangles,
-                voxels: stats.voxels,
-                pieces: stats.pieces,
-                seconds: best,
-                total_seconds: best_total,
-                file_bytes,
-                threads: rayon::current_num_threads(),
-            });
+            let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
+            crate::format::leaves::encode(&leaves)
+        })?;
+        out.push(BenchResult::new(
+            format!("voxelize {} N={n}", file_name(&path)),
+            json!({
+                "triangles": stats.triangles,
+                "voxels": leaves.leaves.len(),
+                "pieces": stats.pieces,
+                "seconds": seconds,
+                "mpieces_per_s": stats.pieces as f64 / seconds / 1e6,
+                "total_seconds": total,
+                "file_bytes": bytes.len(),
+                "threads": rayon::current_num_threads(),
+            }),
+        ));
+    }
+    Ok(out)
+}
+
+/// Build octrees of the fixtures (the bush at N = 256 is the case) and measure the three
+/// filter rules against the exact extinction.
+pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
+    let unit = Some((glam::DVec3::ZERO, glam::DVec3::ONE));
+    let cases = [
+        ("bush.obj", 256u32, false, None),
+        ("lawn.obj", 128, true, unit),
+        ("hair.obj", 128, true, unit),
+        ("buildings.obj", 128, false, None),
+        ("aluminium.obj", 128, false, None),
+    ];
+    let mut out = Vec::new();
+    for (name, n, cyclic, bounds) in cases {
+        let mesh = crate::mesh::load(&fixture(name))?;
+        let options = VoxelizeOptions { resolution: n, cyclic, bounds, ..Default::default() };
+        let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
+        let (seconds, octree) = best_of(repeat, || build(&leaves, &BuildOptions::default()))?;
+        let texel = crate::format::vtex::Texel { octree, phong: Default::default() };
+        let (encode_seconds, bytes) = best_of(repeat, || crate::format::vtex::encode(&texel))?;
+        let t = &texel.octree;
+        out.push(BenchResult::new(
+            format!("filter {name} N={n}"),
+            json!({
+                "leaves": t.leaf_count,
+                "stored_nodes": t.stored_nodes(),
+                "compression": t.compression(),
+                "seconds": seconds,
+                "encode_seconds": encode_seconds,
+                "file_bytes": bytes.len(),
+                "raw_bytes_per_node": crate::format::vtex::NODE_BYTES,
+                "bytes_per_node": bytes.len() as f64 / t.stored_nodes() as f64,
+                "threads": rayon::current_num_threads(),
+            }),
+        ));
+    }
+    // Rule accuracy: relative L1 error of the parents' extinction over 64 directions.
+    let dirs = hemisphere_directions(64);
+    for (name, n, cyclic, bounds) in [("lawn.obj", 64u32, true, unit), ("hair.obj", 64, true, unit), ("bush.obj", 64, false, None), ("buildings.obj", 64, false, None)] {
+        let mesh = crate::mesh::load(&fixture(name))?;
+        let options = VoxelizeOptions { resolution: n, cyclic, bounds, ..Default::default() };
+        let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
+        for rule in FilterRule::all() {
+            let errs = rule_error(&leaves, rule, &dirs);
+            let mut v = Map::new();
+            for e in &errs {
+                v.insert(format!("L{}_mean", e.level), json!(e.mean));
+                v.insert(format!("L{}_max", e.level), json!(e.max));
+            }
+            out.push(BenchResult::new(format!("rule {} {name} N={n}", rule.name()), Value::Object(v)));
         }
     }
     Ok(out)

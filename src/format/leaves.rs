@@ -219,3 +219,30 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Leaves> {
         leaves,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::progress::Silent;
+    use crate::voxelize::{VoxelizeOptions, voxelize};
+
+    #[test]
+    fn round_trip_is_exact_and_corruption_is_caught() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples/lawn.obj");
+        let mesh = crate::mesh::load(&path).expect("fixture loads");
+        let options = VoxelizeOptions { resolution: 32, cyclic: true, ..Default::default() };
+        let (leaves, _) = voxelize(&mesh, &options, &Silent).expect("voxelizes");
+        let bytes = encode(&leaves).expect("encodes");
+        let name = Path::new("t.vleaf");
+        assert_eq!(decode(name, &bytes).expect("decodes"), leaves);
+        let step = (bytes.len() / 150).max(1);
+        for at in (0..bytes.len()).step_by(step) {
+            let e = decode(name, &bytes[..at]).expect_err("truncated file decoded");
+            assert_eq!(e.exit_code(), 2);
+            let mut b = bytes.clone();
+            b[at] ^= 0x21;
+            let e = decode(name, &b).expect_err("flipped file decoded");
+            assert!(e.to_string().contains("offset"), "flip at {at}: {e}");
+        }
+    }
+}

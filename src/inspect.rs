@@ -1,0 +1,192 @@
+//! `vtex inspect`: statistics of a leaves file or a `.vtex` texel, per level like OpenVDB's
+//! `vdb_print -l` — stored, uniform and empty nodes, mean density and anisotropy, bytes.
+
+use crate::error::{Error, Result};
+use crate::format::{leaves, vtex};
+use crate::octree::{Octree, Voxel};
+use serde::Serialize;
+use std::path::Path;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct LevelStats {
+    pub level: usize,
+    pub resolution: u32,
+    /// Nodes stored at this level.
+    pub nodes: u64,
+    /// Stored terminal nodes above the leaf level: each stands for a uniform subtree.
+    pub uniform: u64,
+    /// Child slots of the level above that are empty (not stored).
+    pub empty: u64,
+    pub mean_density: f64,
+    /// Mean ratio of longest to shortest ellipsoid half-length.
+    pub mean_anisotropy: f64,
+    /// Uncompressed bytes of this level's nodes in the sections.
+    pub bytes: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub file: String,
+    /// `leaves` or `texel`.
+    pub kind: &'static str,
+    pub version: u32,
+    pub resolution: u32,
+    pub levels: Vec<LevelStats>,
+    pub stored_nodes: u64,
+    /// `1 - stored nodes / N^3`, the paper's count.
+    pub compression: f64,
+    pub file_bytes: u64,
+    /// Section bytes before and after zstd.
+    pub raw_bytes: u64,
+    pub stored_bytes: u64,
+    pub bytes_per_node_raw: f64,
+    pub bytes_per_node_stored: f64,
+    pub leaf_count: u64,
+    pub cyclic: bool,
+    pub solid: bool,
+    /// The filter rule (texels only).
+    pub rule: Option<&'static str>,
+    pub tolerance: Option<f64>,
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = values.fold((0.0, 0u64), |(s, n), v| (s + v, n + 1));
+    if n == 0 { 0.0 } else { s / n as f64 }
+}
+
+fn level_stats(level: usize, resolution: u32, voxels: &[Voxel], terminal: u64, empty: u64, bytes: u64) -> LevelStats {
+    LevelStats {
+        level,
+        resolution,
+        nodes: voxels.len() as u64,
+        uniform: terminal,
+        empty,
+        mean_density: mean(voxels.iter().map(|v| v.rho as f64)),
+        mean_anisotropy: mean(voxels.iter().map(|v| v.ellipsoid.to_ellipsoid().anisotropy())),
+        bytes,
+    }
+}
+
+/// Per-level statistics of an octree.
+pub fn octree_levels(t: &Octree) -> Vec<LevelStats> {
+    let mut out = Vec::new();
+    let mut start = 0usize;
+    let depth = t.levels() - 1;
+    let mut parents_internal = 0u64;
+    for (l, &c) in t.level_counts.iter().enumerate() {
+        let end = start + c as usize;
+        let masks = &t.masks[start..end];
+        let terminal = if l < depth { masks.iter().filter(|&&m| m == 0).count() as u64 } else { 0 };
+        let empty = if l == 0 { 0 } else { 8 * parents_internal - c as u64 };
+        out.push(level_stats(l, 1 << l, &t.nodes[start..end], terminal, empty, c as u64 * vtex::NODE_BYTES as u64));
+        parents_internal = masks.iter().filter(|&&m| m != 0).count() as u64;
+        start = end;
+    }
+    out
+}
+
+/// Inspect a `.vleaf` or `.vtex` file, chosen by its magic.
+pub fn inspect(path: &Path) -> Result<Report> {
+    let bytes = crate::format::read_file(path)?;
+    let file = path.display().to_string();
+    if bytes.starts_with(&leaves::MAGIC) {
+        let l = leaves::decode(path, &bytes)?;
+        let h = leaves::open(path, &bytes)?;
+        let voxels: Vec<Voxel> = l.leaves.iter().map(Voxel::from_leaf).collect();
+        let raw = h.reader.raw_bytes();
+        let stored = h.reader.stored_bytes();
+        let n = voxels.len() as u64;
+        let k = l.resolution.trailing_zeros() as usize;
+        let cells = (l.resolution as u64).pow(3);
+        Ok(Report {
+            file,
+            kind: "leaves",
+            version: h.reader.version,
+            resolution: l.resolution,
+            levels: vec![level_stats(k, l.resolution, &voxels, 0, cells - n, raw)],
+            stored_nodes: n,
+            compression: 1.0 - n as f64 / cells as f64,
+            file_bytes: bytes.len() as u64,
+            raw_bytes: raw,
+            stored_bytes: stored,
+            bytes_per_node_raw: raw as f64 / n.max(1) as f64,
+            bytes_per_node_stored: stored as f64 / n.max(1) as f64,
+            leaf_count: n,
+            cyclic: l.cyclic,
+            solid: l.solid,
+            rule: None,
+            tolerance: None,
+        })
+    } else if bytes.starts_with(&vtex::MAGIC) {
+        let texel = vtex::decode(path, &bytes)?;
+        let h = vtex::open(path, &bytes)?;
+        let t = &texel.octree;
+        let n = t.stored_nodes() as u64;
+        let raw = h.reader.raw_bytes();
+        let stored = h.reader.stored_bytes();
+        Ok(Report {
+            file,
+            kind: "texel",
+            version: h.reader.version,
+            resolution: t.resolution,
+            levels: octree_levels(t),
+            stored_nodes: n,
+            compression: t.compression(),
+            file_bytes: bytes.len() as u64,
+            raw_bytes: raw,
+            stored_bytes: stored,
+            bytes_per_node_raw: raw as f64 / n as f64,
+            bytes_per_node_stored: stored as f64 / n as f64,
+            leaf_count: t.leaf_count,
+            cyclic: t.cyclic,
+            solid: t.solid,
+            rule: Some(t.rule.name()),
+            tolerance: Some(t.tolerance),
+        })
+    } else {
+        let got: Vec<u8> = bytes.iter().take(8).copied().collect();
+        Err(Error::input(
+            path,
+            Some("offset 0x0"),
+            format!(
+                "not a vtex file: magic {:?}, expected {:?} or {:?}",
+                String::from_utf8_lossy(&got),
+                String::from_utf8_lossy(&leaves::MAGIC),
+                String::from_utf8_lossy(&vtex::MAGIC)
+            ),
+        ))
+    }
+}
+
+impl Report {
+    /// The one-line summary.
+    pub fn summary(&self) -> String {
+        format!(
+            "{}: {} {}^3, {} levels, {} stored nodes, compression {:.2}%, {} bytes ({:.1} B/node raw, {:.2} B/node after zstd)",
+            self.file,
+            self.kind,
+            self.resolution,
+            self.levels.len().max(if self.kind == "leaves" { 1 } else { 0 }),
+            self.stored_nodes,
+            100.0 * self.compression,
+            self.file_bytes,
+            self.bytes_per_node_raw,
+            self.bytes_per_node_stored
+        )
+    }
+
+    /// The per-level table of `-l`.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "{:>5} {:>6} {:>10} {:>10} {:>10} {:>12} {:>10} {:>12}\n",
+            "level", "res", "nodes", "uniform", "empty", "mean rho", "mean aniso", "bytes"
+        );
+        for l in &self.levels {
+            s += &format!(
+                "{:>5} {:>6} {:>10} {:>10} {:>10} {:>12.4} {:>10.2} {:>12}\n",
+                l.level, l.resolution, l.nodes, l.uniform, l.empty, l.mean_density, l.mean_anisotropy, l.bytes
+            );
+        }
+        s
+    }
+}

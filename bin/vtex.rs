@@ -273,14 +273,21 @@ fn voxelize_options(f: &VoxelFlags) -> Result<vtex::voxelize::VoxelizeOptions> {
 }
 
 /// Validate the filter flags and build the options and shading defaults.
-fn filter_options(f: &FilterFlags) -> Result<(vtex::octree::BuildOptions, vtex::format::vtex::Phong)> {
+fn filter_options(
+    f: &FilterFlags,
+) -> Result<(vtex::octree::BuildOptions, vtex::format::vtex::Phong)> {
     use vtex::octree::FilterRule;
     if !(f.tolerance >= 0.0 && f.tolerance.is_finite()) {
-        return Err(Error::usage(format!("--tolerance {}: expected a finite number >= 0", f.tolerance)));
+        return Err(Error::usage(format!(
+            "--tolerance {}: expected a finite number >= 0",
+            f.tolerance
+        )));
     }
     for (name, v) in [("kd", f.kd), ("ks", f.ks), ("shininess", f.shininess)] {
         if !(v >= 0.0 && v.is_finite()) {
-            return Err(Error::usage(format!("--{name} {v}: expected a finite number >= 0")));
+            return Err(Error::usage(format!(
+                "--{name} {v}: expected a finite number >= 0"
+            )));
         }
     }
     let rule = match f.rule {

@@ -42,11 +42,15 @@ impl BenchResult {
 }
 
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/samples")
+        .join(name)
 }
 
 fn file_name(p: &Path) -> String {
-    p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default()
+    p.file_name()
+        .map(|f| f.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 /// Best wall time of `f` over `repeat` runs, with the last result.
@@ -72,9 +76,13 @@ pub fn voxelize(assets: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
     ];
     let mut out = Vec::new();
     for (path, n) in cases {
-        let options = VoxelizeOptions { resolution: n, ..Default::default() };
+        let options = VoxelizeOptions {
+            resolution: n,
+            ..Default::default()
+        };
         let mesh = crate::mesh::load(&path)?;
-        let (seconds, (leaves, stats)) = best_of(repeat, || run_voxelize(&mesh, &options, &Silent))?;
+        let (seconds, (leaves, stats)) =
+            best_of(repeat, || run_voxelize(&mesh, &options, &Silent))?;
         let (total, bytes) = best_of(repeat, || {
             let mesh = crate::mesh::load(&path)?;
             let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
@@ -111,10 +119,18 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
     let mut out = Vec::new();
     for (name, n, cyclic, bounds) in cases {
         let mesh = crate::mesh::load(&fixture(name))?;
-        let options = VoxelizeOptions { resolution: n, cyclic, bounds, ..Default::default() };
+        let options = VoxelizeOptions {
+            resolution: n,
+            cyclic,
+            bounds,
+            ..Default::default()
+        };
         let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
         let (seconds, octree) = best_of(repeat, || build(&leaves, &BuildOptions::default()))?;
-        let texel = crate::format::vtex::Texel { octree, phong: Default::default() };
+        let texel = crate::format::vtex::Texel {
+            octree,
+            phong: Default::default(),
+        };
         let (encode_seconds, bytes) = best_of(repeat, || crate::format::vtex::encode(&texel))?;
         let t = &texel.octree;
         out.push(BenchResult::new(
@@ -134,9 +150,19 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
     }
     // Rule accuracy: relative L1 error of the parents' extinction over 64 directions.
     let dirs = hemisphere_directions(64);
-    for (name, n, cyclic, bounds) in [("lawn.obj", 64u32, true, unit), ("hair.obj", 64, true, unit), ("bush.obj", 64, false, None), ("buildings.obj", 64, false, None)] {
+    for (name, n, cyclic, bounds) in [
+        ("lawn.obj", 64u32, true, unit),
+        ("hair.obj", 64, true, unit),
+        ("bush.obj", 64, false, None),
+        ("buildings.obj", 64, false, None),
+    ] {
         let mesh = crate::mesh::load(&fixture(name))?;
-        let options = VoxelizeOptions { resolution: n, cyclic, bounds, ..Default::default() };
+        let options = VoxelizeOptions {
+            resolution: n,
+            cyclic,
+            bounds,
+            ..Default::default()
+        };
         let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
         for rule in FilterRule::all() {
             let errs = rule_error(&leaves, rule, &dirs);
@@ -145,7 +171,10 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
                 v.insert(format!("L{}_mean", e.level), json!(e.mean));
                 v.insert(format!("L{}_max", e.level), json!(e.max));
             }
-            out.push(BenchResult::new(format!("rule {} {name} N={n}", rule.name()), Value::Object(v)));
+            out.push(BenchResult::new(
+                format!("rule {} {name} N={n}", rule.name()),
+                Value::Object(v),
+            ));
         }
     }
     Ok(out)

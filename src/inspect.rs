@@ -54,7 +54,14 @@ fn mean(values: impl Iterator<Item = f64>) -> f64 {
     if n == 0 { 0.0 } else { s / n as f64 }
 }
 
-fn level_stats(level: usize, resolution: u32, voxels: &[Voxel], terminal: u64, empty: u64, bytes: u64) -> LevelStats {
+fn level_stats(
+    level: usize,
+    resolution: u32,
+    voxels: &[Voxel],
+    terminal: u64,
+    empty: u64,
+    bytes: u64,
+) -> LevelStats {
     LevelStats {
         level,
         resolution,
@@ -62,7 +69,11 @@ fn level_stats(level: usize, resolution: u32, voxels: &[Voxel], terminal: u64, e
         uniform: terminal,
         empty,
         mean_density: mean(voxels.iter().map(|v| v.rho as f64)),
-        mean_anisotropy: mean(voxels.iter().map(|v| v.ellipsoid.to_ellipsoid().anisotropy())),
+        mean_anisotropy: mean(
+            voxels
+                .iter()
+                .map(|v| v.ellipsoid.to_ellipsoid().anisotropy()),
+        ),
         bytes,
     }
 }
@@ -76,9 +87,24 @@ pub fn octree_levels(t: &Octree) -> Vec<LevelStats> {
     for (l, &c) in t.level_counts.iter().enumerate() {
         let end = start + c as usize;
         let masks = &t.masks[start..end];
-        let terminal = if l < depth { masks.iter().filter(|&&m| m == 0).count() as u64 } else { 0 };
-        let empty = if l == 0 { 0 } else { 8 * parents_internal - c as u64 };
-        out.push(level_stats(l, 1 << l, &t.nodes[start..end], terminal, empty, c as u64 * vtex::NODE_BYTES as u64));
+        let terminal = if l < depth {
+            masks.iter().filter(|&&m| m == 0).count() as u64
+        } else {
+            0
+        };
+        let empty = if l == 0 {
+            0
+        } else {
+            8 * parents_internal - c as u64
+        };
+        out.push(level_stats(
+            l,
+            1 << l,
+            &t.nodes[start..end],
+            terminal,
+            empty,
+            c as u64 * vtex::NODE_BYTES as u64,
+        ));
         parents_internal = masks.iter().filter(|&&m| m != 0).count() as u64;
         start = end;
     }
@@ -166,7 +192,9 @@ impl Report {
             self.file,
             self.kind,
             self.resolution,
-            self.levels.len().max(if self.kind == "leaves" { 1 } else { 0 }),
+            self.levels
+                .len()
+                .max(if self.kind == "leaves" { 1 } else { 0 }),
             self.stored_nodes,
             100.0 * self.compression,
             self.file_bytes,
@@ -184,7 +212,14 @@ impl Report {
         for l in &self.levels {
             s += &format!(
                 "{:>5} {:>6} {:>10} {:>10} {:>10} {:>12.4} {:>10.2} {:>12}\n",
-                l.level, l.resolution, l.nodes, l.uniform, l.empty, l.mean_density, l.mean_anisotropy, l.bytes
+                l.level,
+                l.resolution,
+                l.nodes,
+                l.uniform,
+                l.empty,
+                l.mean_density,
+                l.mean_anisotropy,
+                l.bytes
             );
         }
         s

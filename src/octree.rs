@@ -41,7 +41,11 @@ impl FilterRule {
     }
 
     pub fn all() -> [FilterRule; 3] {
-        [FilterRule::Neyret, FilterRule::Sggx, FilterRule::SggxReproject]
+        [
+            FilterRule::Neyret,
+            FilterRule::Sggx,
+            FilterRule::SggxReproject,
+        ]
     }
 
     pub fn from_code(code: u32) -> Option<FilterRule> {
@@ -96,7 +100,7 @@ impl Voxel {
 /// apparent surface is the rule's estimate of the weighted mean apparent surface.
 pub fn combine(rule: FilterRule, children: &[(f64, Ellipsoid)]) -> Ellipsoid {
     let total: f64 = children.iter().map(|c| c.0).sum();
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return Ellipsoid::sphere();
     }
     let mean = |f: &dyn Fn(&Ellipsoid) -> Sym3| {
@@ -137,7 +141,11 @@ pub fn filter(rule: FilterRule, children: &[Voxel]) -> Voxel {
     let ellipsoid = combine(rule, &weighted).normalised();
     Voxel {
         rho: (rho / 8.0) as f32,
-        albedo: if rho > 0.0 { (albedo / rho).as_vec3().to_array() } else { [0.0; 3] },
+        albedo: if rho > 0.0 {
+            (albedo / rho).as_vec3().to_array()
+        } else {
+            [0.0; 3]
+        },
         ellipsoid: ellipsoid.to_stored(),
     }
 }
@@ -299,11 +307,9 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
         let mut count = 0u32;
         for w in levels[level].iter().filter(|w| w.kept) {
             let mut mask = 0u8;
-            if !w.terminal {
-                if let Some(below) = below {
-                    for c in &below[w.children.0 as usize..w.children.1 as usize] {
-                        mask |= 1 << (c.key & 7);
-                    }
+            if let (false, Some(below)) = (w.terminal, below) {
+                for c in &below[w.children.0 as usize..w.children.1 as usize] {
+                    mask |= 1 << (c.key & 7);
                 }
             }
             octree.masks.push(mask);
@@ -336,10 +342,13 @@ fn parent_of(group: &[Work], first: u32, options: &BuildOptions) -> Work {
     }
     work.voxel = filter(options.rule, &voxels);
     if full && options.tolerance > 0.0 {
-        if let Some(spread) = merged_spread(group, &work.voxel, options.tolerance) {
-            work.terminal = true;
-            work.spread = spread;
-        }
+        work.spread = match merged_spread(group, &work.voxel, options.tolerance) {
+            Some(spread) => {
+                work.terminal = true;
+                spread
+            }
+            None => work.spread,
+        };
     }
     work
 }
@@ -363,7 +372,11 @@ fn union_spread(group: &[Work], parent: &Voxel) -> Spread {
             let w = if i < 3 { 1.0 } else { 2.0 };
             frob += w * (a - b) * (a - b);
         }
-        let dev = if c.voxel.same_bits(parent) { 0.0 } else { frob.sqrt() };
+        let dev = if c.voxel.same_bits(parent) {
+            0.0
+        } else {
+            frob.sqrt()
+        };
         s.sggx = s.sggx.max(c.spread.sggx + dev);
     }
     s
@@ -453,11 +466,21 @@ mod tests {
         let a = rng.unit_vector();
         let b = (rng.unit_vector().cross(a)).normalize();
         let basis = DMat3::from_cols(a, b, a.cross(b));
-        let p = DVec3::new(rng.range(0.01, 1.0), rng.range(0.01, 1.0), rng.range(0.01, 1.0));
+        let p = DVec3::new(
+            rng.range(0.01, 1.0),
+            rng.range(0.01, 1.0),
+            rng.range(0.01, 1.0),
+        );
         Voxel {
             rho: rng.range(0.1, 50.0) as f32,
-            albedo: [rng.next_f64() as f32, rng.next_f64() as f32, rng.next_f64() as f32],
-            ellipsoid: Ellipsoid::from_axis_areas(basis, p).normalised().to_stored(),
+            albedo: [
+                rng.next_f64() as f32,
+                rng.next_f64() as f32,
+                rng.next_f64() as f32,
+            ],
+            ellipsoid: Ellipsoid::from_axis_areas(basis, p)
+                .normalised()
+                .to_stored(),
         }
     }
 
@@ -520,7 +543,10 @@ mod tests {
             for (axis, w) in [DVec3::X, DVec3::Y, DVec3::Z].into_iter().zip(want) {
                 let got = e.projected_area(axis) / PI;
                 // The disks are 1e-7 thick and the floor keeps areas >= 1e-3 of the largest.
-                assert!((got - w).abs() < 2e-3, "{rule:?} along {axis}: {got} vs {w}");
+                assert!(
+                    (got - w).abs() < 2e-3,
+                    "{rule:?} along {axis}: {got} vs {w}"
+                );
             }
         }
     }
@@ -586,7 +612,11 @@ mod tests {
         let n = 32;
         let mut vox = Vec::new();
         for _ in 0..2000 {
-            let (x, y, z) = ((rng.next_u64() % n as u64) as u32, (rng.next_u64() % n as u64) as u32, (rng.next_u64() % n as u64) as u32);
+            let (x, y, z) = (
+                (rng.next_u64() % n as u64) as u32,
+                (rng.next_u64() % n as u64) as u32,
+                (rng.next_u64() % n as u64) as u32,
+            );
             vox.push((x, y, z, random_voxel(&mut rng)));
         }
         vox.sort_by_key(|v| morton_encode(v.0, v.1, v.2));
@@ -613,9 +643,12 @@ mod tests {
                 for x in 0..n {
                     let mut v = base;
                     v.rho *= 1.0 + 0.004 * rng.range(-1.0, 1.0) as f32;
-                    v.albedo[0] = (v.albedo[0] + 0.002 * rng.range(-1.0, 1.0) as f32).clamp(0.0, 1.0);
+                    v.albedo[0] =
+                        (v.albedo[0] + 0.002 * rng.range(-1.0, 1.0) as f32).clamp(0.0, 1.0);
                     let p = e.axis_areas() * DVec3::new(1.0 + 0.003 * rng.next_f64(), 1.0, 1.0);
-                    v.ellipsoid = Ellipsoid::from_axis_areas(e.basis, p).normalised().to_stored();
+                    v.ellipsoid = Ellipsoid::from_axis_areas(e.basis, p)
+                        .normalised()
+                        .to_stored();
                     vox.push((x, y, z, v));
                 }
             }
@@ -623,8 +656,20 @@ mod tests {
         let leaves = leaves_of(&vox, n);
         let exact = build(&leaves, &BuildOptions::default()).expect("builds");
         let t = 0.02;
-        let lossy = build(&leaves, &BuildOptions { tolerance: t, ..Default::default() }).expect("builds");
-        assert!(lossy.stored_nodes() < exact.stored_nodes() / 10, "{} vs {}", lossy.stored_nodes(), exact.stored_nodes());
+        let lossy = build(
+            &leaves,
+            &BuildOptions {
+                tolerance: t,
+                ..Default::default()
+            },
+        )
+        .expect("builds");
+        assert!(
+            lossy.stored_nodes() < exact.stored_nodes() / 10,
+            "{} vs {}",
+            lossy.stored_nodes(),
+            exact.stored_nodes()
+        );
         for (x, y, z, v) in &vox {
             let (node, _) = lossy.lookup(4, *x, *y, *z).expect("covered");
             let s = lossy.nodes[node];
@@ -682,7 +727,10 @@ pub fn rule_error(leaves: &Leaves, rule: FilterRule, directions: &[DVec3]) -> Ve
     let d = directions.len();
     let extinction = |v: &Voxel| -> Vec<f32> {
         let e = v.ellipsoid.to_ellipsoid();
-        directions.iter().map(|&w| (v.rho as f64 * e.projected_area(w)) as f32).collect()
+        directions
+            .iter()
+            .map(|&w| (v.rho as f64 * e.projected_area(w)) as f32)
+            .collect()
     };
     let mut keys: Vec<u32> = leaves.leaves.iter().map(|l| l.key).collect();
     let mut voxels: Vec<Voxel> = leaves.leaves.iter().map(Voxel::from_leaf).collect();
@@ -707,9 +755,18 @@ pub fn rule_error(leaves: &Leaves, rule: FilterRule, directions: &[DVec3]) -> Ve
                     }
                 }
                 let approx = extinction(&p);
-                let num: f64 = approx.iter().zip(&ex).map(|(a, b)| (a - b).abs() as f64).sum();
+                let num: f64 = approx
+                    .iter()
+                    .zip(&ex)
+                    .map(|(a, b)| (a - b).abs() as f64)
+                    .sum();
                 let den: f64 = ex.iter().map(|&x| x as f64).sum();
-                (keys[w[0]] >> 3, p, ex, if den > 0.0 { num / den } else { 0.0 })
+                (
+                    keys[w[0]] >> 3,
+                    p,
+                    ex,
+                    if den > 0.0 { num / den } else { 0.0 },
+                )
             })
             .collect();
         let errs: Vec<f64> = parents.iter().map(|p| p.3).collect();

@@ -286,7 +286,16 @@ mod texel {
     use super::*;
 
     fn lawn_args<'a>(lawn: &'a str, out: &'a str) -> Vec<&'a str> {
-        vec![lawn, "-r", "128", "--cyclic", "--bounds", "0,0,0,1,1,1", "-o", out]
+        vec![
+            lawn,
+            "-r",
+            "128",
+            "--cyclic",
+            "--bounds",
+            "0,0,0,1,1,1",
+            "-o",
+            out,
+        ]
     }
 
     #[test]
@@ -302,14 +311,23 @@ mod texel {
         let mut vox = vec!["voxelize"];
         vox.extend(lawn_args(l, "lawn.vleaf"));
         assert!(vtex(d, &vox).status.success());
-        let filtered = json(&vtex(d, &["filter", "lawn.vleaf", "-o", "filtered.vtex", "--json"]));
+        let filtered = json(&vtex(
+            d,
+            &["filter", "lawn.vleaf", "-o", "filtered.vtex", "--json"],
+        ));
         let a = std::fs::read(d.join("baked.vtex")).unwrap();
         let b = std::fs::read(d.join("filtered.vtex")).unwrap();
         assert!(a == b, "bake and voxelize + filter differ");
         assert_eq!(baked["stored_nodes"], filtered["stored_nodes"]);
 
         let report = json(&vtex(d, &["inspect", "baked.vtex", "--json"]));
-        for key in ["resolution", "levels", "stored_nodes", "compression", "file_bytes"] {
+        for key in [
+            "resolution",
+            "levels",
+            "stored_nodes",
+            "compression",
+            "file_bytes",
+        ] {
             assert!(report.get(key).is_some(), "missing {key}");
         }
         assert_eq!(report["resolution"], 128);
@@ -320,7 +338,10 @@ mod texel {
         let sum: u64 = levels.iter().map(|l| l["nodes"].as_u64().unwrap()).sum();
         assert_eq!(sum, report["stored_nodes"].as_u64().unwrap());
         for l in levels {
-            assert_eq!(l["resolution"].as_u64().unwrap(), 1 << l["level"].as_u64().unwrap());
+            assert_eq!(
+                l["resolution"].as_u64().unwrap(),
+                1 << l["level"].as_u64().unwrap()
+            );
         }
         // Compression as the paper counts it; figure 7's lawn reaches at least 91%.
         let c = report["compression"].as_f64().unwrap();
@@ -333,7 +354,10 @@ mod texel {
         assert_eq!(leaf_report["levels"].as_array().unwrap().len(), 1);
         let out = vtex(d, &["inspect", "-l", "baked.vtex"]);
         assert!(out.status.success());
-        assert_eq!(String::from_utf8_lossy(&out.stdout).lines().count(), 1 + 1 + 8);
+        assert_eq!(
+            String::from_utf8_lossy(&out.stdout).lines().count(),
+            1 + 1 + 8
+        );
     }
 
     #[test]
@@ -342,10 +366,16 @@ mod texel {
         let d = dir.path();
         let bush = fixture("samples/bush.obj");
         for (t, name) in [(1, "a.vtex"), (2, "b.vtex")] {
-            let out = vtex_in(d, &["bake", bush.to_str().unwrap(), "-r", "64", "-o", name, "-q"], Some(t));
+            let out = vtex_in(
+                d,
+                &["bake", bush.to_str().unwrap(), "-r", "64", "-o", name, "-q"],
+                Some(t),
+            );
             assert!(out.status.success(), "{}", stderr(&out));
         }
-        assert!(std::fs::read(d.join("a.vtex")).unwrap() == std::fs::read(d.join("b.vtex")).unwrap());
+        assert!(
+            std::fs::read(d.join("a.vtex")).unwrap() == std::fs::read(d.join("b.vtex")).unwrap()
+        );
     }
 
     #[test]
@@ -363,16 +393,35 @@ mod texel {
         flipped[at] ^= 1;
         std::fs::write(d.join("flipped.vtex"), &flipped).unwrap();
         std::fs::write(d.join("text.vtex"), b"hello, world").unwrap();
-        for (name, needle) in [("short.vtex", "outside the file"), ("flipped.vtex", "checksum mismatch"), ("text.vtex", "not a vtex file")] {
+        for (name, needle) in [
+            ("short.vtex", "outside the file"),
+            ("flipped.vtex", "checksum mismatch"),
+            ("text.vtex", "not a vtex file"),
+        ] {
             let out = vtex(d, &["inspect", name]);
             assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
-            assert!(stderr(&out).contains(needle) && stderr(&out).contains("offset"), "{name}: {}", stderr(&out));
+            assert!(
+                stderr(&out).contains(needle) && stderr(&out).contains("offset"),
+                "{name}: {}",
+                stderr(&out)
+            );
             // Filtering a texel instead of leaves is refused too.
-            assert_eq!(vtex(d, &["filter", name, "-o", "x.vtex"]).status.code(), Some(2));
+            assert_eq!(
+                vtex(d, &["filter", name, "-o", "x.vtex"]).status.code(),
+                Some(2)
+            );
         }
         assert!(!d.join("x.vtex").exists());
         let out = vtex(d, &["filter", "ok.vtex", "-o", "x.vtex"]);
         assert!(stderr(&out).contains("expected magic"), "{}", stderr(&out));
-        assert_eq!(vtex(d, &["filter", "ok.vtex", "--tolerance", "-1", "-o", "x.vtex"]).status.code(), Some(2));
+        assert_eq!(
+            vtex(
+                d,
+                &["filter", "ok.vtex", "--tolerance", "-1", "-o", "x.vtex"]
+            )
+            .status
+            .code(),
+            Some(2)
+        );
     }
 }

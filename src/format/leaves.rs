@@ -230,7 +230,11 @@ mod tests {
     fn round_trip_is_exact_and_corruption_is_caught() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples/lawn.obj");
         let mesh = crate::mesh::load(&path).expect("fixture loads");
-        let options = VoxelizeOptions { resolution: 32, cyclic: true, ..Default::default() };
+        let options = VoxelizeOptions {
+            resolution: 32,
+            cyclic: true,
+            ..Default::default()
+        };
         let (leaves, _) = voxelize(&mesh, &options, &Silent).expect("voxelizes");
         let bytes = encode(&leaves).expect("encodes");
         let name = Path::new("t.vleaf");

@@ -137,11 +137,16 @@ pub fn dequantise_ellipsoid(rot: [i16; 4], sigma: [u16; 3]) -> Option<StoredElli
         return None;
     }
     let basis = DMat3::from_quat(q.normalize());
-    let p = DVec3::new(sigma[0] as f64, sigma[1] as f64, sigma[2] as f64) * (SIGMA_MAX / 65535.0 / PI);
+    let p =
+        DVec3::new(sigma[0] as f64, sigma[1] as f64, sigma[2] as f64) * (SIGMA_MAX / 65535.0 / PI);
     if p.max_element() <= 0.0 {
         return None;
     }
-    Some(Ellipsoid::from_axis_areas(basis, p).normalised().to_stored())
+    Some(
+        Ellipsoid::from_axis_areas(basis, p)
+            .normalised()
+            .to_stored(),
+    )
 }
 
 /// The bytes of a `.vtex` file.
@@ -227,27 +232,48 @@ fn le<const K: usize>(b: &[u8], at: usize) -> [u8; K] {
 
 /// Read and check the header of a `.vtex` file.
 pub fn open<'a>(path: &'a Path, bytes: &'a [u8]) -> Result<VtexHeader<'a>> {
-    let reader = Reader::open(path, bytes, &MAGIC, "vtex texel", VERSION, HISTORY, FIXED_BYTES)?;
+    let reader = Reader::open(
+        path,
+        bytes,
+        &MAGIC,
+        "vtex texel",
+        VERSION,
+        HISTORY,
+        FIXED_BYTES,
+    )?;
     let f = reader.fixed;
     let bad = |at: usize, why: String| {
-        Error::input(path, Some(&format!("header, offset {:#x}", PREAMBLE_BYTES + at)), why)
+        Error::input(
+            path,
+            Some(&format!("header, offset {:#x}", PREAMBLE_BYTES + at)),
+            why,
+        )
     };
     let resolution = u32::from_le_bytes(le(f, 0));
     check_resolution(resolution).map_err(|e| bad(0, e.to_string()))?;
     let levels = u32::from_le_bytes(le(f, 4));
     let want_levels = resolution.trailing_zeros() + 1;
     if levels != want_levels {
-        return Err(bad(4, format!("{levels} levels; a {resolution}^3 texel has {want_levels}")));
+        return Err(bad(
+            4,
+            format!("{levels} levels; a {resolution}^3 texel has {want_levels}"),
+        ));
     }
     let node_count = u64::from_le_bytes(le(f, 8));
     let leaf_count = u64::from_le_bytes(le(f, 16));
     let cells = (resolution as u64).pow(3);
     // A full octree of N^3 leaves has fewer than N^3 * 8 / 7 + 1 nodes.
     if node_count == 0 || node_count > cells / 7 * 8 + 2 {
-        return Err(bad(8, format!("{node_count} nodes is impossible for a {resolution}^3 texel")));
+        return Err(bad(
+            8,
+            format!("{node_count} nodes is impossible for a {resolution}^3 texel"),
+        ));
     }
     if leaf_count > cells {
-        return Err(bad(16, format!("{leaf_count} leaves in a {resolution}^3 grid")));
+        return Err(bad(
+            16,
+            format!("{leaf_count} leaves in a {resolution}^3 grid"),
+        ));
     }
     let lo = DVec3::from_array([0, 8, 16].map(|k| f64::from_le_bytes(le(f, 24 + k))));
     let hi = DVec3::from_array([0, 8, 16].map(|k| f64::from_le_bytes(le(f, 48 + k))));
@@ -255,18 +281,28 @@ pub fn open<'a>(path: &'a Path, bytes: &'a [u8]) -> Result<VtexHeader<'a>> {
         return Err(bad(24, format!("bounds {lo} .. {hi} are not a box")));
     }
     let code = u32::from_le_bytes(le(f, 72));
-    let rule = FilterRule::from_code(code).ok_or_else(|| bad(72, format!("unknown filter rule {code}")))?;
+    let rule = FilterRule::from_code(code)
+        .ok_or_else(|| bad(72, format!("unknown filter rule {code}")))?;
     let tolerance = f64::from_le_bytes(le(f, 76));
     if !(tolerance >= 0.0 && tolerance.is_finite()) {
-        return Err(bad(76, format!("tolerance {tolerance} is not a finite number >= 0")));
+        return Err(bad(
+            76,
+            format!("tolerance {tolerance} is not a finite number >= 0"),
+        ));
     }
     let phong = Phong {
         kd: f32::from_le_bytes(le(f, 84)),
         ks: f32::from_le_bytes(le(f, 88)),
         shininess: f32::from_le_bytes(le(f, 92)),
     };
-    if ![phong.kd, phong.ks, phong.shininess].iter().all(|c| c.is_finite() && *c >= 0.0) {
-        return Err(bad(84, format!("Phong coefficients {phong:?} must be finite and >= 0")));
+    if ![phong.kd, phong.ks, phong.shininess]
+        .iter()
+        .all(|c| c.is_finite() && *c >= 0.0)
+    {
+        return Err(bad(
+            84,
+            format!("Phong coefficients {phong:?} must be finite and >= 0"),
+        ));
     }
     Ok(VtexHeader {
         reader,
@@ -291,7 +327,10 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Texel> {
     if total != h.node_count || level_counts[0] != 1 {
         return Err(r.section_error(
             &LEVELS,
-            format!("level counts {level_counts:?} do not add up to {} nodes with one root", h.node_count),
+            format!(
+                "level counts {level_counts:?} do not add up to {} nodes with one root",
+                h.node_count
+            ),
         ));
     }
     let masks: Vec<u8> = decode_vec(r, &MASKS, n, 1)?;
@@ -299,12 +338,18 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Texel> {
     let mut start = 0usize;
     for (l, &c) in level_counts.iter().enumerate() {
         let end = start + c as usize;
-        let children: u64 = masks[start..end].iter().map(|m| m.count_ones() as u64).sum();
+        let children: u64 = masks[start..end]
+            .iter()
+            .map(|m| m.count_ones() as u64)
+            .sum();
         let want = level_counts.get(l + 1).copied().unwrap_or(0) as u64;
         if children != want {
             return Err(r.section_error(
                 &MASKS,
-                format!("level {l} masks announce {children} children; level {} has {want}", l + 1),
+                format!(
+                    "level {l} masks announce {children} children; level {} has {want}",
+                    l + 1
+                ),
             ));
         }
         start = end;
@@ -316,10 +361,18 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Texel> {
     let mut nodes = Vec::with_capacity(n);
     for i in 0..n {
         if !(rho[i].is_finite() && rho[i] >= 0.0) {
-            return Err(r.section_error(&RHO, format!("node {i}: density {} is not finite and >= 0", rho[i])));
+            return Err(r.section_error(
+                &RHO,
+                format!("node {i}: density {} is not finite and >= 0", rho[i]),
+            ));
         }
         let e = dequantise_ellipsoid(
-            [rotation[4 * i], rotation[4 * i + 1], rotation[4 * i + 2], rotation[4 * i + 3]],
+            [
+                rotation[4 * i],
+                rotation[4 * i + 1],
+                rotation[4 * i + 2],
+                rotation[4 * i + 3],
+            ],
             [sigma[3 * i], sigma[3 * i + 1], sigma[3 * i + 2]],
         )
         .ok_or_else(|| r.section_error(&ROTATION, format!("node {i}: degenerate ellipsoid")))?;
@@ -370,7 +423,11 @@ mod tests {
             } else if k % 3 == 1 {
                 DVec3::new(1.0, 1.0, 1e-3)
             } else {
-                DVec3::new(rng.range(1e-3, 1.0), rng.range(1e-3, 1.0), rng.range(1e-3, 1.0))
+                DVec3::new(
+                    rng.range(1e-3, 1.0),
+                    rng.range(1e-3, 1.0),
+                    rng.range(1e-3, 1.0),
+                )
             };
             let e = Ellipsoid::from_axis_areas(basis, p).normalised();
             let (r, s) = quantise_ellipsoid(&e.to_stored());
@@ -394,10 +451,16 @@ mod corruption {
     fn texel_bytes() -> (Texel, Vec<u8>) {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples/buildings.obj");
         let mesh = crate::mesh::load(&path).expect("fixture loads");
-        let options = VoxelizeOptions { resolution: 16, ..Default::default() };
+        let options = VoxelizeOptions {
+            resolution: 16,
+            ..Default::default()
+        };
         let (leaves, _) = voxelize(&mesh, &options, &Silent).expect("voxelizes");
         let octree = build(&leaves, &BuildOptions::default()).expect("builds");
-        let texel = Texel { octree, phong: Phong::default() };
+        let texel = Texel {
+            octree,
+            phong: Phong::default(),
+        };
         let bytes = encode(&texel).expect("encodes");
         (texel, bytes)
     }
@@ -428,11 +491,18 @@ mod corruption {
         assert_eq!(a.level_counts, b.level_counts);
         assert_eq!(a.masks, b.masks);
         assert_eq!(a.first_child, b.first_child);
-        assert_eq!((a.resolution, a.rule, a.leaf_count, a.bounds), (b.resolution, b.rule, b.leaf_count, b.bounds));
+        assert_eq!(
+            (a.resolution, a.rule, a.leaf_count, a.bounds),
+            (b.resolution, b.rule, b.leaf_count, b.bounds)
+        );
         assert_eq!(texel.phong, back.phong);
         let dirs = crate::octree::hemisphere_directions(16);
         for (x, y) in a.nodes.iter().zip(&b.nodes) {
-            assert_eq!(x.rho.to_bits(), y.rho.to_bits(), "density is stored exactly");
+            assert_eq!(
+                x.rho.to_bits(),
+                y.rho.to_bits(),
+                "density is stored exactly"
+            );
             for i in 0..3 {
                 assert!((x.albedo[i] - y.albedo[i]).abs() <= 0.5 / 65535.0 + 1e-7);
             }
@@ -449,7 +519,10 @@ mod corruption {
     fn truncation_at_any_length_is_an_error() {
         let (_, bytes) = texel_bytes();
         let step = (bytes.len() / 97).max(1);
-        for len in (0..bytes.len()).step_by(step).chain([7, 27, 100, bytes.len() - 1]) {
+        for len in (0..bytes.len())
+            .step_by(step)
+            .chain([7, 27, 100, bytes.len() - 1])
+        {
             let e = error_of(&bytes[..len]);
             assert!(e.starts_with("t.vtex:"), "{e}");
         }
@@ -476,7 +549,10 @@ mod corruption {
         let mut b = bytes.clone();
         b[8..12].copy_from_slice(&7u32.to_le_bytes());
         let e = error_of(&b);
-        assert!(e.contains("version 7 is not supported") && e.contains("reads version 1"), "{e}");
+        assert!(
+            e.contains("version 7 is not supported") && e.contains("reads version 1"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -504,7 +580,11 @@ mod corruption {
         let raw_len_at = 28 + FIXED_BYTES + 24; // first section's raw_len
         b[raw_len_at..raw_len_at + 8].copy_from_slice(&u64::MAX.to_le_bytes());
         reseal(&mut b);
-        assert!(error_of(&b).contains("implausible section size"), "{}", error_of(&b));
+        assert!(
+            error_of(&b).contains("implausible section size"),
+            "{}",
+            error_of(&b)
+        );
         let mut b = bytes.clone();
         b[28..32].copy_from_slice(&12u32.to_le_bytes()); // resolution 12
         reseal(&mut b);

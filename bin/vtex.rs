@@ -48,6 +48,11 @@ enum Command {
     /// Voxelize a mesh and filter it into a texel in one go (the flags of both).
     #[command(after_help = "Example:\n  vtex bake fixtures/samples/bush.obj -r 256 -o bush.vtex")]
     Bake(BakeArgs),
+    /// Turn a base mesh into bilinear patches whose shells carry a texel (.vpatch).
+    #[command(
+        after_help = "Example:\n  vtex map fixtures/bases/hill.obj --texel lawn.vtex --height 0.05 --tiles 8,4 -o hill.vpatch"
+    )]
+    Map(MapArgs),
     /// Statistics of a .vleaf or .vtex file: one summary line, or a per-level table with -l.
     /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
     #[command(after_help = "Example:\n  vtex inspect -l lawn.vtex")]
@@ -84,6 +89,7 @@ enum Command {
 enum BenchWhat {
     Voxelize,
     Filter,
+    Map,
 }
 
 #[derive(Args)]
@@ -167,6 +173,39 @@ struct BakeArgs {
     filter: FilterFlags,
 }
 
+#[derive(Args)]
+struct MapArgs {
+    /// Base mesh: .obj, .gltf or .glb.
+    input: PathBuf,
+    /// The texel the shells carry (.vtex); stored by path and content hash.
+    #[arg(long)]
+    texel: PathBuf,
+    /// Shell height, in the base mesh's units.
+    #[arg(long)]
+    height: f64,
+    /// Output patch set.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Texel repeats `U,V`: per unit of UV where the mesh has texture coordinates, else per patch.
+    #[arg(long, default_value = "1,1")]
+    tiles: String,
+    /// Perturb each vertex's normals by a random vector of this length (seeded).
+    #[arg(long, default_value_t = 0.0)]
+    jitter: f64,
+    /// Bend the normals toward `X,Y,Z` (combed hair): N' = normalize(N + comb).
+    #[arg(long, allow_hyphen_values = true)]
+    comb: Option<String>,
+    /// Vary the height per vertex by up to this fraction (seeded), in [0, 1).
+    #[arg(long, default_value_t = 0.0)]
+    height_var: f64,
+    /// Seed for --jitter and --height-var.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Crease angle in degrees for computed normals: sharper edges stay hard.
+    #[arg(long, default_value_t = 60.0)]
+    crease: f64,
+}
+
 #[derive(Clone, Copy, ValueEnum)]
 enum RuleArg {
     SggxReproject,
@@ -216,6 +255,15 @@ impl Progress for Bar {
         if let Some(b) = &self.bar {
             b.finish_and_clear();
         }
+    }
+}
+
+/// Print a line on stdout; a closed pipe (`vtex inspect x | head`) ends the program quietly.
+fn emit(line: &str) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    if writeln!(out, "{line}").and_then(|_| out.flush()).is_err() {
+        std::process::exit(0);
     }
 }
 
@@ -310,9 +358,9 @@ fn filter_options(
 
 fn print_json_or(common: &Common, value: serde_json::Value, line: impl FnOnce() -> String) {
     if common.json {
-        println!("{value}");
+        emit(&value.to_string());
     } else if !common.quiet {
-        println!("{}", line());
+        emit(&line());
     }
 }
 
@@ -430,15 +478,77 @@ fn bake(args: &BakeArgs, common: &Common) -> Result<()> {
     filter_and_write(&leaves, &args.filter, &args.output, common, start, extra)
 }
 
+fn map(args: &MapArgs, common: &Common) -> Result<()> {
+    let start = Instant::now();
+    let tiles = parse_floats::<2>("tiles", &args.tiles)?;
+    let comb = match &args.comb {
+        Some(c) => Some(glam::DVec3::from_array(parse_floats::<3>("comb", c)?)),
+        None => None,
+    };
+    let options = vtex::map::MapOptions {
+        height: args.height,
+        tiles: glam::DVec2::from_array(tiles),
+        jitter: args.jitter,
+        comb,
+        height_var: args.height_var,
+        seed: args.seed,
+        crease_degrees: args.crease,
+    };
+    options.check()?;
+    let texel = vtex::format::vpatch::texel_ref(&args.texel, &args.output)?;
+    let mesh = vtex::mesh::load(&args.input)?;
+    warn(common, &mesh.warnings);
+    let (patches, stats) = vtex::map::build_patches(&mesh, &options)?;
+    warn(common, &stats.warnings);
+    let set = vtex::format::vpatch::PatchSet {
+        patches,
+        options,
+        texel,
+    };
+    let bytes = vtex::format::vpatch::encode(&set)?;
+    vtex::format::write_atomic(&args.output, &bytes)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let hash: String = set.texel.hash.iter().map(|b| format!("{b:02x}")).collect();
+    let value = json!({
+        "input": args.input.display().to_string(),
+        "output": args.output.display().to_string(),
+        "texel": set.texel.path,
+        "texel_blake3": hash,
+        "patches": stats.patches,
+        "input_faces": stats.input_faces,
+        "quads": stats.quads,
+        "split_faces": stats.split_faces,
+        "welded_vertices": stats.welded_vertices,
+        "folded": stats.folded,
+        "degenerate": stats.degenerate,
+        "uses_uvs": set.patches.uses_uvs,
+        "file_bytes": bytes.len(),
+        "seconds": seconds,
+    });
+    print_json_or(common, value, || {
+        format!(
+            "{}: {} faces -> {} patches ({} folded, {} degenerate), {} bytes in {:.3} s",
+            args.output.display(),
+            stats.input_faces,
+            stats.patches,
+            stats.folded,
+            stats.degenerate,
+            bytes.len(),
+            seconds
+        )
+    });
+    Ok(())
+}
+
 fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> {
     let report = vtex::inspect::inspect(file)?;
     if common.json {
         let v = serde_json::to_value(&report).map_err(|e| Error::failure(format!("json: {e}")))?;
-        println!("{v}");
+        emit(&v.to_string());
     } else {
-        println!("{}", report.summary());
+        emit(&report.summary());
         if levels {
-            print!("{}", report.table());
+            emit(report.table().trim_end());
         }
     }
     Ok(())
@@ -450,17 +560,15 @@ fn run(cli: Cli) -> Result<()> {
         Command::Voxelize(args) => voxelize(&args, &common),
         Command::Filter(args) => filter(&args, &common),
         Command::Bake(args) => bake(&args, &common),
+        Command::Map(args) => map(&args, &common),
         Command::Inspect { file, levels } => inspect(&file, levels, &common),
         Command::Samples { output } => {
             let written = vtex::samples::write_all(&output)?;
             if common.json {
-                println!(
-                    "{}",
-                    json!({ "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>() })
-                );
+                emit(&json!({ "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>() }).to_string());
             } else if !common.quiet {
                 for p in written {
-                    println!("{}", p.display());
+                    emit(&p.display().to_string());
                 }
             }
             Ok(())
@@ -473,15 +581,16 @@ fn run(cli: Cli) -> Result<()> {
             let report = match what {
                 BenchWhat::Voxelize => vtex::bench::voxelize(&assets, repeat.max(1))?,
                 BenchWhat::Filter => vtex::bench::filter(repeat.max(1))?,
+                BenchWhat::Map => vtex::bench::map(&assets, repeat.max(1))?,
             };
             if common.json {
-                println!(
-                    "{}",
-                    serde_json::Value::Array(report.iter().map(|r| r.to_json()).collect())
+                emit(
+                    &serde_json::Value::Array(report.iter().map(|r| r.to_json()).collect())
+                        .to_string(),
                 );
             } else {
                 for r in &report {
-                    println!("{}", r.line());
+                    emit(&r.line());
                 }
             }
             Ok(())

@@ -179,3 +179,54 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
     }
     Ok(out)
 }
+
+/// Map a generated 100,352-triangle grid (the case), the fixture bases and the shared
+/// assets into patch sets, including encoding the `.vpatch` bytes.
+pub fn map(assets: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
+    use crate::format::vpatch::{PatchSet, TexelRef, encode};
+    use crate::map::{MapOptions, build_patches, grid_mesh};
+    let bases = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/bases");
+    let mut cases: Vec<(String, crate::mesh::Mesh)> =
+        vec![("grid 224x224x2 triangles".into(), grid_mesh(224, 224))];
+    for p in [
+        bases.join("hill.obj"),
+        bases.join("torus.obj"),
+        bases.join("cubes.obj"),
+        assets.join("spot_quadrangulated.obj"),
+        assets.join("GlassVaseFlowers.glb"),
+    ] {
+        cases.push((file_name(&p), crate::mesh::load(&p)?));
+    }
+    let mut out = Vec::new();
+    for (name, mesh) in cases {
+        let options = MapOptions {
+            height: 0.01,
+            ..Default::default()
+        };
+        let (seconds, (patches, stats)) = best_of(repeat, || build_patches(&mesh, &options))?;
+        let set = PatchSet {
+            patches,
+            options,
+            texel: TexelRef {
+                path: "t.vtex".into(),
+                hash: [0; 32],
+            },
+        };
+        let (encode_seconds, bytes) = best_of(repeat, || encode(&set))?;
+        out.push(BenchResult::new(
+            format!("map {name}"),
+            json!({
+                "triangles": mesh.triangle_count(),
+                "input_faces": stats.input_faces,
+                "patches": stats.patches,
+                "folded": stats.folded,
+                "degenerate": stats.degenerate,
+                "seconds": seconds,
+                "encode_seconds": encode_seconds,
+                "file_bytes": bytes.len(),
+                "threads": rayon::current_num_threads(),
+            }),
+        ));
+    }
+    Ok(out)
+}

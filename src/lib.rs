@@ -9,6 +9,7 @@ pub mod ellipsoid;
 pub mod error;
 pub mod format;
 pub mod inspect;
+pub mod map;
 pub mod math;
 pub mod mesh;
 pub mod octree;

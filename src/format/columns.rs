@@ -90,6 +90,24 @@ pub fn get_sorted_u32(bytes: &[u8], count: usize) -> Result<Vec<u32>, (usize, St
     Ok(out)
 }
 
+/// Little-endian u32 values.
+pub fn put_u32(values: &[u32]) -> Vec<u8> {
+    values.iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// The inverse of `put_u32`; `None` unless the length is a multiple of 4.
+pub fn get_u32(bytes: &[u8]) -> Option<Vec<u32>> {
+    if !bytes.len().is_multiple_of(4) {
+        return None;
+    }
+    Some(
+        bytes
+            .chunks_exact(4)
+            .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -24,7 +24,7 @@ pub const PREAMBLE_BYTES: usize = 28;
 pub const SECTION_ENTRY_BYTES: usize = 48;
 pub const CHECKSUM_BYTES: usize = 16;
 /// zstd level for sections: a good ratio while compressing at hundreds of MB/s.
-pub const ZSTD_LEVEL: i32 = 9;
+pub const ZSTD_LEVEL: i32 = 3;
 /// Cap on one section's decompressed size (and on the section count): larger is refused.
 pub const MAX_RAW_SECTION: u64 = 8 << 30;
 pub const MAX_SECTIONS: u32 = 64;

@@ -7,6 +7,7 @@
 pub mod columns;
 pub mod container;
 pub mod leaves;
+pub mod vpatch;
 pub mod vtex;
 
 use crate::error::{Error, Result};

@@ -1,0 +1,324 @@
+//! The patch-set file (`.vpatch`, spec: `formats/vpatch.md`): the bilinear patches of a base
+//! mesh with their shells, and the texel they carry by path and content hash.
+
+use super::columns::{get_f32, get_u32, put_f32, put_u32};
+use super::container::{PREAMBLE_BYTES, Reader, Writer};
+use crate::error::{Error, Result};
+use crate::map::patch::Patch;
+use crate::map::{MapOptions, Patches};
+use glam::{DVec2, DVec3};
+use std::path::Path;
+
+pub const MAGIC: [u8; 8] = *b"VTEXPTCH";
+/// Version 1 ("patches-1"): the first release.
+pub const VERSION: u32 = 1;
+pub const HISTORY: &str = "1 = patches-1, the first";
+pub const FIXED_BYTES: usize = 96;
+
+pub const FLAG_UVS: u32 = 1;
+pub const FLAG_COMB: u32 = 2;
+
+const POSITIONS: [u8; 4] = *b"POSN";
+const NORMALS: [u8; 4] = *b"NORM";
+const HEIGHTS: [u8; 4] = *b"HGHT";
+const TEXCOORDS: [u8; 4] = *b"TEXC";
+const FACES: [u8; 4] = *b"FACE";
+const PATCH_FLAGS: [u8; 4] = *b"FLAG";
+const TEXEL: [u8; 4] = *b"TEXL";
+
+/// The texel a patch set carries: its path (relative to the patch file's folder where it could
+/// be made so) and the BLAKE3 hash of its bytes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TexelRef {
+    pub path: String,
+    pub hash: [u8; 32],
+}
+
+/// A patch set as stored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PatchSet {
+    pub patches: Patches,
+    pub options: MapOptions,
+    pub texel: TexelRef,
+}
+
+/// The bytes of a `.vpatch` file.
+pub fn encode(set: &PatchSet) -> Result<Vec<u8>> {
+    let p = &set.patches.patches;
+    let f32s = |f: &dyn Fn(&Patch) -> Vec<f64>| -> Vec<u8> {
+        put_f32(&p.iter().flat_map(f).map(|v| v as f32).collect::<Vec<_>>())
+    };
+    let positions = f32s(&|x| x.p.iter().flat_map(|v| v.to_array()).collect());
+    let normals = f32s(&|x| x.n.iter().flat_map(|v| v.to_array()).collect());
+    let heights = f32s(&|x| x.h.to_vec());
+    let texcoords = f32s(&|x| x.st.iter().flat_map(|v| v.to_array()).collect());
+    let faces = put_u32(&set.patches.faces);
+    let flags = set.patches.flags.clone();
+    let mut texel = set.texel.hash.to_vec();
+    texel.extend_from_slice(set.texel.path.as_bytes());
+
+    let o = &set.options;
+    let mut fixed = Vec::with_capacity(FIXED_BYTES);
+    fixed.extend_from_slice(&(p.len() as u64).to_le_bytes());
+    fixed.extend_from_slice(&(set.patches.input_faces as u64).to_le_bytes());
+    let comb = o.comb.unwrap_or(DVec3::ZERO);
+    for v in [
+        o.height,
+        o.tiles.x,
+        o.tiles.y,
+        o.jitter,
+        comb.x,
+        comb.y,
+        comb.z,
+        o.height_var,
+        o.crease_degrees,
+    ] {
+        fixed.extend_from_slice(&v.to_le_bytes());
+    }
+    fixed.extend_from_slice(&o.seed.to_le_bytes());
+    debug_assert_eq!(fixed.len(), FIXED_BYTES);
+    let mut flag_bits = 0;
+    if set.patches.uses_uvs {
+        flag_bits |= FLAG_UVS;
+    }
+    if o.comb.is_some() {
+        flag_bits |= FLAG_COMB;
+    }
+    Writer {
+        magic: MAGIC,
+        version: VERSION,
+        flags: flag_bits,
+        fixed,
+        sections: vec![
+            (POSITIONS, &positions),
+            (NORMALS, &normals),
+            (HEIGHTS, &heights),
+            (TEXCOORDS, &texcoords),
+            (FACES, &faces),
+            (PATCH_FLAGS, &flags),
+            (TEXEL, &texel),
+        ],
+    }
+    .to_bytes()
+}
+
+fn le<const K: usize>(b: &[u8], at: usize) -> [u8; K] {
+    let mut a = [0u8; K];
+    a.copy_from_slice(&b[at..at + K]);
+    a
+}
+
+/// Read a whole `.vpatch` file, every field checked.
+pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
+    let r = Reader::open(
+        path,
+        bytes,
+        &MAGIC,
+        "vtex patch set",
+        VERSION,
+        HISTORY,
+        FIXED_BYTES,
+    )?;
+    let f = r.fixed;
+    let bad = |at: usize, why: String| {
+        Error::input(
+            path,
+            Some(&format!("header, offset {:#x}", PREAMBLE_BYTES + at)),
+            why,
+        )
+    };
+    let n = u64::from_le_bytes(le(f, 0));
+    let input_faces = u64::from_le_bytes(le(f, 8));
+    // Every patch has 36 f32 values: the file must be able to hold them.
+    if n > (bytes.len() as u64) * 64 || n > u32::MAX as u64 {
+        return Err(bad(
+            0,
+            format!("{n} patches cannot fit in a file of {} bytes", bytes.len()),
+        ));
+    }
+    let n = n as usize;
+    let g = |k: usize| f64::from_le_bytes(le(f, 16 + 8 * k));
+    let comb = DVec3::new(g(4), g(5), g(6));
+    let options = MapOptions {
+        height: g(0),
+        tiles: DVec2::new(g(1), g(2)),
+        jitter: g(3),
+        comb: (r.flags & FLAG_COMB != 0).then_some(comb),
+        height_var: g(7),
+        crease_degrees: g(8),
+        seed: u64::from_le_bytes(le(f, 88)),
+    };
+    options.check().map_err(|e| bad(16, e.to_string()))?;
+    let column = |id: &[u8; 4], width: usize| -> Result<Vec<f32>> {
+        let raw = r.section(id)?;
+        let v =
+            get_f32(&raw).ok_or_else(|| r.section_error(id, "length is not a multiple of 4"))?;
+        if v.len() != n * width {
+            return Err(r.section_error(
+                id,
+                format!("{} values; expected {n} patches x {width}", v.len()),
+            ));
+        }
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(r.section_error(id, format!("value {i} is not finite")));
+        }
+        Ok(v)
+    };
+    let pos = column(&POSITIONS, 12)?;
+    let nrm = column(&NORMALS, 12)?;
+    let hgt = column(&HEIGHTS, 4)?;
+    let tex = column(&TEXCOORDS, 8)?;
+    let faces_raw = r.section(&FACES)?;
+    let faces = get_u32(&faces_raw)
+        .filter(|v| v.len() == n)
+        .ok_or_else(|| r.section_error(&FACES, format!("expected {n} face indices")))?;
+    if let Some(i) = faces.iter().position(|&x| x as u64 >= input_faces) {
+        return Err(r.section_error(
+            &FACES,
+            format!("patch {i}: face {} >= {input_faces} input faces", faces[i]),
+        ));
+    }
+    let flags = r.section(&PATCH_FLAGS)?;
+    if flags.len() != n {
+        return Err(r.section_error(&PATCH_FLAGS, format!("{} flags; expected {n}", flags.len())));
+    }
+    let texel = r.section(&TEXEL)?;
+    if texel.len() < 32 {
+        return Err(r.section_error(&TEXEL, "shorter than its 32-byte hash"));
+    }
+    let texel_path = std::str::from_utf8(&texel[32..])
+        .map_err(|_| r.section_error(&TEXEL, "texel path is not UTF-8"))?;
+    let mut patches = Vec::with_capacity(n);
+    for i in 0..n {
+        let v3 = |c: &[f32], k: usize| {
+            DVec3::new(c[3 * k] as f64, c[3 * k + 1] as f64, c[3 * k + 2] as f64)
+        };
+        let pc = &pos[12 * i..12 * i + 12];
+        let nc = &nrm[12 * i..12 * i + 12];
+        let normals = [0, 1, 2, 3].map(|k| v3(nc, k));
+        if normals.iter().any(|n| (n.length() - 1.0).abs() > 1e-3) {
+            return Err(r.section_error(
+                &NORMALS,
+                format!("patch {i}: a corner normal is not unit length"),
+            ));
+        }
+        let h = [0, 1, 2, 3].map(|k| hgt[4 * i + k] as f64);
+        if h.iter().any(|&x| x < 0.0) {
+            return Err(r.section_error(&HEIGHTS, format!("patch {i}: negative height")));
+        }
+        patches.push(Patch {
+            p: [0, 1, 2, 3].map(|k| v3(pc, k)),
+            n: normals,
+            h,
+            st: [0, 1, 2, 3]
+                .map(|k| DVec2::new(tex[8 * i + 2 * k] as f64, tex[8 * i + 2 * k + 1] as f64)),
+        });
+    }
+    let mut hash = [0u8; 32];
+    hash.copy_from_slice(&texel[..32]);
+    Ok(PatchSet {
+        patches: Patches {
+            patches,
+            faces,
+            flags,
+            input_faces: input_faces as usize,
+            uses_uvs: r.flags & FLAG_UVS != 0,
+        },
+        options,
+        texel: TexelRef {
+            path: texel_path.to_string(),
+            hash,
+        },
+    })
+}
+
+/// The path of `target` as seen from the folder `from_dir`, when both resolve; else `target`
+/// as given.
+pub fn relative_path(target: &Path, from_dir: &Path) -> String {
+    let (Ok(t), Ok(f)) = (target.canonicalize(), from_dir.canonicalize()) else {
+        return target.display().to_string();
+    };
+    let tc: Vec<_> = t.components().collect();
+    let fc: Vec<_> = f.components().collect();
+    let common = tc.iter().zip(&fc).take_while(|(a, b)| a == b).count();
+    let mut out = std::path::PathBuf::new();
+    for _ in common..fc.len() {
+        out.push("..");
+    }
+    for c in &tc[common..] {
+        out.push(c);
+    }
+    out.display().to_string()
+}
+
+/// The reference to a texel file for a patch set written at `output`: the texel is read and its
+/// header checked, so a patch set never names a file that is not a texel.
+pub fn texel_ref(texel: &Path, output: &Path) -> Result<TexelRef> {
+    let bytes = super::read_file(texel)?;
+    super::vtex::open(texel, &bytes)?;
+    let out_dir = match output.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    Ok(TexelRef {
+        path: relative_path(texel, out_dir),
+        hash: *blake3::hash(&bytes).as_bytes(),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::build_patches;
+
+    #[test]
+    fn round_trip_is_exact_and_corruption_is_caught() {
+        let mesh = crate::mesh::load(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/bases/torus.obj"),
+        )
+        .expect("loads");
+        let options = MapOptions {
+            height: 0.05,
+            jitter: 0.1,
+            comb: Some(DVec3::X),
+            seed: 3,
+            ..Default::default()
+        };
+        let (patches, _) = build_patches(&mesh, &options).expect("maps");
+        let set = PatchSet {
+            patches,
+            options,
+            texel: TexelRef {
+                path: "../lawn.vtex".into(),
+                hash: [7; 32],
+            },
+        };
+        let bytes = encode(&set).expect("encodes");
+        let name = Path::new("t.vpatch");
+        assert_eq!(decode(name, &bytes).expect("decodes"), set);
+        let step = (bytes.len() / 120).max(1);
+        for at in (0..bytes.len()).step_by(step) {
+            assert_eq!(
+                decode(name, &bytes[..at])
+                    .expect_err("truncated")
+                    .exit_code(),
+                2
+            );
+            let mut b = bytes.clone();
+            b[at] ^= 0x11;
+            let e = decode(name, &b).expect_err("flipped");
+            assert!(e.to_string().contains("offset"), "flip at {at}: {e}");
+        }
+    }
+
+    #[test]
+    fn relative_paths_walk_up_and_down() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let rel = relative_path(&root.join("fixtures/bases/hill.obj"), &root.join("formats"));
+        assert_eq!(rel, "../fixtures/bases/hill.obj");
+        assert_eq!(
+            relative_path(Path::new("/no/such/file"), root),
+            "/no/such/file"
+        );
+    }
+}

@@ -1,0 +1,560 @@
+//! Mapping texels onto meshes (DESIGN.md, "Mapping onto meshes"; paper §2.1, §3): a base mesh
+//! becomes a set of bilinear patches, each carrying a shell of height `h` along its corner
+//! normals and a rectangle (in general a bilinear quad) of texel coordinates.
+//!
+//! Shared vertices are welded by exact position. Quads stay quads; a triangle or n-gon with `n`
+//! corners becomes `n` quads (corner, next edge midpoint, centroid, previous edge midpoint), so a
+//! mesh of `T` triangles gives `3T` patches. Corner normals are the file's where it has them;
+//! otherwise the area-weighted average of the faces around the vertex that lie within the crease
+//! angle of the face's own normal, so hard edges stay hard. Per-vertex perturbations (jitter,
+//! height variation) are seeded by the welded vertex index, so the corners that meet at a vertex
+//! stay together and the shells stay joined. This module reads no files (see `format::vpatch`).
+
+pub mod patch;
+
+use crate::error::{Error, Result};
+use crate::math::Rng;
+use crate::mesh::{Mesh, NONE};
+use glam::{DVec2, DVec3};
+use patch::Patch;
+use rayon::prelude::*;
+use std::collections::HashMap;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapOptions {
+    /// Shell height `h`, in the base mesh's units.
+    pub height: f64,
+    /// Texel repeats per unit of texture coordinate (with UVs) or per patch (without).
+    pub tiles: DVec2,
+    /// Normal perturbation: each welded vertex's normals move by up to this much (a random
+    /// vector of this length is added, then the normal is renormalised).
+    pub jitter: f64,
+    /// Comb direction: normals are bent toward it (`N' = normalize(N + comb)`).
+    pub comb: Option<DVec3>,
+    /// Relative height variation per vertex: `h_v = h (1 + height_var * r)`, `r` in [-1, 1].
+    pub height_var: f64,
+    pub seed: u64,
+    /// Crease angle for computed normals, degrees.
+    pub crease_degrees: f64,
+}
+
+impl Default for MapOptions {
+    fn default() -> Self {
+        MapOptions {
+            height: 0.1,
+            tiles: DVec2::ONE,
+            jitter: 0.0,
+            comb: None,
+            height_var: 0.0,
+            seed: 0,
+            crease_degrees: 60.0,
+        }
+    }
+}
+
+impl MapOptions {
+    /// Check the options before any file is read.
+    pub fn check(&self) -> Result<()> {
+        let finite_pos = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::usage(format!(
+                    "--{name} {v}: expected a finite number > 0"
+                )))
+            }
+        };
+        finite_pos("height", self.height)?;
+        finite_pos("tiles", self.tiles.x)?;
+        finite_pos("tiles", self.tiles.y)?;
+        if !(self.jitter >= 0.0 && self.jitter.is_finite()) {
+            return Err(Error::usage(format!(
+                "--jitter {}: expected a finite number >= 0",
+                self.jitter
+            )));
+        }
+        if !(0.0..1.0).contains(&self.height_var) {
+            return Err(Error::usage(format!(
+                "--height-var {}: expected a number in [0, 1)",
+                self.height_var
+            )));
+        }
+        if let Some(c) = self.comb.filter(|c| !c.is_finite()) {
+            return Err(Error::usage(format!("--comb {c}: expected finite numbers")));
+        }
+        if !(self.crease_degrees >= 0.0 && self.crease_degrees <= 180.0) {
+            return Err(Error::usage(format!(
+                "--crease {}: expected degrees in [0, 180]",
+                self.crease_degrees
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Per-patch flags.
+pub const FLAG_DEGENERATE: u8 = 1;
+pub const FLAG_FOLDED: u8 = 2;
+
+/// The patches of a base mesh, before the texel they carry is attached.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Patches {
+    /// Every value is exactly representable in f32 (it is stored so).
+    pub patches: Vec<Patch>,
+    /// The input face each patch came from.
+    pub faces: Vec<u32>,
+    pub flags: Vec<u8>,
+    pub input_faces: usize,
+    /// Whether texel coordinates came from the mesh's UVs.
+    pub uses_uvs: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapStats {
+    pub patches: usize,
+    pub input_faces: usize,
+    pub quads: usize,
+    pub split_faces: usize,
+    pub folded: usize,
+    pub degenerate: usize,
+    pub welded_vertices: usize,
+    pub warnings: Vec<String>,
+}
+
+/// One patch corner before rounding: position, normal, height, texel coordinates.
+#[derive(Clone, Copy)]
+struct CornerData {
+    p: DVec3,
+    n: DVec3,
+    h: f64,
+    st: DVec2,
+}
+
+fn mid(a: &CornerData, b: &CornerData) -> CornerData {
+    // Commutative in floating point, so both faces that share the edge get the same midpoint.
+    CornerData {
+        p: (a.p + b.p) * 0.5,
+        n: (a.n + b.n).normalize_or(a.n),
+        h: (a.h + b.h) * 0.5,
+        st: (a.st + b.st) * 0.5,
+    }
+}
+
+fn round32(v: DVec3) -> DVec3 {
+    v.as_vec3().as_dvec3()
+}
+
+fn patch_of(c: [CornerData; 4]) -> Patch {
+    Patch {
+        p: c.map(|k| round32(k.p)),
+        n: c.map(|k| round32(k.n)),
+        h: c.map(|k| k.h as f32 as f64),
+        st: c.map(|k| k.st.as_vec2().as_dvec2()),
+    }
+}
+
+/// Build the patches of a base mesh.
+pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapStats)> {
+    options.check()?;
+    // Weld positions by their bits.
+    let mut weld: HashMap<[u32; 3], u32> = HashMap::with_capacity(mesh.positions.len());
+    let mut welded: Vec<DVec3> = Vec::new();
+    let ids: Vec<u32> = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            *weld
+                .entry(p.to_array().map(f32::to_bits))
+                .or_insert_with(|| {
+                    welded.push(p.as_dvec3());
+                    welded.len() as u32 - 1
+                })
+        })
+        .collect();
+    let corner_vertex = |c: &crate::mesh::Corner| ids[c.position as usize];
+
+    // Face area vectors (Newell), and the faces around each welded vertex.
+    let face_normal: Vec<DVec3> = mesh
+        .faces
+        .par_iter()
+        .map(|f| {
+            let c = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+            let mut a = DVec3::ZERO;
+            for i in 0..c.len() {
+                let p = welded[corner_vertex(&c[i]) as usize];
+                let q = welded[corner_vertex(&c[(i + 1) % c.len()]) as usize];
+                a += p.cross(q);
+            }
+            a * 0.5
+        })
+        .collect();
+    let mut start = vec![0u32; welded.len() + 1];
+    for c in &mesh.corners {
+        start[corner_vertex(c) as usize + 1] += 1;
+    }
+    for i in 0..welded.len() {
+        start[i + 1] += start[i];
+    }
+    let mut fill = start.clone();
+    let mut around = vec![0u32; mesh.corners.len()];
+    for (fi, f) in mesh.faces.iter().enumerate() {
+        for c in &mesh.corners[f.first as usize..(f.first + f.count) as usize] {
+            let v = corner_vertex(c) as usize;
+            around[fill[v] as usize] = fi as u32;
+            fill[v] += 1;
+        }
+    }
+    let cos_crease = options.crease_degrees.to_radians().cos();
+    let has_uvs = !mesh.corners.is_empty() && mesh.corners.iter().all(|c| c.uv != NONE);
+
+    // Per welded vertex perturbations, seeded by (seed, vertex).
+    let perturb = |v: u32| -> (DVec3, f64) {
+        let mut rng = Rng::new(options.seed ^ (v as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let j = rng.unit_vector() * options.jitter;
+        let r = rng.range(-1.0, 1.0);
+        (j, options.height * (1.0 + options.height_var * r))
+    };
+
+    let per_face: Vec<Vec<(Patch, u32)>> = mesh
+        .faces
+        .par_iter()
+        .enumerate()
+        .map(|(fi, f)| {
+            let c = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+            let own = face_normal[fi].normalize_or_zero();
+            let data: Vec<CornerData> = c
+                .iter()
+                .enumerate()
+                .map(|(k, corner)| {
+                    let v = corner_vertex(corner);
+                    let file_n = (corner.normal != NONE)
+                        .then(|| mesh.normals[corner.normal as usize].as_dvec3())
+                        .filter(|n| n.length() > 0.0);
+                    let n = file_n.map(|n| n.normalize()).unwrap_or_else(|| {
+                        let mut sum = DVec3::ZERO;
+                        for &g in
+                            &around[start[v as usize] as usize..start[v as usize + 1] as usize]
+                        {
+                            let fa = face_normal[g as usize];
+                            if fa.normalize_or_zero().dot(own) >= cos_crease - 1e-12 {
+                                sum += fa;
+                            }
+                        }
+                        sum.normalize_or(own)
+                    });
+                    let (j, h) = perturb(v);
+                    let mut n = (n + j).normalize_or(n);
+                    if let Some(comb) = options.comb {
+                        n = (n + comb).normalize_or(n);
+                    }
+                    let st = if has_uvs {
+                        mesh.uvs[corner.uv as usize].as_dvec2() * options.tiles
+                    } else {
+                        // Whole tiles per patch; set per patch below.
+                        DVec2::new(k as f64, 0.0)
+                    };
+                    CornerData {
+                        p: welded[v as usize],
+                        n,
+                        h,
+                        st,
+                    }
+                })
+                .collect();
+            let whole = [
+                DVec2::ZERO,
+                DVec2::new(options.tiles.x, 0.0),
+                options.tiles,
+                DVec2::new(0.0, options.tiles.y),
+            ];
+            let mut out = Vec::new();
+            if data.len() == 4 {
+                let mut q = [data[0], data[1], data[2], data[3]];
+                if !has_uvs {
+                    for (k, s) in whole.iter().enumerate() {
+                        q[k].st = *s;
+                    }
+                }
+                out.push((patch_of(q), fi as u32));
+            } else if data.len() >= 3 {
+                let n = data.len();
+                let mut centre = CornerData {
+                    p: DVec3::ZERO,
+                    n: DVec3::ZERO,
+                    h: 0.0,
+                    st: DVec2::ZERO,
+                };
+                for d in &data {
+                    centre.p += d.p;
+                    centre.n += d.n;
+                    centre.h += d.h;
+                    centre.st += d.st;
+                }
+                centre.p /= n as f64;
+                centre.n = centre.n.normalize_or(own);
+                centre.h /= n as f64;
+                centre.st /= n as f64;
+                for i in 0..n {
+                    let next = mid(&data[i], &data[(i + 1) % n]);
+                    let prev = mid(&data[(i + n - 1) % n], &data[i]);
+                    let mut q = [data[i], next, centre, prev];
+                    if !has_uvs {
+                        for (k, s) in whole.iter().enumerate() {
+                            q[k].st = *s;
+                        }
+                    }
+                    out.push((patch_of(q), fi as u32));
+                }
+            }
+            out
+        })
+        .collect();
+
+    let mut patches = Vec::new();
+    let mut faces = Vec::new();
+    for list in per_face {
+        for (p, f) in list {
+            patches.push(p);
+            faces.push(f);
+        }
+    }
+    let flags: Vec<u8> = patches
+        .par_iter()
+        .map(|p| {
+            let mut f = 0;
+            if p.degenerate() {
+                f |= FLAG_DEGENERATE;
+            } else if p.folds() {
+                f |= FLAG_FOLDED;
+            }
+            f
+        })
+        .collect();
+    let folded = flags.iter().filter(|&&f| f & FLAG_FOLDED != 0).count();
+    let degenerate = flags.iter().filter(|&&f| f & FLAG_DEGENERATE != 0).count();
+    let quads = mesh.faces.iter().filter(|f| f.count == 4).count();
+    let mut warnings = Vec::new();
+    if folded > 0 {
+        warnings.push(format!(
+            "{folded} of {} shells fold over themselves (height {} too large for the curvature, or crossing normals)",
+            patches.len(),
+            options.height
+        ));
+    }
+    if degenerate > 0 {
+        warnings.push(format!(
+            "{degenerate} of {} patches are degenerate (no area); they render as nothing",
+            patches.len()
+        ));
+    }
+    let stats = MapStats {
+        patches: patches.len(),
+        input_faces: mesh.faces.len(),
+        quads,
+        split_faces: mesh.faces.len() - quads,
+        folded,
+        degenerate,
+        welded_vertices: welded.len(),
+        warnings,
+    };
+    Ok((
+        Patches {
+            patches,
+            faces,
+            flags,
+            input_faces: mesh.faces.len(),
+            uses_uvs: has_uvs,
+        },
+        stats,
+    ))
+}
+
+/// A regular grid mesh of `nx * ny * 2` triangles over a gentle height field, for benchmarks.
+pub fn grid_mesh(nx: u32, ny: u32) -> Mesh {
+    let mut pos = Vec::new();
+    for j in 0..=ny {
+        for i in 0..=nx {
+            let (x, y) = (i as f32 / nx as f32, j as f32 / ny as f32);
+            pos.push(glam::Vec3::new(
+                x,
+                y,
+                0.05 * (6.0 * x).sin() * (5.0 * y).cos(),
+            ));
+        }
+    }
+    let id = |i: u32, j: u32| j * (nx + 1) + i;
+    let mut polys = Vec::new();
+    for j in 0..ny {
+        for i in 0..nx {
+            polys.push(vec![id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+            polys.push(vec![id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    Mesh::from_polygons(pos, &polys)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn fixture(rel: &str) -> Mesh {
+        crate::mesh::load(
+            &Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("fixtures")
+                .join(rel),
+        )
+        .expect("fixture loads")
+    }
+
+    #[test]
+    fn torus_gives_240_patches_and_triangles_give_three_each() {
+        let (p, s) = build_patches(
+            &fixture("bases/torus.obj"),
+            &MapOptions {
+                height: 0.05,
+                ..Default::default()
+            },
+        )
+        .expect("maps");
+        assert_eq!(
+            (p.patches.len(), s.input_faces, s.folded, s.degenerate),
+            (240, 240, 0, 0)
+        );
+        let grid = grid_mesh(7, 5);
+        let (p, s) = build_patches(&grid, &MapOptions::default()).expect("maps");
+        assert_eq!(p.patches.len(), 3 * grid.triangle_count());
+        assert_eq!(s.split_faces, 70);
+    }
+
+    #[test]
+    fn neighbour_shells_share_their_side_faces() {
+        // Smooth normals from welding: every interior edge of the hill is shared bitwise.
+        let (p, _) = build_patches(
+            &fixture("bases/hill.obj"),
+            &MapOptions {
+                height: 0.05,
+                ..Default::default()
+            },
+        )
+        .expect("maps");
+        let mut sides: HashMap<[u64; 12], usize> = HashMap::new();
+        for patch in &p.patches {
+            for k in 0..4 {
+                let b = patch.face(patch::Face::Side(k));
+                let key: Vec<u64> =
+                    b.q.iter()
+                        .flat_map(|v| v.to_array().map(f64::to_bits))
+                        .collect();
+                *sides.entry(key.try_into().expect("12 values")).or_insert(0) += 1;
+            }
+        }
+        let shared = sides.values().filter(|&&c| c == 2).count();
+        // A 34 x 17 grid has 33 * 17 + 34 * 16 interior edges.
+        assert_eq!(shared, 33 * 17 + 34 * 16);
+    }
+
+    #[test]
+    fn uv_placement_tiles_a_cyclic_texel_without_seams() {
+        // Along every shared edge of the hill, both patches give the same texel coordinates
+        // (mod 1, since the texel repeats), sampled at points of the edge.
+        let opts = MapOptions {
+            height: 0.05,
+            tiles: DVec2::new(3.0, 2.0),
+            ..Default::default()
+        };
+        let (p, _) = build_patches(&fixture("bases/hill.obj"), &opts).expect("maps");
+        assert!(p.uses_uvs);
+        let mut edges: HashMap<[u64; 6], Vec<(usize, usize)>> = HashMap::new();
+        for (i, patch) in p.patches.iter().enumerate() {
+            for k in 0..4 {
+                let (a, b) = (patch.p[k], patch.p[(k + 1) % 4]);
+                let (a, b) = if a.to_array().map(f64::to_bits) <= b.to_array().map(f64::to_bits) {
+                    (a, b)
+                } else {
+                    (b, a)
+                };
+                let key: Vec<u64> = [a, b]
+                    .iter()
+                    .flat_map(|v| v.to_array().map(f64::to_bits))
+                    .collect();
+                edges
+                    .entry(key.try_into().expect("6"))
+                    .or_default()
+                    .push((i, k));
+            }
+        }
+        let uv_at = |i: usize, k: usize, s: f64| {
+            let patch = &p.patches[i];
+            let (u, v) = match k {
+                0 => (s, 0.0),
+                1 => (1.0, s),
+                2 => (1.0 - s, 1.0),
+                _ => (0.0, 1.0 - s),
+            };
+            (patch.map(u, v, 0.0), patch.texel_st(u, v))
+        };
+        let mut checked = 0;
+        for list in edges.values().filter(|l| l.len() == 2) {
+            for s in [0.0, 0.3, 0.5, 1.0] {
+                let (pa, ta) = uv_at(list[0].0, list[0].1, s);
+                // The same world point on the other patch's edge.
+                let other = (0..=100)
+                    .map(|k| uv_at(list[1].0, list[1].1, k as f64 / 100.0))
+                    .min_by(|x, y| (x.0 - pa).length().total_cmp(&(y.0 - pa).length()))
+                    .expect("samples");
+                if (other.0 - pa).length() < 1e-9 {
+                    let d = ta - other.1;
+                    let wrapped = d - d.round();
+                    assert!(wrapped.length() < 1e-5, "seam: {ta} vs {}", other.1);
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > 1000, "{checked}");
+    }
+
+    #[test]
+    fn hard_edges_stay_hard_and_jitter_keeps_shells_joined() {
+        // The cubes' edges are 90 degrees: corners on a cube edge keep their own face normals.
+        let (p, s) = build_patches(
+            &fixture("bases/cubes.obj"),
+            &MapOptions {
+                height: 0.05,
+                ..Default::default()
+            },
+        )
+        .expect("maps");
+        assert_eq!((p.patches.len(), s.folded), (81, 0));
+        for patch in &p.patches {
+            let own = patch.jacobian(0.5, 0.5, 0.0);
+            let fnorm = own.x_axis.cross(own.y_axis).normalize();
+            for n in patch.n {
+                assert!(n.dot(fnorm) > 0.999, "{n} vs {fnorm}");
+            }
+        }
+        // Jitter, comb and height variation: corners at one welded vertex stay equal.
+        let opts = MapOptions {
+            height: 0.05,
+            jitter: 0.3,
+            height_var: 0.5,
+            comb: Some(DVec3::new(0.2, 0.0, 0.0)),
+            seed: 9,
+            ..Default::default()
+        };
+        let (p, _) = build_patches(&fixture("bases/hill.obj"), &opts).expect("maps");
+        let mut at: HashMap<[u64; 3], (DVec3, f64)> = HashMap::new();
+        let mut varied = false;
+        for patch in &p.patches {
+            for k in 0..4 {
+                let key = patch.p[k].to_array().map(f64::to_bits);
+                let e = at.entry(key).or_insert((patch.n[k], patch.h[k]));
+                assert_eq!(*e, (patch.n[k], patch.h[k]));
+                varied |= (patch.h[k] - 0.05).abs() > 1e-3;
+            }
+        }
+        assert!(varied);
+        let (again, _) = build_patches(&fixture("bases/hill.obj"), &opts).expect("maps");
+        assert_eq!(again, p, "seeded: the same options give the same patches");
+    }
+}

@@ -205,6 +205,8 @@ pub struct Octree {
     pub nodes: Vec<Voxel>,
     /// Index of each node's first child (meaningless for terminal nodes); derived from `masks`.
     pub first_child: Vec<u32>,
+    /// The sample's triangles (reference volume coordinates), for reference renders.
+    pub source: Vec<crate::voxelize::SourceTriangle>,
 }
 
 /// Per node during the build: its key at its level, payload, and whether it is terminal.
@@ -301,6 +303,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
         masks: Vec::new(),
         nodes: Vec::new(),
         first_child: Vec::new(),
+        source: leaves.source.clone(),
     };
     for level in 0..=depth {
         let below = levels.get(level + 1);
@@ -570,6 +573,7 @@ mod tests {
             solid: false,
             density: DensityMode::Coverage,
             leaves,
+            source: Vec::new(),
         }
     }
 

@@ -99,6 +99,16 @@ pub struct Leaves {
     pub solid: bool,
     pub density: DensityMode,
     pub leaves: Vec<Leaf>,
+    /// The sample's triangles in reference-volume coordinates, kept for `vtex render
+    /// --reference` (the ground truth the texel replaces).
+    pub source: Vec<SourceTriangle>,
+}
+
+/// One triangle of the sample geometry in reference-volume coordinates, with its colour.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SourceTriangle {
+    pub v: [[f32; 3]; 3],
+    pub albedo: [f32; 3],
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -450,6 +460,13 @@ pub fn voxelize(
             solid: options.solid,
             density: options.density,
             leaves,
+            source: triangles
+                .iter()
+                .map(|(t, m)| SourceTriangle {
+                    v: t.map(|i| (grid.to_grid(mesh.positions[i as usize].as_dvec3()) / grid.n as f64).as_vec3().to_array()),
+                    albedo: colors[*m as usize],
+                })
+                .collect(),
         },
         stats,
     ))

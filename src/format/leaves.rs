@@ -1,7 +1,7 @@
 //! The leaves file (`.vleaf`, spec: `formats/vleaf.md`): the sparse output of `vtex voxelize`,
 //! one column section per leaf field, on the shared container.
 
-use super::columns::{get_f32, get_sorted_u32, put_f32, put_sorted_u32};
+use super::columns::{get_f32, get_sorted_u32, get_triangles, put_f32, put_sorted_u32, put_triangles};
 use super::container::{Reader, Writer};
 use crate::ellipsoid::StoredEllipsoid;
 use crate::error::{Error, Result};
@@ -24,6 +24,8 @@ const AREA: [u8; 4] = *b"AREA";
 const ALBEDO: [u8; 4] = *b"ALBD";
 const ROTATION: [u8; 4] = *b"ROTN";
 const LENGTHS: [u8; 4] = *b"LENS";
+/// Optional: the sample's triangles, for reference renders.
+pub const SOURCE: [u8; 4] = *b"SRCT";
 
 /// The bytes of a leaves file.
 pub fn encode(leaves: &Leaves) -> Result<Vec<u8>> {
@@ -42,6 +44,7 @@ pub fn encode(leaves: &Leaves) -> Result<Vec<u8>> {
             .flat_map(|x| x.ellipsoid.lengths)
             .collect::<Vec<_>>(),
     );
+    let source = put_triangles(&leaves.source);
     let mut fixed = Vec::with_capacity(FIXED_BYTES);
     fixed.extend_from_slice(&leaves.resolution.to_le_bytes());
     fixed.extend_from_slice(&(l.len() as u64).to_le_bytes());
@@ -75,6 +78,7 @@ pub fn encode(leaves: &Leaves) -> Result<Vec<u8>> {
             (ALBEDO, &albedo),
             (ROTATION, &rotation),
             (LENGTHS, &lengths),
+            (SOURCE, &source),
         ],
     }
     .to_bytes()
@@ -217,7 +221,17 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Leaves> {
         solid: r.flags & FLAG_SOLID != 0,
         density: h.density,
         leaves,
+        source: read_source(r, &SOURCE)?,
     })
+}
+
+/// The optional source-triangle section: empty when absent.
+pub fn read_source(r: &Reader, id: &[u8; 4]) -> Result<Vec<crate::voxelize::SourceTriangle>> {
+    if !r.sections.iter().any(|s| &s.id == id) {
+        return Ok(Vec::new());
+    }
+    let raw = r.section(id)?;
+    get_triangles(&raw).ok_or_else(|| r.section_error(id, "not a whole number of finite triangles (12 f32 each)"))
 }
 
 #[cfg(test)]

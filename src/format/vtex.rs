@@ -28,6 +28,8 @@ pub const RHO: [u8; 4] = *b"RHO ";
 pub const ALBEDO: [u8; 4] = *b"ALBD";
 pub const ROTATION: [u8; 4] = *b"ROTN";
 pub const SIGMA: [u8; 4] = *b"SIGM";
+/// Optional: the sample's triangles, for reference renders.
+pub const SOURCE: [u8; 4] = *b"SRCT";
 
 /// Raw bytes one stored node costs in the sections (mask 1, rho 4, albedo 6, rotation 8, sigma 6).
 pub const NODE_BYTES: usize = 25;
@@ -169,6 +171,7 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
     let albedo = encode_vec(&albedo)?;
     let rotation = encode_vec(&rotation)?;
     let sigma = encode_vec(&sigma)?;
+    let source = super::columns::put_triangles(&t.source);
 
     let mut fixed = Vec::with_capacity(FIXED_BYTES);
     fixed.extend_from_slice(&t.resolution.to_le_bytes());
@@ -206,6 +209,7 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
             (ALBEDO, &albedo),
             (ROTATION, &rotation),
             (SIGMA, &sigma),
+            (SOURCE, &source),
         ],
     }
     .to_bytes()
@@ -396,6 +400,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Texel> {
             masks,
             nodes,
             first_child,
+            source: super::leaves::read_source(r, &SOURCE)?,
         },
         phong: h.phong,
     })

@@ -14,6 +14,7 @@ pub mod math;
 pub mod mesh;
 pub mod octree;
 pub mod progress;
+pub mod render;
 pub mod samples;
 pub mod voxelize;
 

@@ -463,7 +463,11 @@ pub fn voxelize(
             source: triangles
                 .iter()
                 .map(|(t, m)| SourceTriangle {
-                    v: t.map(|i| (grid.to_grid(mesh.positions[i as usize].as_dvec3()) / grid.n as f64).as_vec3().to_array()),
+                    v: t.map(|i| {
+                        (grid.to_grid(mesh.positions[i as usize].as_dvec3()) / grid.n as f64)
+                            .as_vec3()
+                            .to_array()
+                    }),
                     albedo: colors[*m as usize],
                 })
                 .collect(),

@@ -431,7 +431,21 @@ mod map {
 
     fn texel(d: &Path) -> PathBuf {
         let lawn = fixture("samples/lawn.obj");
-        let out = vtex(d, &["bake", lawn.to_str().unwrap(), "-r", "16", "--cyclic", "--bounds", "0,0,0,1,1,1", "-o", "t.vtex", "-q"]);
+        let out = vtex(
+            d,
+            &[
+                "bake",
+                lawn.to_str().unwrap(),
+                "-r",
+                "16",
+                "--cyclic",
+                "--bounds",
+                "0,0,0,1,1,1",
+                "-o",
+                "t.vtex",
+                "-q",
+            ],
+        );
         assert!(out.status.success(), "{}", stderr(&out));
         d.join("t.vtex")
     }
@@ -447,14 +461,35 @@ mod map {
             (fixture("bases/cubes.obj"), Some(81)),
             (fixture("bases/plane.obj"), Some(1)),
         ];
-        for (name, tris) in [("spot_quadrangulated.obj", None), ("animal-fox.obj", Some(568)), ("craft_miner.obj", Some(384)), ("GlassVaseFlowers.glb", Some(14036)), ("OrientationTest.gltf", Some(524)), ("Box.gltf", Some(12))] {
+        for (name, tris) in [
+            ("spot_quadrangulated.obj", None),
+            ("animal-fox.obj", Some(568)),
+            ("craft_miner.obj", Some(384)),
+            ("GlassVaseFlowers.glb", Some(14036)),
+            ("OrientationTest.gltf", Some(524)),
+            ("Box.gltf", Some(12)),
+        ] {
             if let Some(p) = asset(name) {
                 // Triangle meshes give 3 patches per triangle; spot is all quads (2928).
                 cases.push((p, Some(tris.map(|t| 3 * t).unwrap_or(2928))));
             }
         }
         for (mesh, want) in cases {
-            let v = json(&vtex(d, &["map", mesh.to_str().unwrap(), "--texel", "t.vtex", "--height", "0.02", "-o", "m.vpatch", "--json", "-q"]));
+            let v = json(&vtex(
+                d,
+                &[
+                    "map",
+                    mesh.to_str().unwrap(),
+                    "--texel",
+                    "t.vtex",
+                    "--height",
+                    "0.02",
+                    "-o",
+                    "m.vpatch",
+                    "--json",
+                    "-q",
+                ],
+            ));
             for key in ["patches", "input_faces", "folded", "degenerate"] {
                 assert!(v.get(key).is_some(), "{}: missing {key}", mesh.display());
             }
@@ -472,13 +507,40 @@ mod map {
         texel(d);
         let torus = fixture("bases/torus.obj");
         let t = torus.to_str().unwrap();
-        let args = |out: &'static str| vec!["map", t, "--texel", "t.vtex", "--height", "0.05", "--jitter", "0.2", "--height-var", "0.3", "--seed", "5", "--comb", "0,0,1", "-o", out];
+        let args = |out: &'static str| {
+            vec![
+                "map",
+                t,
+                "--texel",
+                "t.vtex",
+                "--height",
+                "0.05",
+                "--jitter",
+                "0.2",
+                "--height-var",
+                "0.3",
+                "--seed",
+                "5",
+                "--comb",
+                "0,0,1",
+                "-o",
+                out,
+            ]
+        };
         for (threads, out) in [(1, "a.vpatch"), (2, "b.vpatch")] {
             assert!(vtex_in(d, &args(out), Some(threads)).status.success());
         }
-        assert!(std::fs::read(d.join("a.vpatch")).unwrap() == std::fs::read(d.join("b.vpatch")).unwrap());
+        assert!(
+            std::fs::read(d.join("a.vpatch")).unwrap()
+                == std::fs::read(d.join("b.vpatch")).unwrap()
+        );
         // The torus' inner radius is 0.65: a shell of height 1 folds on the inside.
-        let out = vtex(d, &["map", t, "--texel", "t.vtex", "--height", "1", "-o", "f.vpatch", "--json"]);
+        let out = vtex(
+            d,
+            &[
+                "map", t, "--texel", "t.vtex", "--height", "1", "-o", "f.vpatch", "--json",
+            ],
+        );
         let v = json(&out);
         assert!(v["folded"].as_u64().unwrap() > 0);
         assert!(stderr(&out).contains("fold"), "{}", stderr(&out));
@@ -493,11 +555,60 @@ mod map {
         let h = hill.to_str().unwrap();
         std::fs::write(d.join("junk.vtex"), b"junk").unwrap();
         let cases: &[(&[&str], &str)] = &[
-            (&["map", h, "--texel", "missing.vtex", "--height", "0.1", "-o", "o.vpatch"], "missing.vtex"),
-            (&["map", h, "--texel", "junk.vtex", "--height", "0.1", "-o", "o.vpatch"], "expected magic"),
-            (&["map", h, "--texel", "t.vtex", "--height", "0", "-o", "o.vpatch"], "--height"),
-            (&["map", h, "--texel", "t.vtex", "--height", "0.1", "--tiles", "1", "-o", "o.vpatch"], "--tiles"),
-            (&["map", h, "--texel", "t.vtex", "--height", "0.1", "--height-var", "1.5", "-o", "o.vpatch"], "--height-var"),
+            (
+                &[
+                    "map",
+                    h,
+                    "--texel",
+                    "missing.vtex",
+                    "--height",
+                    "0.1",
+                    "-o",
+                    "o.vpatch",
+                ],
+                "missing.vtex",
+            ),
+            (
+                &[
+                    "map",
+                    h,
+                    "--texel",
+                    "junk.vtex",
+                    "--height",
+                    "0.1",
+                    "-o",
+                    "o.vpatch",
+                ],
+                "expected magic",
+            ),
+            (
+                &[
+                    "map", h, "--texel", "t.vtex", "--height", "0", "-o", "o.vpatch",
+                ],
+                "--height",
+            ),
+            (
+                &[
+                    "map", h, "--texel", "t.vtex", "--height", "0.1", "--tiles", "1", "-o",
+                    "o.vpatch",
+                ],
+                "--tiles",
+            ),
+            (
+                &[
+                    "map",
+                    h,
+                    "--texel",
+                    "t.vtex",
+                    "--height",
+                    "0.1",
+                    "--height-var",
+                    "1.5",
+                    "-o",
+                    "o.vpatch",
+                ],
+                "--height-var",
+            ),
         ];
         for (args, needle) in cases {
             let out = vtex(d, args);

@@ -1,7 +1,9 @@
 //! The leaves file (`.vleaf`, spec: `formats/vleaf.md`): the sparse output of `vtex voxelize`,
 //! one column section per leaf field, on the shared container.
 
-use super::columns::{get_f32, get_sorted_u32, get_triangles, put_f32, put_sorted_u32, put_triangles};
+use super::columns::{
+    get_f32, get_sorted_u32, get_triangles, put_f32, put_sorted_u32, put_triangles,
+};
 use super::container::{Reader, Writer};
 use crate::ellipsoid::StoredEllipsoid;
 use crate::error::{Error, Result};
@@ -231,7 +233,8 @@ pub fn read_source(r: &Reader, id: &[u8; 4]) -> Result<Vec<crate::voxelize::Sour
         return Ok(Vec::new());
     }
     let raw = r.section(id)?;
-    get_triangles(&raw).ok_or_else(|| r.section_error(id, "not a whole number of finite triangles (12 f32 each)"))
+    get_triangles(&raw)
+        .ok_or_else(|| r.section_error(id, "not a whole number of finite triangles (12 f32 each)"))
 }
 
 #[cfg(test)]

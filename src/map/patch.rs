@@ -256,18 +256,10 @@ impl Patch {
         }
     }
 
-    /// Where the ray is inside the shell: sorted `(t_enter, t_exit)` intervals from the hits on
-    /// the six faces (entries and exits alternate along a ray through a closed, unfolded shell).
-    /// Returns the number of intervals written.
-    pub fn ray_intervals(
-        &self,
-        o: DVec3,
-        d: DVec3,
-        t_min: f64,
-        t_max: f64,
-        out: &mut [(f64, f64); 4],
-    ) -> usize {
-        let mut ts = [0.0f64; 12];
+    /// Every crossing of the ray `o + t d` with the shell's six faces, as `(t, (u, v, w))`
+    /// sorted by `t`; returns how many were written (at most 12). The shell coordinates come
+    /// from the face hit itself, so no inverse map is needed at a crossing.
+    pub fn crossings(&self, o: DVec3, d: DVec3, out: &mut [(f64, DVec3); 12]) -> usize {
         let mut n = 0;
         for face in [
             Face::Bottom,
@@ -277,24 +269,53 @@ impl Patch {
             Face::Side(2),
             Face::Side(3),
         ] {
-            let (hits, k) = self
-                .face(face)
-                .intersect(o, d, f64::NEG_INFINITY, f64::INFINITY, 1e-9);
+            let b = self.face(face);
+            let (hits, k) = b.intersect(o, d, f64::NEG_INFINITY, f64::INFINITY, 1e-9);
             for h in &hits[..k] {
-                if n < ts.len() {
-                    ts[n] = h.t;
+                let (a, w) = (h.u.clamp(0.0, 1.0), h.v.clamp(0.0, 1.0));
+                let uvw = match face {
+                    Face::Bottom => DVec3::new(a, w, 0.0),
+                    Face::Top => DVec3::new(a, w, 1.0),
+                    Face::Side(k) => {
+                        // The face runs from corner k to k + 1, unless `face` swapped them.
+                        let swapped =
+                            b.q[0] != self.p[k as usize] || b.q[1] != self.p[(k as usize + 1) % 4];
+                        let s = if swapped { 1.0 - a } else { a };
+                        match k {
+                            0 => DVec3::new(s, 0.0, w),
+                            1 => DVec3::new(1.0, s, w),
+                            2 => DVec3::new(1.0 - s, 1.0, w),
+                            _ => DVec3::new(0.0, 1.0 - s, w),
+                        }
+                    }
+                };
+                if n < out.len() {
+                    out[n] = (h.t, uvw);
                     n += 1;
                 }
             }
         }
-        let ts = &mut ts[..n];
-        ts.sort_by(f64::total_cmp);
-        // Pair crossings into inside intervals; a ray starting inside begins with an exit.
+        out[..n].sort_by(|a, b| a.0.total_cmp(&b.0));
+        n
+    }
+
+    /// Where the ray is inside the shell: `(t_enter, t_exit)` intervals within `(t_min, t_max)`
+    /// from the crossings, paired from the left (a bounded, unfolded shell is entered and left
+    /// alternately). Returns the number of intervals written.
+    pub fn ray_intervals(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        t_min: f64,
+        t_max: f64,
+        out: &mut [(f64, f64); 4],
+    ) -> usize {
+        let mut c = [(0.0, DVec3::ZERO); 12];
+        let n = self.crossings(o, d, &mut c);
         let mut count = 0;
         let mut i = 0;
-        // Inside at t = -inf is impossible for a bounded shell, so crossings pair from the left.
-        while i + 1 < ts.len() {
-            let (a, b) = (ts[i].max(t_min), ts[i + 1].min(t_max));
+        while i + 1 < n {
+            let (a, b) = (c[i].0.max(t_min), c[i + 1].0.min(t_max));
             if b > a && count < out.len() {
                 out[count] = (a, b);
                 count += 1;
@@ -550,6 +571,27 @@ mod tests {
                 assert!(
                     m.min_element() > -1e-6 && m.max_element() < 1.0 + 1e-6,
                     "{m}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn crossings_carry_the_shell_coordinates_of_the_hit() {
+        let mut rng = Rng::new(45);
+        for _ in 0..300 {
+            let patch = random_patch(&mut rng);
+            let target = patch.map(rng.next_f64(), rng.next_f64(), rng.next_f64());
+            let o = target + rng.unit_vector() * 3.0;
+            let d = (target - o).normalize();
+            let mut c = [(0.0, DVec3::ZERO); 12];
+            let n = patch.crossings(o, d, &mut c);
+            for &(t, uvw) in &c[..n] {
+                let x = patch.map(uvw.x, uvw.y, uvw.z);
+                assert!(
+                    (x - (o + d * t)).length() < 1e-7,
+                    "{uvw} maps to {x}, the ray is at {}",
+                    o + d * t
                 );
             }
         }

@@ -43,7 +43,13 @@ impl Bvh {
         bvh
     }
 
-    fn split(&mut self, boxes: &[(Vec3, Vec3)], centres: &[Vec3], start: usize, end: usize) -> usize {
+    fn split(
+        &mut self,
+        boxes: &[(Vec3, Vec3)],
+        centres: &[Vec3],
+        start: usize,
+        end: usize,
+    ) -> usize {
         let node = self.nodes.len();
         let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
         let (mut clo, mut chi) = (lo, hi);
@@ -53,18 +59,30 @@ impl Bvh {
             clo = clo.min(centres[i as usize]);
             chi = chi.max(centres[i as usize]);
         }
-        self.nodes.push(BvhNode { lo, hi, first: start as u32, count: (end - start) as u32 });
+        self.nodes.push(BvhNode {
+            lo,
+            hi,
+            first: start as u32,
+            count: (end - start) as u32,
+        });
         let n = end - start;
         if n <= LEAF_SIZE {
             return node;
         }
         // Binned SAH along the widest centroid axis.
         let ext = chi - clo;
-        let axis = if ext.x >= ext.y && ext.x >= ext.z { 0 } else if ext.y >= ext.z { 1 } else { 2 };
+        let axis = if ext.x >= ext.y && ext.x >= ext.z {
+            0
+        } else if ext.y >= ext.z {
+            1
+        } else {
+            2
+        };
         if ext[axis] <= 0.0 {
             return node;
         }
-        let bin_of = |c: Vec3| (((c[axis] - clo[axis]) / ext[axis] * BINS as f32) as usize).min(BINS - 1);
+        let bin_of =
+            |c: Vec3| (((c[axis] - clo[axis]) / ext[axis] * BINS as f32) as usize).min(BINS - 1);
         let mut counts = [0usize; BINS];
         let mut blo = [Vec3::splat(f32::INFINITY); BINS];
         let mut bhi = [Vec3::splat(f32::NEG_INFINITY); BINS];
@@ -76,13 +94,21 @@ impl Bvh {
         }
         let mut best = (f32::INFINITY, 0usize);
         for s in 1..BINS {
-            let (mut l_lo, mut l_hi, mut l_n) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY), 0);
+            let (mut l_lo, mut l_hi, mut l_n) = (
+                Vec3::splat(f32::INFINITY),
+                Vec3::splat(f32::NEG_INFINITY),
+                0,
+            );
             for b in 0..s {
                 l_lo = l_lo.min(blo[b]);
                 l_hi = l_hi.max(bhi[b]);
                 l_n += counts[b];
             }
-            let (mut r_lo, mut r_hi, mut r_n) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY), 0);
+            let (mut r_lo, mut r_hi, mut r_n) = (
+                Vec3::splat(f32::INFINITY),
+                Vec3::splat(f32::NEG_INFINITY),
+                0,
+            );
             for b in s..BINS {
                 r_lo = r_lo.min(blo[b]);
                 r_hi = r_hi.max(bhi[b]);
@@ -101,15 +127,20 @@ impl Bvh {
         }
         let mid = if best.0.is_finite() {
             // Partition stably by bin, so the tree does not depend on anything but the input.
-            let (left, right): (Vec<u32>, Vec<u32>) =
-                self.indices[start..end].iter().partition(|&&i| bin_of(centres[i as usize]) < best.1);
+            let (left, right): (Vec<u32>, Vec<u32>) = self.indices[start..end]
+                .iter()
+                .partition(|&&i| bin_of(centres[i as usize]) < best.1);
             let m = start + left.len();
             self.indices[start..m].copy_from_slice(&left);
             self.indices[m..end].copy_from_slice(&right);
             m
         } else {
             // All centroids in one bin: split in the middle of a sort.
-            self.indices[start..end].sort_by(|&a, &b| centres[a as usize][axis].total_cmp(&centres[b as usize][axis]).then(a.cmp(&b)));
+            self.indices[start..end].sort_by(|&a, &b| {
+                centres[a as usize][axis]
+                    .total_cmp(&centres[b as usize][axis])
+                    .then(a.cmp(&b))
+            });
             start + n / 2
         };
         self.split(boxes, centres, start, mid);
@@ -122,7 +153,13 @@ impl Bvh {
     /// Visit the primitives whose boxes the ray `o + t d` meets within `(0, t_max)`, near boxes
     /// first. `visit(prim, t_max)` returns the new `t_max` (smaller to shrink the search) or
     /// `None` to stop the walk.
-    pub fn walk(&self, o: Vec3, d: Vec3, mut t_max: f32, mut visit: impl FnMut(u32, f32) -> Option<f32>) {
+    pub fn walk(
+        &self,
+        o: Vec3,
+        d: Vec3,
+        mut t_max: f32,
+        mut visit: impl FnMut(u32, f32) -> Option<f32>,
+    ) {
         if self.nodes.is_empty() {
             return;
         }
@@ -191,15 +228,32 @@ mod tests {
         let mut rng = Rng::new(51);
         let boxes: Vec<(Vec3, Vec3)> = (0..2000)
             .map(|_| {
-                let c = Vec3::new(rng.range(0.0, 10.0) as f32, rng.range(0.0, 10.0) as f32, rng.range(0.0, 2.0) as f32);
-                let e = Vec3::new(rng.range(0.01, 0.5) as f32, rng.range(0.01, 0.5) as f32, rng.range(0.01, 0.5) as f32);
+                let c = Vec3::new(
+                    rng.range(0.0, 10.0) as f32,
+                    rng.range(0.0, 10.0) as f32,
+                    rng.range(0.0, 2.0) as f32,
+                );
+                let e = Vec3::new(
+                    rng.range(0.01, 0.5) as f32,
+                    rng.range(0.01, 0.5) as f32,
+                    rng.range(0.01, 0.5) as f32,
+                );
                 (c - e, c + e)
             })
             .collect();
         let bvh = Bvh::build(&boxes);
         for _ in 0..500 {
-            let o = Vec3::new(rng.range(-2.0, 12.0) as f32, rng.range(-2.0, 12.0) as f32, 5.0);
-            let d = (Vec3::new(rng.range(0.0, 10.0) as f32, rng.range(0.0, 10.0) as f32, 0.0) - o).normalize();
+            let o = Vec3::new(
+                rng.range(-2.0, 12.0) as f32,
+                rng.range(-2.0, 12.0) as f32,
+                5.0,
+            );
+            let d = (Vec3::new(
+                rng.range(0.0, 10.0) as f32,
+                rng.range(0.0, 10.0) as f32,
+                0.0,
+            ) - o)
+                .normalize();
             let mut seen = vec![false; boxes.len()];
             bvh.walk(o, d, f32::INFINITY, |i, t| {
                 seen[i as usize] = true;
@@ -207,7 +261,12 @@ mod tests {
             });
             let inv = Vec3::ONE / d;
             for (i, b) in boxes.iter().enumerate() {
-                let n = BvhNode { lo: b.0, hi: b.1, first: 0, count: 1 };
+                let n = BvhNode {
+                    lo: b.0,
+                    hi: b.1,
+                    first: 0,
+                    count: 1,
+                };
                 if slab(&n, o, inv, f32::INFINITY) {
                     assert!(seen[i], "box {i} missed");
                 }

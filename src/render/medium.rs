@@ -1,0 +1,353 @@
+//! The texel as a medium for the tracer: the octree in a layout for the walk, and the one
+//! question the integrator asks of it (as in pbrt's media) — the constant segments along a
+//! straight texture-space path, each at the octree level whose voxel matches the cone's
+//! footprint there, blended between the two nearest levels.
+//!
+//! Texture space is the texel's reference volume repeated with period 1 in `s` and `t` (tiles);
+//! `w` in [0, 1] is height. Octree cell `(x, y, z)` of level `m` covers
+//! `[x, x + 1] / 2^m` in `s`, `y` in `t`, `z` in `w` (of its tile).
+
+use crate::format::vtex::Texel;
+use crate::math::Sym3;
+use crate::render::shading::PhongParams;
+use crate::voxelize::SourceTriangle;
+use glam::DVec3;
+use std::f64::consts::PI;
+
+/// One octree node, ready for the walk.
+#[derive(Debug, Clone, Copy)]
+pub struct RNode {
+    pub first_child: u32,
+    pub mask: u8,
+    pub rho: f32,
+    /// The normalised SGGX matrix `S` (upper triangle `xx yy zz xy xz yz`): `sigma(w) = pi sqrt(w^T S w)`.
+    pub sggx: [f32; 6],
+    /// The normalised `Q^-1 = R L^2 R^T`, for shading.
+    pub q_inv: [f32; 6],
+    pub albedo: [f32; 3],
+}
+
+impl RNode {
+    /// `rho sigma(w)` along unit `w` (texture space), before the scene's `tau`.
+    #[inline]
+    pub fn extinction(&self, w: DVec3) -> f64 {
+        let s = &self.sggx;
+        let q = s[0] as f64 * w.x * w.x
+            + s[1] as f64 * w.y * w.y
+            + s[2] as f64 * w.z * w.z
+            + 2.0 * (s[3] as f64 * w.x * w.y + s[4] as f64 * w.x * w.z + s[5] as f64 * w.y * w.z);
+        self.rho as f64 * PI * q.max(0.0).sqrt()
+    }
+
+    pub fn q_inv(&self) -> Sym3 {
+        Sym3(self.q_inv.map(|x| x as f64))
+    }
+}
+
+/// A texel loaded for rendering.
+#[derive(Debug, Clone)]
+pub struct RenderTexel {
+    pub nodes: Vec<RNode>,
+    /// `log2 N`: the leaf level.
+    pub depth: u32,
+    pub phong: PhongParams,
+    pub source: Vec<SourceTriangle>,
+}
+
+/// Identifies an octree cell in tiled texture space.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CellId {
+    pub tile: (i64, i64),
+    pub level: u8,
+    pub index: (u32, u32, u32),
+}
+
+/// One constant segment of the walk: fractions `f0..f1` of the path, and the nodes of the
+/// coarse (`floor`) and fine (`ceil`) levels with the fine level's weight. `None` is empty space.
+#[derive(Debug, Clone, Copy)]
+pub struct Step {
+    pub f0: f64,
+    pub f1: f64,
+    pub coarse: Option<u32>,
+    pub fine: Option<u32>,
+    pub w_fine: f64,
+    pub cell: CellId,
+}
+
+impl RenderTexel {
+    pub fn from_texel(texel: &Texel) -> RenderTexel {
+        let t = &texel.octree;
+        let nodes = t
+            .nodes
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                let e = v.ellipsoid.to_ellipsoid();
+                RNode {
+                    first_child: t.first_child[i],
+                    mask: t.masks[i],
+                    rho: v.rho,
+                    sggx: e.sggx().0.map(|x| x as f32),
+                    q_inv: e.q_inv().0.map(|x| x as f32),
+                    albedo: v.albedo,
+                }
+            })
+            .collect();
+        RenderTexel {
+            nodes,
+            depth: t.resolution.trailing_zeros(),
+            phong: PhongParams {
+                kd: texel.phong.kd as f64,
+                ks: texel.phong.ks as f64,
+                shininess: texel.phong.shininess as f64,
+            },
+            source: t.source.clone(),
+        }
+    }
+
+    /// Walk the straight path `a -> b` (texture space). `level(f)` gives the wanted fractional
+    /// level at fraction `f` of the path (clamped to `[0, depth]` here). Steps in cell `skip`
+    /// are left out. `visit` returns `false` to stop. Returns the number of cells visited.
+    pub fn walk(
+        &self,
+        a: DVec3,
+        b: DVec3,
+        level: impl Fn(f64) -> f64,
+        skip: Option<CellId>,
+        mut visit: impl FnMut(&Step) -> bool,
+    ) -> u64 {
+        let dir = b - a;
+        let mut f = 0.0f64;
+        let mut steps = 0u64;
+        let depth = self.depth as f64;
+        // A step always advances by at least this (fractions of the path): no stalls at edges.
+        let tiny = 1e-12 + 1e-9 / (dir.length() + 1e-300).max(1.0);
+        while f < 1.0 && steps < 1 << 24 {
+            let probe = (f + tiny).min(1.0);
+            let p = a + dir * probe;
+            let lambda = level(probe).clamp(0.0, depth);
+            let lf = lambda.floor();
+            let lc = lambda.ceil();
+            let (lf, lc) = (lf as u32, lc as u32);
+            let w_fine = lambda - lf as f64;
+            let tile = (p.x.floor() as i64, p.y.floor() as i64);
+            let local = DVec3::new(
+                p.x - tile.0 as f64,
+                p.y - tile.1 as f64,
+                p.z.clamp(0.0, 1.0),
+            );
+            // Descend to the fine level, noting the coarse node on the way.
+            let mut node = 0u32;
+            let mut coarse = if lf == 0 { Some(0) } else { None };
+            let mut reached = 0u32;
+            let mut empty = false;
+            for m in 0..lc {
+                let n = &self.nodes[node as usize];
+                if n.mask == 0 {
+                    break;
+                }
+                let scale = (1u64 << (m + 1)) as f64;
+                let ix = ((local.x * scale) as u64).min((1 << (m + 1)) - 1);
+                let iy = ((local.y * scale) as u64).min((1 << (m + 1)) - 1);
+                let iz = ((local.z * scale) as u64).min((1 << (m + 1)) - 1);
+                let octant = (ix & 1) | ((iy & 1) << 1) | ((iz & 1) << 2);
+                reached = m + 1;
+                if n.mask & (1 << octant) == 0 {
+                    empty = true;
+                    break;
+                }
+                let before = (n.mask & ((1u8 << octant) - 1)).count_ones();
+                node = n.first_child + before;
+                if m + 1 == lf {
+                    coarse = Some(node);
+                }
+            }
+            // The cell the step covers: at the level the descent reached.
+            let size = 1.0 / (1u64 << reached) as f64;
+            let scale = (1u64 << reached) as f64;
+            let max_index = (1u64 << reached) - 1;
+            let idx = (
+                ((local.x * scale) as u64).min(max_index) as u32,
+                ((local.y * scale) as u64).min(max_index) as u32,
+                ((local.z * scale) as u64).min(max_index) as u32,
+            );
+            let lo = DVec3::new(
+                tile.0 as f64 + idx.0 as f64 * size,
+                tile.1 as f64 + idx.1 as f64 * size,
+                idx.2 as f64 * size,
+            );
+            let hi = lo + DVec3::splat(size);
+            let mut exit = 1.0f64;
+            for k in 0..3 {
+                if dir[k] > 0.0 {
+                    exit = exit.min((hi[k] - a[k]) / dir[k]);
+                } else if dir[k] < 0.0 {
+                    exit = exit.min((lo[k] - a[k]) / dir[k]);
+                }
+            }
+            let next = exit.max(f + tiny).min(1.0);
+            let cell = CellId {
+                tile,
+                level: reached as u8,
+                index: idx,
+            };
+            steps += 1;
+            let (c, fine) = if empty {
+                // Empty at `reached`: if that is at or above the coarse level both are empty.
+                if reached <= lf {
+                    (None, None)
+                } else {
+                    (coarse, None)
+                }
+            } else if reached < lc {
+                // A uniform subtree: the node stands for every level below it.
+                (if reached <= lf { Some(node) } else { coarse }, Some(node))
+            } else {
+                (coarse.or(Some(node)), Some(node))
+            };
+            if (c.is_some() || fine.is_some()) && skip != Some(cell) {
+                let step = Step {
+                    f0: f,
+                    f1: next,
+                    coarse: c,
+                    fine,
+                    w_fine,
+                    cell,
+                };
+                if !visit(&step) {
+                    return steps;
+                }
+            }
+            f = next;
+        }
+        steps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::format::vtex::Phong;
+    use crate::octree::{BuildOptions, build};
+    use crate::progress::Silent;
+    use crate::voxelize::{VoxelizeOptions, voxelize};
+    use std::path::Path;
+
+    fn lawn() -> RenderTexel {
+        let mesh = crate::mesh::load(
+            &Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples/lawn.obj"),
+        )
+        .expect("loads");
+        let options = VoxelizeOptions {
+            resolution: 32,
+            cyclic: true,
+            bounds: Some((DVec3::ZERO, DVec3::ONE)),
+            ..Default::default()
+        };
+        let (leaves, _) = voxelize(&mesh, &options, &Silent).expect("voxelizes");
+        let octree = build(&leaves, &BuildOptions::default()).expect("builds");
+        RenderTexel::from_texel(&Texel {
+            octree,
+            phong: Phong::default(),
+        })
+    }
+
+    #[test]
+    fn walk_covers_the_path_without_gaps_and_integrates_like_point_sampling() {
+        // Optical depth along random paths at the leaf level, by the walk and by dense point
+        // lookups of the leaf under each sample: they agree to the sampling error.
+        let texel = lawn();
+        let mut rng = crate::math::Rng::new(71);
+        for _ in 0..50 {
+            let a = DVec3::new(
+                rng.range(-2.0, 3.0),
+                rng.range(-2.0, 3.0),
+                rng.range(0.0, 1.0),
+            );
+            let b = DVec3::new(
+                rng.range(-2.0, 3.0),
+                rng.range(-2.0, 3.0),
+                rng.range(0.0, 1.0),
+            );
+            let w = (b - a).normalize();
+            let len = (b - a).length();
+            let mut covered = 0.0;
+            let mut depth_walk = 0.0;
+            let mut last = 0.0;
+            texel.walk(
+                a,
+                b,
+                |_| 5.0,
+                None,
+                |s| {
+                    assert!(s.f0 >= last - 1e-12, "steps go forward");
+                    last = s.f1;
+                    covered += s.f1 - s.f0;
+                    if let Some(n) = s.fine {
+                        depth_walk += texel.nodes[n as usize].extinction(w) * (s.f1 - s.f0) * len;
+                    }
+                    true
+                },
+            );
+            let samples = 20000;
+            let mut depth_points = 0.0;
+            for k in 0..samples {
+                let f = (k as f64 + 0.5) / samples as f64;
+                let mut hit = None;
+                texel.walk(
+                    a + (b - a) * f,
+                    a + (b - a) * f + w * 1e-9,
+                    |_| 5.0,
+                    None,
+                    |s| {
+                        hit = s.fine;
+                        false
+                    },
+                );
+                if let Some(n) = hit {
+                    depth_points += texel.nodes[n as usize].extinction(w) * len / samples as f64;
+                }
+            }
+            assert!(covered <= 1.0 + 1e-9);
+            assert!(
+                (depth_walk - depth_points).abs() <= 0.02 * depth_points.max(1.0),
+                "{depth_walk} vs {depth_points}"
+            );
+        }
+    }
+
+    #[test]
+    fn root_density_is_the_mean_over_the_leaf_cells() {
+        // Density is filtered exactly: the mean of the leaf densities found by the walk at the
+        // centre of every leaf cell equals the root's density.
+        let texel = lawn();
+        let root = texel.nodes[0].rho as f64;
+        let mut sum = 0.0;
+        let n = 32;
+        for z in 0..n {
+            for y in 0..n {
+                for x in 0..n {
+                    let p = DVec3::new(
+                        (x as f64 + 0.5) / n as f64,
+                        (y as f64 + 0.5) / n as f64,
+                        (z as f64 + 0.5) / n as f64,
+                    );
+                    texel.walk(
+                        p,
+                        p + DVec3::X * 1e-9,
+                        |_| 5.0,
+                        None,
+                        |s| {
+                            if let Some(f) = s.fine {
+                                sum += texel.nodes[f as usize].rho as f64;
+                            }
+                            false
+                        },
+                    );
+                }
+            }
+        }
+        let mean = sum / (n * n * n) as f64;
+        assert!((mean - root).abs() < 1e-4 * root, "{mean} vs {root}");
+    }
+}

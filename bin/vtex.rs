@@ -53,6 +53,14 @@ enum Command {
         after_help = "Example:\n  vtex map fixtures/bases/hill.obj --texel lawn.vtex --height 0.05 --tiles 8,4 -o hill.vpatch"
     )]
     Map(MapArgs),
+    /// Render a scene (camera, lights, meshes, texel surfaces) with the cone tracer.
+    #[command(
+        after_help = "Example:\n  vtex render fixtures/scenes/lawn.toml -o lawn.png --json\n  vtex render fixtures/scenes/lawn.toml --reference --spp 256 -o truth.exr"
+    )]
+    Render(RenderArgs),
+    /// Compare two images (PNG or EXR): RMSE, PSNR and MAE on linear values, mean FLIP.
+    #[command(after_help = "Example:\n  vtex compare lawn.png truth.exr --json")]
+    Compare { a: PathBuf, b: PathBuf },
     /// Statistics of a .vleaf or .vtex file: one summary line, or a per-level table with -l.
     /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
     #[command(after_help = "Example:\n  vtex inspect -l lawn.vtex")]
@@ -204,6 +212,28 @@ struct MapArgs {
     /// Crease angle in degrees for computed normals: sharper edges stay hard.
     #[arg(long, default_value_t = 60.0)]
     crease: f64,
+}
+
+#[derive(Args)]
+struct RenderArgs {
+    /// The scene file (TOML, see formats/scene.md).
+    scene: PathBuf,
+    /// Output image: .png (8-bit sRGB) or .exr (linear float).
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Override the camera's width.
+    #[arg(long)]
+    width: Option<u32>,
+    /// Override the camera's height.
+    #[arg(long)]
+    height: Option<u32>,
+    /// Override samples per pixel.
+    #[arg(long)]
+    spp: Option<u32>,
+    /// Render the texels' source triangles through the same mapping (the ground truth) instead
+    /// of the volume; use many samples per pixel.
+    #[arg(long)]
+    reference: bool,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -540,6 +570,74 @@ fn map(args: &MapArgs, common: &Common) -> Result<()> {
     Ok(())
 }
 
+fn render(args: &RenderArgs, common: &Common) -> Result<()> {
+    let start = Instant::now();
+    vtex::render::image::check_output(&args.output)?;
+    let scene = vtex::render::scene::load(&args.scene)?;
+    let load_seconds = start.elapsed().as_secs_f64();
+    let options = vtex::render::trace::RenderOptions {
+        width: args.width,
+        height: args.height,
+        spp: args.spp,
+        mode: if args.reference {
+            vtex::render::trace::Mode::Reference
+        } else {
+            vtex::render::trace::Mode::Volume
+        },
+    };
+    let t0 = Instant::now();
+    let (image, stats) = vtex::render::trace::render(&scene, &options, &Bar::new(common))?;
+    let render_seconds = t0.elapsed().as_secs_f64();
+    let bytes = vtex::render::image::write(&args.output, &image)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let spp = options.spp.unwrap_or(scene.spp);
+    let value = json!({
+        "scene": args.scene.display().to_string(),
+        "output": args.output.display().to_string(),
+        "mode": if args.reference { "reference" } else { "volume" },
+        "width": image.width,
+        "height": image.height,
+        "spp": spp,
+        "seconds": seconds,
+        "load_seconds": load_seconds,
+        "render_seconds": render_seconds,
+        "primary_rays": stats.primary_rays,
+        "shadow_rays": stats.shadow_rays,
+        "voxel_steps": stats.voxel_steps,
+        "shells": scene.shells.len(),
+        "triangles": scene.triangles.len(),
+        "file_bytes": bytes,
+    });
+    print_json_or(common, value, || {
+        format!(
+            "{}: {}x{} at {} spp, {} primary and {} shadow rays, {} voxel steps, {:.3} s",
+            args.output.display(),
+            image.width,
+            image.height,
+            spp,
+            stats.primary_rays,
+            stats.shadow_rays,
+            stats.voxel_steps,
+            seconds
+        )
+    });
+    Ok(())
+}
+
+fn compare(a: &std::path::Path, b: &std::path::Path, common: &Common) -> Result<()> {
+    let ia = vtex::render::image::read(a)?;
+    let ib = vtex::render::image::read(b)?;
+    let c = vtex::render::image::compare(&ia, &ib)?;
+    let value = serde_json::to_value(c).map_err(|e| Error::failure(format!("json: {e}")))?;
+    print_json_or(common, value, || {
+        format!(
+            "rmse {:.6}  psnr {:.2} dB  mae {:.6}  flip {:.4}  ({}x{})",
+            c.rmse, c.psnr, c.mae, c.flip, c.width, c.height
+        )
+    });
+    Ok(())
+}
+
 fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> {
     let report = vtex::inspect::inspect(file)?;
     if common.json {
@@ -561,6 +659,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Filter(args) => filter(&args, &common),
         Command::Bake(args) => bake(&args, &common),
         Command::Map(args) => map(&args, &common),
+        Command::Render(args) => render(&args, &common),
+        Command::Compare { a, b } => compare(&a, &b, &common),
         Command::Inspect { file, levels } => inspect(&file, levels, &common),
         Command::Samples { output } => {
             let written = vtex::samples::write_all(&output)?;

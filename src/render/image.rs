@@ -1,0 +1,316 @@
+//! Image files and image comparison: PNG (8-bit sRGB) and OpenEXR (linear f32) out, both in;
+//! RMSE, PSNR and mean absolute error on linear values, and FLIP (Andersson et al. 2020,
+//! through the `nv-flip` wrapper of NVIDIA's reference implementation) on the sRGB images.
+
+use crate::error::{Error, Result};
+use crate::render::trace::Image;
+use std::io::Cursor;
+use std::path::Path;
+
+/// Linear to sRGB-encoded value in [0, 1].
+pub fn linear_to_srgb(x: f32) -> f32 {
+    let x = x.clamp(0.0, 1.0);
+    if x <= 0.003_130_8 {
+        12.92 * x
+    } else {
+        1.055 * x.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+pub fn srgb_to_linear(x: f32) -> f32 {
+    if x <= 0.040_45 {
+        x / 12.92
+    } else {
+        ((x + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+fn srgb8(img: &Image) -> Vec<u8> {
+    img.pixels
+        .iter()
+        .flat_map(|p| p.map(|c| (linear_to_srgb(c) * 255.0).round() as u8))
+        .collect()
+}
+
+/// The bytes of an 8-bit sRGB PNG.
+pub fn encode_png(img: &Image) -> Result<Vec<u8>> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, img.width, img.height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_source_srgb(png::SrgbRenderingIntent::Perceptual);
+        let mut w = enc
+            .write_header()
+            .map_err(|e| Error::failure(format!("png: {e}")))?;
+        w.write_image_data(&srgb8(img))
+            .map_err(|e| Error::failure(format!("png: {e}")))?;
+    }
+    Ok(out)
+}
+
+/// The bytes of a linear f32 RGB OpenEXR (written sequentially, so byte-identical every time).
+pub fn encode_exr(img: &Image) -> Result<Vec<u8>> {
+    use exr::prelude::{SpecificChannels, Vec2, WritableImage};
+    let w = img.width as usize;
+    let channels = SpecificChannels::rgb(|Vec2(x, y): Vec2<usize>| {
+        let p = img.pixels[y * w + x];
+        (p[0], p[1], p[2])
+    });
+    let image = exr::image::Image::from_channels((w, img.height as usize), channels);
+    let mut cursor = Cursor::new(Vec::new());
+    image
+        .write()
+        .non_parallel()
+        .to_buffered(&mut cursor)
+        .map_err(|e| Error::failure(format!("exr: {e}")))?;
+    Ok(cursor.into_inner())
+}
+
+/// Write an image to `.png` or `.exr`, chosen by extension, atomically.
+pub fn write(path: &Path, img: &Image) -> Result<usize> {
+    let bytes = match extension(path).as_deref() {
+        Some("png") => encode_png(img)?,
+        Some("exr") => encode_exr(img)?,
+        other => {
+            return Err(Error::usage(format!(
+                "{}: unknown image extension {:?}: expected .png or .exr",
+                path.display(),
+                other.unwrap_or("")
+            )));
+        }
+    };
+    crate::format::write_atomic(path, &bytes)?;
+    Ok(bytes.len())
+}
+
+fn extension(path: &Path) -> Option<String> {
+    path.extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+}
+
+/// Check an output path's extension before any work is done.
+pub fn check_output(path: &Path) -> Result<()> {
+    match extension(path).as_deref() {
+        Some("png") | Some("exr") => Ok(()),
+        other => Err(Error::usage(format!(
+            "{}: unknown image extension {:?}: expected .png or .exr",
+            path.display(),
+            other.unwrap_or("")
+        ))),
+    }
+}
+
+/// Read a `.png` (sRGB decoded to linear) or `.exr` (linear) image.
+pub fn read(path: &Path) -> Result<Image> {
+    let bytes = crate::format::read_file(path)?;
+    match extension(path).as_deref() {
+        Some("png") => {
+            let dec = png::Decoder::new(Cursor::new(&bytes));
+            let mut reader = dec
+                .read_info()
+                .map_err(|e| Error::input(path, None, format!("png: {e}")))?;
+            let info = reader.info();
+            let (w, h) = (info.width, info.height);
+            if (w as u64) * (h as u64) > 1 << 28 {
+                return Err(Error::input(
+                    path,
+                    None,
+                    format!("png of {w}x{h} is too large"),
+                ));
+            }
+            let mut buf = vec![
+                0u8;
+                reader.output_buffer_size().ok_or_else(|| Error::input(
+                    path,
+                    None,
+                    "png: size overflow"
+                ))?
+            ];
+            let frame = reader
+                .next_frame(&mut buf)
+                .map_err(|e| Error::input(path, None, format!("png: {e}")))?;
+            let data = &buf[..frame.buffer_size()];
+            let (channels, bits) = (frame.color_type.samples(), frame.bit_depth);
+            if bits != png::BitDepth::Eight {
+                return Err(Error::input(
+                    path,
+                    None,
+                    format!("png bit depth {bits:?}: expected 8"),
+                ));
+            }
+            let pixels = data
+                .chunks_exact(channels)
+                .map(|c| {
+                    let g = |k: usize| srgb_to_linear(c[k.min(channels - 1)] as f32 / 255.0);
+                    if channels >= 3 {
+                        [g(0), g(1), g(2)]
+                    } else {
+                        [g(0); 3]
+                    }
+                })
+                .collect();
+            Ok(Image {
+                width: w,
+                height: h,
+                pixels,
+            })
+        }
+        Some("exr") => {
+            let (w, h, pixels) = exr_io::read_rgb(&bytes)
+                .map_err(|e| Error::input(path, None, format!("exr: {e}")))?;
+            Ok(Image {
+                width: w as u32,
+                height: h as u32,
+                pixels,
+            })
+        }
+        other => Err(Error::input(
+            path,
+            None,
+            format!(
+                "unknown image extension {:?}: expected .png or .exr",
+                other.unwrap_or("")
+            ),
+        )),
+    }
+}
+
+mod exr_io {
+    use exr::prelude::*;
+    use std::io::Cursor;
+
+    /// The first RGB(A) layer of an EXR as linear f32 RGB.
+    pub fn read_rgb(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<[f32; 3]>), String> {
+        let image = read()
+            .no_deep_data()
+            .largest_resolution_level()
+            .rgba_channels(
+                |res, _| (res.width(), vec![[0f32; 3]; res.width() * res.height()]),
+                |(w, px): &mut (usize, Vec<[f32; 3]>),
+                 pos: Vec2<usize>,
+                 (r, g, b, _a): (f32, f32, f32, f32)| {
+                    px[pos.y() * *w + pos.x()] = [r, g, b];
+                },
+            )
+            .first_valid_layer()
+            .all_attributes()
+            .from_buffered(Cursor::new(bytes))
+            .map_err(|e| e.to_string())?;
+        let size = image.layer_data.size;
+        let (_, pixels) = image.layer_data.channel_data.pixels;
+        Ok((size.width(), size.height(), pixels))
+    }
+}
+
+/// Differences between two images of the same size.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Comparison {
+    pub rmse: f64,
+    pub psnr: f64,
+    pub mae: f64,
+    /// Mean FLIP error (0 identical, 1 most different), at 67 pixels per degree.
+    pub flip: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// Compare two images: RMSE, PSNR (peak 1) and MAE over linear channel values, and mean FLIP.
+pub fn compare(a: &Image, b: &Image) -> Result<Comparison> {
+    if a.width != b.width || a.height != b.height {
+        return Err(Error::usage(format!(
+            "images differ in size: {}x{} and {}x{}",
+            a.width, a.height, b.width, b.height
+        )));
+    }
+    let n = (a.pixels.len() * 3).max(1) as f64;
+    let (mut se, mut ae) = (0.0f64, 0.0f64);
+    for (p, q) in a.pixels.iter().zip(&b.pixels) {
+        for k in 0..3 {
+            let d = (p[k] - q[k]) as f64;
+            se += d * d;
+            ae += d.abs();
+        }
+    }
+    let rmse = (se / n).sqrt();
+    let psnr = if rmse > 0.0 {
+        -20.0 * rmse.log10()
+    } else {
+        f64::INFINITY
+    };
+    let fa = nv_flip::FlipImageRgb8::with_data(a.width, a.height, &srgb8(a));
+    let fb = nv_flip::FlipImageRgb8::with_data(b.width, b.height, &srgb8(b));
+    let map = nv_flip::flip(fa, fb, nv_flip::DEFAULT_PIXELS_PER_DEGREE);
+    let values = map.to_vec();
+    let flip = values.iter().map(|&v| v as f64).sum::<f64>() / values.len().max(1) as f64;
+    Ok(Comparison {
+        rmse,
+        psnr,
+        mae: ae / n,
+        flip,
+        width: a.width,
+        height: a.height,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gradient(w: u32, h: u32, k: f32) -> Image {
+        Image {
+            width: w,
+            height: h,
+            pixels: (0..w * h)
+                .map(|i| {
+                    [
+                        (i % w) as f32 / w as f32 * k,
+                        0.5,
+                        (i / w) as f32 / h as f32,
+                    ]
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn exr_round_trip_is_exact_and_png_within_quantisation() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let img = gradient(17, 9, 1.0);
+        let exr = dir.path().join("a.exr");
+        write(&exr, &img).expect("writes");
+        assert_eq!(read(&exr).expect("reads"), img);
+        let png = dir.path().join("a.png");
+        write(&png, &img).expect("writes");
+        let back = read(&png).expect("reads");
+        for (p, q) in img.pixels.iter().zip(&back.pixels) {
+            for k in 0..3 {
+                // One 8-bit sRGB step is at most 1/255 * d(linear)/d(srgb) <= 0.013.
+                assert!((p[k] - q[k]).abs() < 0.013, "{p:?} vs {q:?}");
+            }
+        }
+        assert_eq!(
+            encode_exr(&img).expect("exr"),
+            encode_exr(&img).expect("exr")
+        );
+    }
+
+    #[test]
+    fn metrics_match_hand_computation() {
+        let a = gradient(8, 8, 1.0);
+        let mut b = a.clone();
+        for p in &mut b.pixels {
+            p[1] += 0.1;
+        }
+        let c = compare(&a, &b).expect("same size");
+        // One channel of three off by 0.1: MSE = 0.01 / 3.
+        assert!((c.rmse - (0.01f64 / 3.0).sqrt()).abs() < 1e-6);
+        assert!((c.mae - 0.1 / 3.0).abs() < 1e-6);
+        assert!((c.psnr - (-20.0 * c.rmse.log10())).abs() < 1e-9);
+        assert!(c.flip > 0.0);
+        let same = compare(&a, &a).expect("same size");
+        assert_eq!((same.rmse, same.flip), (0.0, 0.0));
+        assert!(compare(&a, &gradient(4, 8, 1.0)).is_err());
+    }
+}

@@ -1,0 +1,562 @@
+//! The scene file (`formats/scene.md`): camera, lights, background, optical-depth scale, opaque
+//! meshes, and texel surfaces — patch sets from `vtex map`, or a base mesh and a texel mapped on
+//! the fly, or a sample mesh baked on the fly. Relative paths resolve from the scene's folder.
+//! Loading reads every file the scene names and builds the BVHs; tracing reads nothing.
+
+use crate::error::{Error, Result};
+use crate::format::vtex::Texel;
+use crate::map::patch::Patch;
+use crate::map::{FLAG_DEGENERATE, MapOptions, build_patches};
+use crate::render::bvh::Bvh;
+use crate::render::medium::RenderTexel;
+use crate::render::shading::PhongParams;
+use glam::{DVec2, DVec3, Vec3};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SceneFile {
+    camera: CameraDesc,
+    #[serde(default)]
+    light: Vec<LightDesc>,
+    #[serde(default)]
+    mesh: Vec<MeshDesc>,
+    #[serde(default)]
+    texel: Vec<TexelDesc>,
+    background: Option<[f64; 3]>,
+    ambient: Option<[f64; 3]>,
+    tau: Option<f64>,
+    spp: Option<u32>,
+    seed: Option<u64>,
+    lod_bias: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CameraDesc {
+    eye: [f64; 3],
+    target: [f64; 3],
+    up: Option<[f64; 3]>,
+    fov: Option<f64>,
+    width: Option<u32>,
+    height: Option<u32>,
+    spp: Option<u32>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LightDesc {
+    kind: String,
+    direction: Option<[f64; 3]>,
+    position: Option<[f64; 3]>,
+    color: Option<[f64; 3]>,
+    intensity: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeshDesc {
+    path: String,
+    color: Option<[f64; 3]>,
+    kd: Option<f64>,
+    ks: Option<f64>,
+    shininess: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TexelDesc {
+    /// A patch set from `vtex map`.
+    patches: Option<String>,
+    /// Or: a base mesh, mapped on the fly with `height` and `tiles`...
+    mesh: Option<String>,
+    /// ... carrying this `.vtex` ...
+    texel: Option<String>,
+    /// ... or a sample mesh baked on the fly at `resolution`, with `cyclic` and `bounds`.
+    sample: Option<String>,
+    resolution: Option<u32>,
+    cyclic: Option<bool>,
+    solid: Option<bool>,
+    bounds: Option<[f64; 6]>,
+    height: Option<f64>,
+    tiles: Option<[f64; 2]>,
+    jitter: Option<f64>,
+    comb: Option<[f64; 3]>,
+    height_var: Option<f64>,
+    seed: Option<u64>,
+    /// Render the base surface under the shells as opaque geometry (default true).
+    base: Option<bool>,
+    base_color: Option<[f64; 3]>,
+}
+
+/// A pinhole camera with an orthonormal frame.
+#[derive(Debug, Clone, Copy)]
+pub struct Camera {
+    pub eye: DVec3,
+    pub forward: DVec3,
+    pub right: DVec3,
+    pub up: DVec3,
+    pub tan_half_fov: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Camera {
+    /// The unit direction through image point `(x, y)` in pixels (0,0 top left).
+    pub fn direction(&self, x: f64, y: f64) -> DVec3 {
+        let aspect = self.width as f64 / self.height as f64;
+        let px = (2.0 * x / self.width as f64 - 1.0) * self.tan_half_fov * aspect;
+        let py = (1.0 - 2.0 * y / self.height as f64) * self.tan_half_fov;
+        (self.forward + self.right * px + self.up * py).normalize()
+    }
+
+    /// The cone's radius growth: half a pixel's width at unit distance.
+    pub fn pixel_half_angle(&self) -> f64 {
+        self.tan_half_fov / self.height as f64
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub enum LightKind {
+    /// Unit direction toward the light.
+    Directional(DVec3),
+    Point(DVec3),
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct Light {
+    pub kind: LightKind,
+    /// colour x intensity.
+    pub radiance: DVec3,
+}
+
+impl Light {
+    /// Direction toward the light from `x`, the irradiance scale there, and the distance.
+    #[inline]
+    pub fn toward(&self, x: DVec3) -> (DVec3, DVec3, f64) {
+        match self.kind {
+            LightKind::Directional(d) => (d, self.radiance, f64::INFINITY),
+            LightKind::Point(p) => {
+                let v = p - x;
+                let d2 = v.length_squared().max(1e-300);
+                let d = d2.sqrt();
+                (v / d, self.radiance / d2, d)
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct Material {
+    pub color: DVec3,
+    pub phong: PhongParams,
+}
+
+/// An opaque triangle: vertices, vertex normals (face normal where the mesh has none).
+#[derive(Debug, Clone, Copy)]
+pub struct Triangle {
+    pub v: [Vec3; 3],
+    pub n: [Vec3; 3],
+    pub material: u32,
+}
+
+/// A texel shell in the scene.
+#[derive(Debug, Clone, Copy)]
+pub struct Shell {
+    pub patch: Patch,
+    pub texel: u32,
+    /// The material of the opaque base surface, if rendered.
+    pub base: Option<u32>,
+}
+
+/// Everything the tracer needs, loaded.
+pub struct Scene {
+    pub camera: Camera,
+    pub spp: u32,
+    pub seed: u64,
+    pub lights: Vec<Light>,
+    pub background: DVec3,
+    pub ambient: DVec3,
+    pub tau: f64,
+    pub lod_bias: f64,
+    pub materials: Vec<Material>,
+    pub triangles: Vec<Triangle>,
+    pub shells: Vec<Shell>,
+    pub texels: Vec<RenderTexel>,
+    /// Over the triangles, then the shells' bases (index `triangles.len() + shell`).
+    pub opaque_bvh: Bvh,
+    pub shell_bvh: Bvh,
+    /// A length scale of the scene (its bounding box diagonal), for ray offsets.
+    pub scale: f64,
+}
+
+fn v3(a: [f64; 3]) -> DVec3 {
+    DVec3::from_array(a)
+}
+
+fn check_finite(path: &Path, what: &str, values: &[f64]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::input(
+            path,
+            None,
+            format!("{what}: expected finite numbers, got {values:?}"),
+        ))
+    }
+}
+
+/// Load a scene file and everything it names.
+pub fn load(path: &Path) -> Result<Scene> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::input(path, None, e))?;
+    let desc: SceneFile = toml::from_str(&text).map_err(|e| {
+        let place = e.span().map(|s| {
+            let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+            line.to_string()
+        });
+        Error::input(path, place.as_deref(), e.message().trim())
+    })?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let rel = |p: &str| -> PathBuf { dir.join(p) };
+
+    // Camera.
+    let c = &desc.camera;
+    let up = c.up.unwrap_or([0.0, 0.0, 1.0]);
+    check_finite(path, "camera", &[c.eye, c.target, up].concat())?;
+    let fov = c.fov.unwrap_or(40.0);
+    if !(fov > 0.0 && fov < 179.0) {
+        return Err(Error::input(
+            path,
+            None,
+            format!("camera fov {fov}: expected degrees in (0, 179)"),
+        ));
+    }
+    let forward = (v3(c.target) - v3(c.eye)).normalize_or_zero();
+    let right = forward.cross(v3(up)).normalize_or_zero();
+    if forward == DVec3::ZERO || right == DVec3::ZERO {
+        return Err(Error::input(
+            path,
+            None,
+            "camera: eye equals target, or up is parallel to the view",
+        ));
+    }
+    let width = c.width.unwrap_or(444);
+    let height = c.height.unwrap_or(444);
+    if width == 0 || height == 0 || width > 16384 || height > 16384 {
+        return Err(Error::input(
+            path,
+            None,
+            format!("camera size {width}x{height}: expected 1..16384 each"),
+        ));
+    }
+    let camera = Camera {
+        eye: v3(c.eye),
+        forward,
+        right,
+        up: right.cross(forward),
+        tan_half_fov: (fov.to_radians() / 2.0).tan(),
+        width,
+        height,
+    };
+    let spp = c.spp.or(desc.spp).unwrap_or(1);
+    if spp == 0 || spp > 65536 {
+        return Err(Error::input(
+            path,
+            None,
+            format!("spp {spp}: expected 1..65536"),
+        ));
+    }
+
+    // Lights.
+    let mut lights = Vec::new();
+    for (i, l) in desc.light.iter().enumerate() {
+        let color = v3(l.color.unwrap_or([1.0; 3]));
+        let intensity = l.intensity.unwrap_or(1.0);
+        check_finite(
+            path,
+            &format!("light {i}"),
+            &[color.x, color.y, color.z, intensity],
+        )?;
+        let kind = match (l.kind.as_str(), l.direction, l.position) {
+            ("directional", Some(d), _) => {
+                check_finite(path, &format!("light {i} direction"), &d)?;
+                let d = v3(d).normalize_or_zero();
+                if d == DVec3::ZERO {
+                    return Err(Error::input(
+                        path,
+                        None,
+                        format!("light {i}: direction is zero"),
+                    ));
+                }
+                // The file gives the direction the light travels; store the way toward it.
+                LightKind::Directional(-d)
+            }
+            ("point", _, Some(p)) => {
+                check_finite(path, &format!("light {i} position"), &p)?;
+                LightKind::Point(v3(p))
+            }
+            (k, _, _) => {
+                return Err(Error::input(
+                    path,
+                    None,
+                    format!(
+                        "light {i}: kind {k:?} needs `direction` (directional) or `position` (point)"
+                    ),
+                ));
+            }
+        };
+        lights.push(Light {
+            kind,
+            radiance: color * intensity,
+        });
+    }
+
+    // Opaque meshes.
+    let mut materials = Vec::new();
+    let mut triangles = Vec::new();
+    for m in &desc.mesh {
+        let mesh = crate::mesh::load(&rel(&m.path))?;
+        let phong = PhongParams {
+            kd: m.kd.unwrap_or(1.0),
+            ks: m.ks.unwrap_or(0.0),
+            shininess: m.shininess.unwrap_or(20.0),
+        };
+        let base = materials.len() as u32;
+        for mat in &mesh.materials {
+            let color = m
+                .color
+                .map(v3)
+                .unwrap_or(Vec3::from_array(mat.color).as_dvec3());
+            materials.push(Material { color, phong });
+        }
+        for f in &mesh.faces {
+            let cs = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+            for k in 1..cs.len().saturating_sub(1) {
+                let idx = [cs[0], cs[k], cs[k + 1]];
+                let v = idx.map(|c| mesh.positions[c.position as usize]);
+                let face_n = (v[1] - v[0]).cross(v[2] - v[0]).normalize_or_zero();
+                let n = idx.map(|c| {
+                    if c.normal != crate::mesh::NONE {
+                        mesh.normals[c.normal as usize].normalize_or(face_n)
+                    } else {
+                        face_n
+                    }
+                });
+                triangles.push(Triangle {
+                    v,
+                    n,
+                    material: base + f.material,
+                });
+            }
+        }
+    }
+
+    // Texel surfaces.
+    let mut shells = Vec::new();
+    let mut texels = Vec::new();
+    for (i, t) in desc.texel.iter().enumerate() {
+        let where_ = |why: String| Error::input(path, None, format!("texel {i}: {why}"));
+        let base_material = if t.base.unwrap_or(true) {
+            materials.push(Material {
+                color: v3(t.base_color.unwrap_or([0.25, 0.22, 0.18])),
+                phong: PhongParams {
+                    kd: 1.0,
+                    ks: 0.0,
+                    shininess: 20.0,
+                },
+            });
+            Some(materials.len() as u32 - 1)
+        } else {
+            None
+        };
+        let (patches, texel): (Vec<Patch>, Texel) = if let Some(p) = &t.patches {
+            let file = rel(p);
+            let bytes = crate::format::read_file(&file)?;
+            let set = crate::format::vpatch::decode(&file, &bytes)?;
+            let texel_path = file
+                .parent()
+                .unwrap_or(Path::new("."))
+                .join(&set.texel.path);
+            let tb = crate::format::read_file(&texel_path)?;
+            if *blake3::hash(&tb).as_bytes() != set.texel.hash {
+                return Err(Error::input(
+                    &file,
+                    Some("section TEXL"),
+                    format!(
+                        "texel {} changed since it was mapped (content hash differs): map again",
+                        texel_path.display()
+                    ),
+                ));
+            }
+            let texel = crate::format::vtex::decode(&texel_path, &tb)?;
+            let live: Vec<Patch> = set
+                .patches
+                .patches
+                .iter()
+                .zip(&set.patches.flags)
+                .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
+                .map(|(p, _)| *p)
+                .collect();
+            (live, texel)
+        } else if let Some(m) = &t.mesh {
+            let texel = if let Some(tx) = &t.texel {
+                let file = rel(tx);
+                let bytes = crate::format::read_file(&file)?;
+                crate::format::vtex::decode(&file, &bytes)?
+            } else if let Some(s) = &t.sample {
+                bake_sample(&rel(s), t)?
+            } else {
+                return Err(where_(
+                    "`mesh` needs `texel` (a .vtex) or `sample` (a mesh to bake)".into(),
+                ));
+            };
+            let options = MapOptions {
+                height: t
+                    .height
+                    .ok_or_else(|| where_("`mesh` needs `height`".into()))?,
+                tiles: DVec2::from_array(t.tiles.unwrap_or([1.0, 1.0])),
+                jitter: t.jitter.unwrap_or(0.0),
+                comb: t.comb.map(v3),
+                height_var: t.height_var.unwrap_or(0.0),
+                seed: t.seed.unwrap_or(0),
+                ..Default::default()
+            };
+            options.check().map_err(|e| where_(e.to_string()))?;
+            let mesh = crate::mesh::load(&rel(m))?;
+            let (set, _) = build_patches(&mesh, &options)?;
+            let live = set
+                .patches
+                .iter()
+                .zip(&set.flags)
+                .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
+                .map(|(p, _)| *p)
+                .collect();
+            (live, texel)
+        } else {
+            return Err(where_(
+                "needs `patches` (a .vpatch), or `mesh` with `texel` or `sample`".into(),
+            ));
+        };
+        let index = texels.len() as u32;
+        texels.push(RenderTexel::from_texel(&texel));
+        shells.extend(patches.into_iter().map(|patch| Shell {
+            patch,
+            texel: index,
+            base: base_material,
+        }));
+    }
+
+    let background = v3(desc.background.unwrap_or([0.0; 3]));
+    let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
+    let tau = desc.tau.unwrap_or(1.0);
+    let lod_bias = desc.lod_bias.unwrap_or(0.0);
+    check_finite(
+        path,
+        "background, ambient, tau, lod_bias",
+        &[
+            background.x,
+            background.y,
+            background.z,
+            ambient.x,
+            ambient.y,
+            ambient.z,
+            tau,
+            lod_bias,
+        ],
+    )?;
+    if tau < 0.0 {
+        return Err(Error::input(
+            path,
+            None,
+            format!("tau {tau}: expected >= 0"),
+        ));
+    }
+
+    // BVHs: opaque triangles then shell bases; shells by their bounds.
+    let mut opaque_boxes: Vec<(Vec3, Vec3)> = triangles
+        .iter()
+        .map(|t| {
+            (
+                t.v[0].min(t.v[1]).min(t.v[2]),
+                t.v[0].max(t.v[1]).max(t.v[2]),
+            )
+        })
+        .collect();
+    let mut lo = DVec3::splat(f64::INFINITY);
+    let mut hi = DVec3::splat(f64::NEG_INFINITY);
+    for b in &opaque_boxes {
+        lo = lo.min(b.0.as_dvec3());
+        hi = hi.max(b.1.as_dvec3());
+    }
+    let pad = |(a, b): (DVec3, DVec3)| {
+        let e = (b - a).max_element() * 1e-6 + 1e-9;
+        (
+            (a - DVec3::splat(e)).as_vec3(),
+            (b + DVec3::splat(e)).as_vec3(),
+        )
+    };
+    let shell_boxes: Vec<(Vec3, Vec3)> = shells.iter().map(|s| pad(s.patch.bounds())).collect();
+    for (s, b) in shells.iter().zip(&shell_boxes) {
+        lo = lo.min(b.0.as_dvec3());
+        hi = hi.max(b.1.as_dvec3());
+        if s.base.is_some() {
+            let mut blo = DVec3::splat(f64::INFINITY);
+            let mut bhi = DVec3::splat(f64::NEG_INFINITY);
+            for p in s.patch.p {
+                blo = blo.min(p);
+                bhi = bhi.max(p);
+            }
+            opaque_boxes.push(pad((blo, bhi)));
+        } else {
+            // Keep indices aligned: an empty box is never entered.
+            opaque_boxes.push((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)));
+        }
+    }
+    let scale = if lo.x <= hi.x {
+        (hi - lo).length().max(1e-6)
+    } else {
+        1.0
+    };
+    Ok(Scene {
+        camera,
+        spp,
+        seed: desc.seed.unwrap_or(0),
+        lights,
+        background,
+        ambient,
+        tau,
+        lod_bias,
+        materials,
+        opaque_bvh: Bvh::build(&opaque_boxes),
+        shell_bvh: Bvh::build(&shell_boxes),
+        triangles,
+        shells,
+        texels,
+        scale,
+    })
+}
+
+/// Bake a sample mesh into a texel in memory (voxelize + filter with default rules).
+fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<Texel> {
+    let mesh = crate::mesh::load(sample)?;
+    let bounds = t
+        .bounds
+        .map(|b| (DVec3::new(b[0], b[1], b[2]), DVec3::new(b[3], b[4], b[5])));
+    if let Some((lo, hi)) = bounds {
+        crate::voxelize::check_bounds(lo, hi)?;
+    }
+    let options = crate::voxelize::VoxelizeOptions {
+        resolution: t.resolution.unwrap_or(64),
+        bounds,
+        cyclic: t.cyclic.unwrap_or(false),
+        solid: t.solid.unwrap_or(false),
+        ..Default::default()
+    };
+    let (leaves, _) = crate::voxelize::voxelize(&mesh, &options, &crate::progress::Silent)?;
+    let octree = crate::octree::build(&leaves, &Default::default())?;
+    Ok(Texel {
+        octree,
+        phong: Default::default(),
+    })
+}

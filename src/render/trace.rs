@@ -1,0 +1,751 @@
+//! The integrator: one thin cone per pixel sample, front-to-back compositing through the texel
+//! shells a ray crosses, shadow rays through texels and opaque geometry (single scattering), and
+//! the `--reference` mode that traces the texel's source triangles through the same mapping.
+//!
+//! Per shell interval the path is straight in texture space between the entry and exit points
+//! (paper §2.1). Each constant segment of the octree walk contributes
+//! `alpha = 1 - exp(-tau rho sigma(w_t) dL_t)` with `w_t`, `dL_t` the texture-space direction and
+//! length: optical depth is that of the deformed sample geometry, whatever the mapping's scale
+//! (it equals `tau rho' sigma dL` in world lengths with `rho' = rho dL_t / dL`). Local light is
+//! light x shadow transmittance x ellipsoid reflectance x albedo; the shadow ray starts at the
+//! shading point but leaves out the octree cell it starts in, whose own occlusion the ellipsoid's
+//! self-shadowing already accounts for (paper §3.2).
+//!
+//! Determinism: every pixel is computed on its own, with sub-pixel positions from a hash of
+//! (pixel, sample, seed); the image does not depend on the thread count.
+
+use crate::error::{Error, Result};
+use crate::map::patch::Patch;
+use crate::math::{Rng, Sym3};
+use crate::progress::Progress;
+use crate::render::bvh::Bvh;
+use crate::render::medium::{CellId, RenderTexel, Step};
+use crate::render::scene::{Scene, Triangle};
+use crate::render::shading::{PhongParams, phong, reflectance_fast};
+use glam::{DMat3, DVec2, DVec3, Vec3};
+use rayon::prelude::*;
+
+/// Transmittance under which a primary path stops.
+const T_MIN: f64 = 1e-3;
+/// Optical depth over which a shadow ray counts as blocked.
+const SHADOW_DEPTH_MAX: f64 = 9.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Volumetric texels (the paper's renderer).
+    Volume,
+    /// The texels' source triangles through the same mapping: the ground truth.
+    Reference,
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct RenderOptions {
+    pub width: Option<u32>,
+    pub height: Option<u32>,
+    pub spp: Option<u32>,
+    pub mode: Mode,
+}
+
+/// A linear RGB image, rows top to bottom.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<[f32; 3]>,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RenderStats {
+    pub primary_rays: u64,
+    pub shadow_rays: u64,
+    pub voxel_steps: u64,
+}
+
+impl RenderStats {
+    fn add(&mut self, o: &RenderStats) {
+        self.primary_rays += o.primary_rays;
+        self.shadow_rays += o.shadow_rays;
+        self.voxel_steps += o.voxel_steps;
+    }
+}
+
+/// A stretch of a ray inside one shell: world `t`, shell coordinates at both ends.
+#[derive(Debug, Clone, Copy)]
+struct Interval {
+    t0: f64,
+    t1: f64,
+    uvw0: DVec3,
+    uvw1: DVec3,
+    shell: u32,
+}
+
+/// The source triangles of a texel in one tile, with copies of those that cross a side shifted
+/// into the tile, under a BVH (reference mode).
+struct SourceSet {
+    tris: Vec<[DVec3; 4]>, // 3 vertices and the albedo
+    bvh: Bvh,
+}
+
+impl SourceSet {
+    fn new(texel: &RenderTexel) -> SourceSet {
+        let mut tris = Vec::new();
+        for t in &texel.source {
+            let v = t.v.map(|p| Vec3::from_array(p).as_dvec3());
+            let lo = v[0].min(v[1]).min(v[2]);
+            let hi = v[0].max(v[1]).max(v[2]);
+            // Copies shifted by whole tiles so every tile sees what overlaps it.
+            for dx in -1i32..=1 {
+                for dy in -1i32..=1 {
+                    let shift = DVec3::new(dx as f64, dy as f64, 0.0);
+                    let (a, b) = (lo + shift, hi + shift);
+                    if a.x < 1.0 && b.x > 0.0 && a.y < 1.0 && b.y > 0.0 {
+                        let albedo = Vec3::from_array(t.albedo).as_dvec3();
+                        tris.push([v[0] + shift, v[1] + shift, v[2] + shift, albedo]);
+                    }
+                }
+            }
+        }
+        let boxes: Vec<(Vec3, Vec3)> = tris
+            .iter()
+            .map(|t| {
+                let e = 1e-6;
+                (
+                    (t[0].min(t[1]).min(t[2]) - DVec3::splat(e)).as_vec3(),
+                    (t[0].max(t[1]).max(t[2]) + DVec3::splat(e)).as_vec3(),
+                )
+            })
+            .collect();
+        SourceSet {
+            bvh: Bvh::build(&boxes),
+            tris,
+        }
+    }
+}
+
+/// Ray/triangle intersection (Möller–Trumbore, two-sided) in f64: `(t, b1, b2)`.
+#[inline]
+fn triangle_hit(
+    v: [DVec3; 3],
+    o: DVec3,
+    d: DVec3,
+    t_min: f64,
+    t_max: f64,
+) -> Option<(f64, f64, f64)> {
+    let e1 = v[1] - v[0];
+    let e2 = v[2] - v[0];
+    let p = d.cross(e2);
+    let det = e1.dot(p);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = o - v[0];
+    let b1 = s.dot(p) * inv;
+    if !(0.0..=1.0).contains(&b1) {
+        return None;
+    }
+    let q = s.cross(e1);
+    let b2 = d.dot(q) * inv;
+    if b2 < 0.0 || b1 + b2 > 1.0 {
+        return None;
+    }
+    let t = e2.dot(q) * inv;
+    (t > t_min && t < t_max).then_some((t, b1, b2))
+}
+
+/// What the closest opaque hit is.
+enum Surface {
+    Triangle(u32, f64, f64),
+    Base(u32, f64, f64),
+}
+
+struct Scratch {
+    primary: Vec<Interval>,
+    shadow: Vec<Interval>,
+}
+
+pub struct Tracer<'a> {
+    scene: &'a Scene,
+    mode: Mode,
+    sources: Vec<SourceSet>,
+}
+
+/// World-per-texture Jacobian of a shell at `uvw`: columns `dX/ds, dX/dt, dX/dw`.
+fn texture_jacobian(p: &Patch, uvw: DVec3) -> DMat3 {
+    let j = p.jacobian(uvw.x, uvw.y, uvw.z);
+    let (u, v) = (uvw.x, uvw.y);
+    let st = &p.st;
+    let ds_du = (st[1] - st[0]) * (1.0 - v) + (st[2] - st[3]) * v;
+    let ds_dv = (st[3] - st[0]) * (1.0 - u) + (st[2] - st[1]) * u;
+    let det = ds_du.x * ds_dv.y - ds_dv.x * ds_du.y;
+    if det.abs() < 1e-300 {
+        return j;
+    }
+    // Inverse of G = [ds_du ds_dv] (columns), applied to the (u, v) columns of J.
+    let g_inv = [
+        [ds_dv.y / det, -ds_dv.x / det],
+        [-ds_du.y / det, ds_du.x / det],
+    ];
+    let col_s = j.x_axis * g_inv[0][0] + j.y_axis * g_inv[1][0];
+    let col_t = j.x_axis * g_inv[0][1] + j.y_axis * g_inv[1][1];
+    DMat3::from_cols(col_s, col_t, j.z_axis)
+}
+
+fn texture_point(p: &Patch, uvw: DVec3) -> DVec3 {
+    let st: DVec2 = p.texel_st(uvw.x, uvw.y);
+    DVec3::new(st.x, st.y, uvw.z)
+}
+
+impl<'a> Tracer<'a> {
+    pub fn new(scene: &'a Scene, mode: Mode) -> Result<Tracer<'a>> {
+        let mut sources = Vec::new();
+        if mode == Mode::Reference {
+            for (i, t) in scene.texels.iter().enumerate() {
+                if t.source.is_empty() {
+                    return Err(Error::usage(format!(
+                        "--reference: texel {i} carries no source triangles (bake it again with this vtex)"
+                    )));
+                }
+                sources.push(SourceSet::new(t));
+            }
+        }
+        Ok(Tracer {
+            scene,
+            mode,
+            sources,
+        })
+    }
+
+    /// The closest opaque hit along the ray within `(t_min, t_max)`.
+    fn closest_opaque(&self, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, Surface)> {
+        let s = self.scene;
+        let ntri = s.triangles.len() as u32;
+        let mut best: Option<(f64, Surface)> = None;
+        let tm = if t_max.is_finite() {
+            t_max as f32
+        } else {
+            f32::INFINITY
+        };
+        s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
+            let limit = if limit.is_finite() {
+                (limit as f64).min(best.as_ref().map_or(t_max, |b| b.0))
+            } else {
+                best.as_ref().map_or(t_max, |b| b.0)
+            };
+            if i < ntri {
+                let t = &s.triangles[i as usize];
+                if let Some((th, b1, b2)) =
+                    triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, limit)
+                {
+                    best = Some((th, Surface::Triangle(i, b1, b2)));
+                }
+            } else {
+                let shell = &s.shells[(i - ntri) as usize];
+                let bottom = shell.patch.face(crate::map::patch::Face::Bottom);
+                let (hits, k) = bottom.intersect(o, d, t_min, limit, 1e-9);
+                if k > 0 {
+                    best = Some((hits[0].t, Surface::Base(i - ntri, hits[0].u, hits[0].v)));
+                }
+            }
+            Some(best.as_ref().map_or(tm, |b| (b.0 as f32) * (1.0 + 1e-6)))
+        });
+        best
+    }
+
+    /// Whether anything opaque lies on the ray within `(t_min, t_max)`.
+    fn any_opaque(&self, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> bool {
+        let s = self.scene;
+        let ntri = s.triangles.len() as u32;
+        let mut hit = false;
+        let tm = if t_max.is_finite() {
+            (t_max as f32) * (1.0 + 1e-6)
+        } else {
+            f32::INFINITY
+        };
+        s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
+            if i < ntri {
+                let t = &s.triangles[i as usize];
+                hit = triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, t_max).is_some();
+            } else {
+                let b = s.shells[(i - ntri) as usize]
+                    .patch
+                    .face(crate::map::patch::Face::Bottom);
+                hit = b.intersect(o, d, t_min, t_max, 1e-9).1 > 0;
+            }
+            (!hit).then_some(limit)
+        });
+        hit
+    }
+
+    /// The shell intervals along the ray within `(0, t_max)`, sorted by entry. For the shell
+    /// `origin.0` the point `t = 0` has shell coordinates `origin.1` (the ray starts inside it).
+    fn intervals(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        t_max: f64,
+        origin: Option<(u32, DVec3)>,
+        out: &mut Vec<Interval>,
+    ) {
+        out.clear();
+        let s = self.scene;
+        let tm = if t_max.is_finite() {
+            (t_max as f32) * (1.0 + 1e-6)
+        } else {
+            f32::INFINITY
+        };
+        s.shell_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
+            let patch = &s.shells[i as usize].patch;
+            let mut c = [(0.0, DVec3::ZERO); 12];
+            let n = patch.crossings(o, d, &mut c);
+            let mut k = 0;
+            while k + 1 < n {
+                let (ta, ua) = c[k];
+                let (tb, ub) = c[k + 1];
+                k += 2;
+                if tb <= 0.0 || ta >= t_max || tb <= ta {
+                    continue;
+                }
+                // Clip to (0, t_max), moving straight in shell coordinates.
+                let lerp = |t: f64| ua + (ub - ua) * ((t - ta) / (tb - ta));
+                let (t0, uvw0) = if ta < 0.0 {
+                    match origin {
+                        Some((sh, uvw)) if sh == i => (0.0, uvw),
+                        _ => (0.0, lerp(0.0)),
+                    }
+                } else {
+                    (ta, ua)
+                };
+                let (t1, uvw1) = if tb > t_max {
+                    (t_max, lerp(t_max))
+                } else {
+                    (tb, ub)
+                };
+                out.push(Interval {
+                    t0,
+                    t1,
+                    uvw0,
+                    uvw1,
+                    shell: i,
+                });
+            }
+            Some(limit)
+        });
+        out.sort_by(|a, b| a.t0.total_cmp(&b.t0).then(a.shell.cmp(&b.shell)));
+    }
+
+    /// The fractional octree level for a cone of world radius `r` in a shell whose texture
+    /// space has scale `kappa` (texture length per world length).
+    fn level(&self, r: f64, kappa: f64) -> f64 {
+        -(2.0 * r * kappa).max(1e-300).log2() + self.scene.lod_bias
+    }
+
+    /// Transmittance from `x` toward a light at distance `dist` along `l`.
+    fn shadow(
+        &self,
+        x: DVec3,
+        l: DVec3,
+        dist: f64,
+        r: f64,
+        origin: Option<(u32, DVec3, CellId)>,
+        scratch: &mut Vec<Interval>,
+        stats: &mut RenderStats,
+    ) -> f64 {
+        stats.shadow_rays += 1;
+        let eps = 1e-7 * self.scene.scale;
+        if self.any_opaque(x, l, eps, dist) {
+            return 0.0;
+        }
+        self.intervals(x, l, dist, origin.map(|o| (o.0, o.1)), scratch);
+        let mut depth = 0.0;
+        for iv in scratch.iter() {
+            let shell = &self.scene.shells[iv.shell as usize];
+            let a = texture_point(&shell.patch, iv.uvw0);
+            let b = texture_point(&shell.patch, iv.uvw1);
+            let len = (b - a).length();
+            if len <= 0.0 {
+                continue;
+            }
+            if self.mode == Mode::Reference {
+                if self.source_hit(shell.texel, a, b).is_some() {
+                    return 0.0;
+                }
+                continue;
+            }
+            let texel = &self.scene.texels[shell.texel as usize];
+            let w = (b - a) / len;
+            let mid = (iv.uvw0 + iv.uvw1) * 0.5;
+            let kappa = texture_jacobian(&shell.patch, mid)
+                .determinant()
+                .abs()
+                .powf(-1.0 / 3.0);
+            let lambda = self.level(r, kappa);
+            let skip = origin.filter(|o| o.0 == iv.shell).map(|o| o.2);
+            let tau = self.scene.tau;
+            stats.voxel_steps += texel.walk(
+                a,
+                b,
+                |_| lambda,
+                skip,
+                |s: &Step| {
+                    depth += tau * blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
+                    depth < SHADOW_DEPTH_MAX
+                },
+            );
+            if depth >= SHADOW_DEPTH_MAX {
+                return 0.0;
+            }
+        }
+        (-depth).exp()
+    }
+
+    /// First hit of the texture-space segment `a -> b` with the texel's source triangles:
+    /// `(fraction, texture-space normal, albedo)`.
+    fn source_hit(&self, texel: u32, a: DVec3, b: DVec3) -> Option<(f64, DVec3, DVec3)> {
+        let set = &self.sources[texel as usize];
+        let dir = b - a;
+        let mut f = 0.0;
+        // Tile by tile along the segment (2D DDA in s, t).
+        for _ in 0..1_000_000 {
+            if f >= 1.0 {
+                break;
+            }
+            let p = a + dir * (f + 1e-12);
+            let tile = DVec3::new(p.x.floor(), p.y.floor(), 0.0);
+            let mut exit: f64 = 1.0;
+            for k in 0..2 {
+                if dir[k] > 0.0 {
+                    exit = exit.min((tile[k] + 1.0 - a[k]) / dir[k]);
+                } else if dir[k] < 0.0 {
+                    exit = exit.min((tile[k] - a[k]) / dir[k]);
+                }
+            }
+            let exit = exit.max(f + 1e-12);
+            let o = a - tile;
+            let mut best: Option<(f64, usize)> = None;
+            set.bvh.walk(
+                o.as_vec3(),
+                dir.as_vec3(),
+                exit as f32 * (1.0 + 1e-6),
+                |i, limit| {
+                    let t = &set.tris[i as usize];
+                    let hi = best.map_or(exit, |b| b.0);
+                    if let Some((th, _, _)) = triangle_hit([t[0], t[1], t[2]], o, dir, f, hi) {
+                        best = Some((th, i as usize));
+                    }
+                    Some(best.map_or(limit, |b| b.0 as f32 * (1.0 + 1e-6)))
+                },
+            );
+            if let Some((th, i)) = best {
+                let t = &set.tris[i];
+                let n = (t[1] - t[0]).cross(t[2] - t[0]).normalize_or_zero();
+                return Some((th, n, t[3]));
+            }
+            f = exit;
+        }
+        None
+    }
+
+    /// Light arriving at `x` (on a surface with unit normal `n`, seen along `-v`) for Phong.
+    fn shade_opaque(
+        &self,
+        x: DVec3,
+        n: DVec3,
+        v: DVec3,
+        color: DVec3,
+        p: &PhongParams,
+        r: f64,
+        scratch: &mut Vec<Interval>,
+        stats: &mut RenderStats,
+    ) -> DVec3 {
+        let mut out = self.scene.ambient * color;
+        let x = x + n * (1e-6 * self.scene.scale);
+        for light in &self.scene.lights {
+            let (l, e, dist) = light.toward(x);
+            if n.dot(l) <= 0.0 {
+                continue;
+            }
+            let ts = self.shadow(x, l, dist, r, None, scratch, stats);
+            if ts > 0.0 {
+                out += e * color * (ts * phong(n, v, l, p));
+            }
+        }
+        out
+    }
+
+    /// Radiance along a ray whose cone has radius `r0 + slope t`.
+    fn trace(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        slope: f64,
+        scratch: &mut Scratch,
+        stats: &mut RenderStats,
+    ) -> DVec3 {
+        stats.primary_rays += 1;
+        let s = self.scene;
+        let hit = self.closest_opaque(o, d, 0.0, f64::INFINITY);
+        let t_opaque = hit.as_ref().map_or(f64::INFINITY, |h| h.0);
+        let mut primary = std::mem::take(&mut scratch.primary);
+        self.intervals(o, d, t_opaque, None, &mut primary);
+        let mut radiance = DVec3::ZERO;
+        let mut transmittance = 1.0;
+        let v = -d;
+        'intervals: for iv in &primary {
+            if transmittance < T_MIN {
+                break;
+            }
+            let shell = &s.shells[iv.shell as usize];
+            let texel = &s.texels[shell.texel as usize];
+            let a = texture_point(&shell.patch, iv.uvw0);
+            let b = texture_point(&shell.patch, iv.uvw1);
+            let len = (b - a).length();
+            if len <= 0.0 {
+                continue;
+            }
+            let w = (b - a) / len;
+            if self.mode == Mode::Reference {
+                if let Some((f, n_t, albedo)) = self.source_hit(shell.texel, a, b) {
+                    let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * f;
+                    let x = o + d * (iv.t0 + (iv.t1 - iv.t0) * f);
+                    let jt = texture_jacobian(&shell.patch, uvw);
+                    let mut n = (jt.inverse().transpose() * n_t).normalize_or_zero();
+                    if n.dot(v) < 0.0 {
+                        n = -n;
+                    }
+                    radiance += self.shade_opaque(
+                        x,
+                        n,
+                        v,
+                        albedo,
+                        &texel.phong,
+                        0.0,
+                        &mut scratch.shadow,
+                        stats,
+                    ) * transmittance;
+                    transmittance = 0.0;
+                    break 'intervals;
+                }
+                continue;
+            }
+            let mid = (iv.uvw0 + iv.uvw1) * 0.5;
+            let kappa = texture_jacobian(&shell.patch, mid)
+                .determinant()
+                .abs()
+                .powf(-1.0 / 3.0);
+            let dt = iv.t1 - iv.t0;
+            let tau = s.tau;
+            let mut shadow_buf = std::mem::take(&mut scratch.shadow);
+            stats.voxel_steps += texel.walk(
+                a,
+                b,
+                |f| self.level(slope * (iv.t0 + dt * f), kappa),
+                None,
+                |step: &Step| {
+                    let ext = tau * blend_extinction(texel, step, w);
+                    if ext <= 0.0 {
+                        return true;
+                    }
+                    let alpha = 1.0 - (-ext * (step.f1 - step.f0) * len).exp();
+                    if transmittance * alpha < 1e-5 {
+                        transmittance *= 1.0 - alpha;
+                        return transmittance >= T_MIN;
+                    }
+                    // Shade at the middle of the step.
+                    let fm = 0.5 * (step.f0 + step.f1);
+                    let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
+                    let t = iv.t0 + dt * fm;
+                    let x = o + d * t;
+                    let jt = texture_jacobian(&shell.patch, uvw);
+                    let (q_inv, albedo) = blend_shape(texel, step, w);
+                    let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
+                    let r = slope * t;
+                    let mut local = s.ambient * albedo;
+                    for light in &s.lights {
+                        let (l, e, dist) = light.toward(x);
+                        let ts = self.shadow(
+                            x,
+                            l,
+                            dist,
+                            r,
+                            Some((iv.shell, uvw, step.cell)),
+                            &mut shadow_buf,
+                            stats,
+                        );
+                        if ts > 0.0 {
+                            local +=
+                                e * albedo * (ts * reflectance_fast(&a_world, v, l, &texel.phong));
+                        }
+                    }
+                    radiance += local * (transmittance * alpha);
+                    transmittance *= 1.0 - alpha;
+                    transmittance >= T_MIN
+                },
+            );
+            scratch.shadow = shadow_buf;
+        }
+        scratch.primary = primary;
+        if transmittance >= T_MIN {
+            let behind = match hit {
+                Some((t, surface)) => {
+                    let x = o + d * t;
+                    let (mut n, material) = match surface {
+                        Surface::Triangle(i, b1, b2) => {
+                            let tri: &Triangle = &s.triangles[i as usize];
+                            let n = tri.n[0].as_dvec3() * (1.0 - b1 - b2)
+                                + tri.n[1].as_dvec3() * b1
+                                + tri.n[2].as_dvec3() * b2;
+                            (n.normalize_or_zero(), tri.material)
+                        }
+                        Surface::Base(i, u, w) => {
+                            let sh = &s.shells[i as usize];
+                            let j = sh.patch.jacobian(u, w, 0.0);
+                            (
+                                j.x_axis.cross(j.y_axis).normalize_or_zero(),
+                                sh.base.unwrap_or(0),
+                            )
+                        }
+                    };
+                    if n.dot(v) < 0.0 {
+                        n = -n;
+                    }
+                    let m = &s.materials[material as usize];
+                    self.shade_opaque(
+                        x,
+                        n,
+                        v,
+                        m.color,
+                        &m.phong,
+                        slope * t,
+                        &mut scratch.shadow,
+                        stats,
+                    )
+                }
+                None => s.background,
+            };
+            radiance += behind * transmittance;
+        }
+        radiance
+    }
+}
+
+/// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
+#[inline]
+fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
+    let e = |n: Option<u32>| n.map_or(0.0, |i| texel.nodes[i as usize].extinction(w));
+    match (s.coarse, s.fine) {
+        (c, f) if c == f => e(c),
+        (c, f) => (1.0 - s.w_fine) * e(c) + s.w_fine * e(f),
+    }
+}
+
+/// The shape (`Q^-1`, weighted by each level's extinction) and albedo of a step.
+fn blend_shape(texel: &RenderTexel, s: &Step, w: DVec3) -> (Sym3, DVec3) {
+    let mut a = Sym3::ZERO;
+    let mut albedo = DVec3::ZERO;
+    let mut total = 0.0;
+    for (n, weight) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
+        if let Some(i) = n {
+            let node = &texel.nodes[i as usize];
+            let k = weight * node.extinction(w);
+            if k > 0.0 {
+                a.add_scaled(&node.q_inv(), k);
+                albedo += Vec3::from_array(node.albedo).as_dvec3() * k;
+                total += k;
+            }
+        }
+    }
+    if total > 0.0 {
+        (a.scale(1.0 / total), albedo / total)
+    } else {
+        (Sym3::IDENTITY, DVec3::ZERO)
+    }
+}
+
+/// Render the scene.
+pub fn render(
+    scene: &Scene,
+    options: &RenderOptions,
+    progress: &dyn Progress,
+) -> Result<(Image, RenderStats)> {
+    let mut camera = scene.camera;
+    if let Some(w) = options.width {
+        camera.width = w;
+    }
+    if let Some(h) = options.height {
+        camera.height = h;
+    }
+    let (width, height) = (camera.width, camera.height);
+    if width == 0 || height == 0 || width > 16384 || height > 16384 {
+        return Err(Error::usage(format!(
+            "image size {width}x{height}: expected 1..16384 each"
+        )));
+    }
+    let spp = options.spp.unwrap_or(scene.spp);
+    if spp == 0 || spp > 65536 {
+        return Err(Error::usage(format!("spp {spp}: expected 1..65536")));
+    }
+    let tracer = Tracer::new(scene, options.mode)?;
+    let slope = match options.mode {
+        // Each sample's cone covers its share of the pixel.
+        Mode::Volume => camera.pixel_half_angle() / (spp as f64).sqrt(),
+        Mode::Reference => 0.0,
+    };
+    progress.start("render", height as u64);
+    let rows: Vec<(Vec<[f32; 3]>, RenderStats)> = (0..height)
+        .into_par_iter()
+        .map_init(
+            || Scratch {
+                primary: Vec::with_capacity(64),
+                shadow: Vec::with_capacity(64),
+            },
+            |scratch, y| {
+                let mut stats = RenderStats::default();
+                let mut row = Vec::with_capacity(width as usize);
+                for x in 0..width {
+                    let mut sum = DVec3::ZERO;
+                    let pixel = y as u64 * width as u64 + x as u64;
+                    let mut rng = Rng::new(scene.seed ^ pixel.wrapping_mul(0xD134_2543_DE82_EF95));
+                    for k in 0..spp {
+                        let (jx, jy) = if spp == 1 {
+                            (0.5, 0.5)
+                        } else {
+                            // Stratified over a sqrt(spp) grid where spp is a square, jittered.
+                            let (r1, r2) = (rng.next_f64(), rng.next_f64());
+                            let g = (spp as f64).sqrt().round() as u32;
+                            if g * g == spp {
+                                (
+                                    ((k % g) as f64 + r1) / g as f64,
+                                    ((k / g) as f64 + r2) / g as f64,
+                                )
+                            } else {
+                                (r1, r2)
+                            }
+                        };
+                        let d = camera.direction(x as f64 + jx, y as f64 + jy);
+                        sum += tracer.trace(camera.eye, d, slope, scratch, &mut stats);
+                    }
+                    let c = sum / spp as f64;
+                    row.push([c.x as f32, c.y as f32, c.z as f32]);
+                }
+                progress.advance(1);
+                (row, stats)
+            },
+        )
+        .collect();
+    progress.finish();
+    let mut stats = RenderStats::default();
+    let mut pixels = Vec::with_capacity((width * height) as usize);
+    for (row, s) in rows {
+        pixels.extend(row);
+        stats.add(&s);
+    }
+    Ok((
+        Image {
+            width,
+            height,
+            pixels,
+        },
+        stats,
+    ))
+}

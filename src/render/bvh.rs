@@ -215,7 +215,7 @@ fn slab(n: &BvhNode, o: Vec3, inv: Vec3, t_max: f32) -> bool {
     let near = t0.min(t1).max_element().max(0.0);
     let far = t0.max(t1).min_element().min(t_max);
     // NaN (a ray in a box's plane with a zero direction) counts as a hit: never miss by accident.
-    !(near > far * (1.0 + 4.0 * f32::EPSILON))
+    near.is_nan() || far.is_nan() || near <= far * (1.0 + 4.0 * f32::EPSILON)
 }
 
 #[cfg(test)]

@@ -62,6 +62,51 @@ pub struct CellId {
     pub index: (u32, u32, u32),
 }
 
+impl CellId {
+    /// The cell of `level` containing texture point `p` (`w` clamped into the volume).
+    pub fn at(p: DVec3, level: u32) -> CellId {
+        let tile = (p.x.floor() as i64, p.y.floor() as i64);
+        let scale = (1u64 << level) as f64;
+        let max = (1u64 << level) - 1;
+        let i = |x: f64| ((x * scale).max(0.0) as u64).min(max) as u32;
+        CellId {
+            tile,
+            level: level as u8,
+            index: (
+                i(p.x - tile.0 as f64),
+                i(p.y - tile.1 as f64),
+                i(p.z.clamp(0.0, 1.0)),
+            ),
+        }
+    }
+
+    /// The cell's box in tiled texture space.
+    pub fn bounds(&self) -> (DVec3, DVec3) {
+        let size = 1.0 / (1u64 << self.level) as f64;
+        let lo = DVec3::new(
+            self.tile.0 as f64 + self.index.0 as f64 * size,
+            self.tile.1 as f64 + self.index.1 as f64 * size,
+            self.index.2 as f64 * size,
+        );
+        (lo, lo + DVec3::splat(size))
+    }
+
+    /// The fraction along `a -> b` where a path starting inside the cell leaves it.
+    pub fn exit_fraction(&self, a: DVec3, b: DVec3) -> f64 {
+        let (lo, hi) = self.bounds();
+        let dir = b - a;
+        let mut exit = f64::INFINITY;
+        for k in 0..3 {
+            if dir[k] > 0.0 {
+                exit = exit.min((hi[k] - a[k]) / dir[k]);
+            } else if dir[k] < 0.0 {
+                exit = exit.min((lo[k] - a[k]) / dir[k]);
+            }
+        }
+        exit.max(0.0)
+    }
+}
+
 /// One constant segment of the walk: fractions `f0..f1` of the path, and the nodes of the
 /// coarse (`floor`) and fine (`ceil`) levels with the fine level's weight. `None` is empty space.
 #[derive(Debug, Clone, Copy)]
@@ -106,14 +151,13 @@ impl RenderTexel {
     }
 
     /// Walk the straight path `a -> b` (texture space). `level(f)` gives the wanted fractional
-    /// level at fraction `f` of the path (clamped to `[0, depth]` here). Steps in cell `skip`
-    /// are left out. `visit` returns `false` to stop. Returns the number of cells visited.
+    /// level at fraction `f` of the path (clamped to `[0, depth]` here). `visit` returns `false`
+    /// to stop. Returns the number of cells visited.
     pub fn walk(
         &self,
         a: DVec3,
         b: DVec3,
         level: impl Fn(f64) -> f64,
-        skip: Option<CellId>,
         mut visit: impl FnMut(&Step) -> bool,
     ) -> u64 {
         let dir = b - a;
@@ -205,7 +249,7 @@ impl RenderTexel {
             } else {
                 (coarse.or(Some(node)), Some(node))
             };
-            if (c.is_some() || fine.is_some()) && skip != Some(cell) {
+            if c.is_some() || fine.is_some() {
                 let step = Step {
                     f0: f,
                     f1: next,
@@ -278,7 +322,6 @@ mod tests {
                 a,
                 b,
                 |_| 5.0,
-                None,
                 |s| {
                     assert!(s.f0 >= last - 1e-12, "steps go forward");
                     last = s.f1;
@@ -298,7 +341,6 @@ mod tests {
                     a + (b - a) * f,
                     a + (b - a) * f + w * 1e-9,
                     |_| 5.0,
-                    None,
                     |s| {
                         hit = s.fine;
                         false
@@ -336,7 +378,6 @@ mod tests {
                         p,
                         p + DVec3::X * 1e-9,
                         |_| 5.0,
-                        None,
                         |s| {
                             if let Some(f) = s.fine {
                                 sum += texel.nodes[f as usize].rho as f64;

@@ -78,6 +78,8 @@ struct TexelDesc {
     resolution: Option<u32>,
     cyclic: Option<bool>,
     solid: Option<bool>,
+    /// `coverage` (default) or `area`, as `vtex voxelize --density`.
+    density: Option<String>,
     bounds: Option<[f64; 6]>,
     height: Option<f64>,
     tiles: Option<[f64; 2]>,
@@ -170,6 +172,14 @@ pub struct Shell {
     pub base: Option<u32>,
 }
 
+/// An opaque primitive under the opaque BVH.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Opaque {
+    Triangle(u32),
+    /// The base (bottom face) of a shell.
+    Base(u32),
+}
+
 /// Everything the tracer needs, loaded.
 pub struct Scene {
     pub camera: Camera,
@@ -184,7 +194,8 @@ pub struct Scene {
     pub triangles: Vec<Triangle>,
     pub shells: Vec<Shell>,
     pub texels: Vec<RenderTexel>,
-    /// Over the triangles, then the shells' bases (index `triangles.len() + shell`).
+    /// The opaque primitives: triangles and the shells' bases where rendered.
+    pub opaque: Vec<Opaque>,
     pub opaque_bvh: Bvh,
     pub shell_bvh: Bvh,
     /// A length scale of the scene (its bounding box diagonal), for ray offsets.
@@ -497,7 +508,8 @@ pub fn load(path: &Path) -> Result<Scene> {
         )
     };
     let shell_boxes: Vec<(Vec3, Vec3)> = shells.iter().map(|s| pad(s.patch.bounds())).collect();
-    for (s, b) in shells.iter().zip(&shell_boxes) {
+    let mut opaque: Vec<Opaque> = (0..triangles.len() as u32).map(Opaque::Triangle).collect();
+    for (i, (s, b)) in shells.iter().zip(&shell_boxes).enumerate() {
         lo = lo.min(b.0.as_dvec3());
         hi = hi.max(b.1.as_dvec3());
         if s.base.is_some() {
@@ -508,9 +520,7 @@ pub fn load(path: &Path) -> Result<Scene> {
                 bhi = bhi.max(p);
             }
             opaque_boxes.push(pad((blo, bhi)));
-        } else {
-            // Keep indices aligned: an empty box is never entered.
-            opaque_boxes.push((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)));
+            opaque.push(Opaque::Base(i as u32));
         }
     }
     let scale = if lo.x <= hi.x {
@@ -528,6 +538,7 @@ pub fn load(path: &Path) -> Result<Scene> {
         tau,
         lod_bias,
         materials,
+        opaque,
         opaque_bvh: Bvh::build(&opaque_boxes),
         shell_bvh: Bvh::build(&shell_boxes),
         triangles,
@@ -546,7 +557,17 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<Texel> {
     if let Some((lo, hi)) = bounds {
         crate::voxelize::check_bounds(lo, hi)?;
     }
+    let density = match t.density.as_deref() {
+        None | Some("coverage") => crate::voxelize::DensityMode::Coverage,
+        Some("area") => crate::voxelize::DensityMode::Area,
+        Some(other) => {
+            return Err(Error::usage(format!(
+                "texel density {other:?}: expected \"coverage\" or \"area\""
+            )));
+        }
+    };
     let options = crate::voxelize::VoxelizeOptions {
+        density,
         resolution: t.resolution.unwrap_or(64),
         bounds,
         cyclic: t.cyclic.unwrap_or(false),

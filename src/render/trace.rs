@@ -15,12 +15,12 @@
 //! (pixel, sample, seed); the image does not depend on the thread count.
 
 use crate::error::{Error, Result};
-use crate::map::patch::Patch;
+use crate::map::patch::{Face, Patch};
 use crate::math::{Rng, Sym3};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
 use crate::render::medium::{CellId, RenderTexel, Step};
-use crate::render::scene::{Scene, Triangle};
+use crate::render::scene::{Opaque, Scene, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use glam::{DMat3, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
@@ -159,6 +159,29 @@ enum Surface {
     Base(u32, f64, f64),
 }
 
+/// A shadow ray: from `x` along unit `l` to a light at `dist`, with the cone radius `r` that
+/// sets its octree level, and the shell, shell coordinates and cell it starts in (volume points).
+#[derive(Clone, Copy)]
+struct ShadowRay {
+    x: DVec3,
+    l: DVec3,
+    dist: f64,
+    r: f64,
+    origin: Option<(u32, DVec3, CellId)>,
+}
+
+/// An opaque surface point: position, unit normal facing the viewer, unit direction to the
+/// viewer, colour, Phong coefficients, and the cone radius there.
+#[derive(Clone, Copy)]
+struct SurfaceHit {
+    x: DVec3,
+    n: DVec3,
+    v: DVec3,
+    color: DVec3,
+    phong: PhongParams,
+    r: f64,
+}
+
 struct Scratch {
     primary: Vec<Interval>,
     shadow: Vec<Interval>,
@@ -219,32 +242,29 @@ impl<'a> Tracer<'a> {
     /// The closest opaque hit along the ray within `(t_min, t_max)`.
     fn closest_opaque(&self, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, Surface)> {
         let s = self.scene;
-        let ntri = s.triangles.len() as u32;
         let mut best: Option<(f64, Surface)> = None;
         let tm = if t_max.is_finite() {
             t_max as f32
         } else {
             f32::INFINITY
         };
-        s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
-            let limit = if limit.is_finite() {
-                (limit as f64).min(best.as_ref().map_or(t_max, |b| b.0))
-            } else {
-                best.as_ref().map_or(t_max, |b| b.0)
-            };
-            if i < ntri {
-                let t = &s.triangles[i as usize];
-                if let Some((th, b1, b2)) =
-                    triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, limit)
-                {
-                    best = Some((th, Surface::Triangle(i, b1, b2)));
+        s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, _| {
+            let limit = best.as_ref().map_or(t_max, |b| b.0);
+            match s.opaque[i as usize] {
+                Opaque::Triangle(k) => {
+                    let t = &s.triangles[k as usize];
+                    if let Some((th, b1, b2)) =
+                        triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, limit)
+                    {
+                        best = Some((th, Surface::Triangle(k, b1, b2)));
+                    }
                 }
-            } else {
-                let shell = &s.shells[(i - ntri) as usize];
-                let bottom = shell.patch.face(crate::map::patch::Face::Bottom);
-                let (hits, k) = bottom.intersect(o, d, t_min, limit, 1e-9);
-                if k > 0 {
-                    best = Some((hits[0].t, Surface::Base(i - ntri, hits[0].u, hits[0].v)));
+                Opaque::Base(k) => {
+                    let bottom = s.shells[k as usize].patch.face(Face::Bottom);
+                    let (hits, n) = bottom.intersect(o, d, t_min, limit, 1e-9);
+                    if n > 0 {
+                        best = Some((hits[0].t, Surface::Base(k, hits[0].u, hits[0].v)));
+                    }
                 }
             }
             Some(best.as_ref().map_or(tm, |b| (b.0 as f32) * (1.0 + 1e-6)))
@@ -255,7 +275,6 @@ impl<'a> Tracer<'a> {
     /// Whether anything opaque lies on the ray within `(t_min, t_max)`.
     fn any_opaque(&self, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> bool {
         let s = self.scene;
-        let ntri = s.triangles.len() as u32;
         let mut hit = false;
         let tm = if t_max.is_finite() {
             (t_max as f32) * (1.0 + 1e-6)
@@ -263,15 +282,24 @@ impl<'a> Tracer<'a> {
             f32::INFINITY
         };
         s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
-            if i < ntri {
-                let t = &s.triangles[i as usize];
-                hit = triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, t_max).is_some();
-            } else {
-                let b = s.shells[(i - ntri) as usize]
-                    .patch
-                    .face(crate::map::patch::Face::Bottom);
-                hit = b.intersect(o, d, t_min, t_max, 1e-9).1 > 0;
-            }
+            hit = match s.opaque[i as usize] {
+                Opaque::Triangle(k) => triangle_hit(
+                    s.triangles[k as usize].v.map(|v| v.as_dvec3()),
+                    o,
+                    d,
+                    t_min,
+                    t_max,
+                )
+                .is_some(),
+                Opaque::Base(k) => {
+                    s.shells[k as usize]
+                        .patch
+                        .face(Face::Bottom)
+                        .intersect(o, d, t_min, t_max, 1e-9)
+                        .1
+                        > 0
+                }
+            };
             (!hit).then_some(limit)
         });
         hit
@@ -340,17 +368,15 @@ impl<'a> Tracer<'a> {
         -(2.0 * r * kappa).max(1e-300).log2() + self.scene.lod_bias
     }
 
-    /// Transmittance from `x` toward a light at distance `dist` along `l`.
-    fn shadow(
-        &self,
-        x: DVec3,
-        l: DVec3,
-        dist: f64,
-        r: f64,
-        origin: Option<(u32, DVec3, CellId)>,
-        scratch: &mut Vec<Interval>,
-        stats: &mut RenderStats,
-    ) -> f64 {
+    /// Transmittance from `q.x` toward a light at distance `q.dist` along `q.l`.
+    fn shadow(&self, q: &ShadowRay, scratch: &mut Vec<Interval>, stats: &mut RenderStats) -> f64 {
+        let ShadowRay {
+            x,
+            l,
+            dist,
+            r,
+            origin,
+        } = *q;
         stats.shadow_rays += 1;
         let eps = 1e-7 * self.scene.scale;
         if self.any_opaque(x, l, eps, dist) {
@@ -380,13 +406,23 @@ impl<'a> Tracer<'a> {
                 .abs()
                 .powf(-1.0 / 3.0);
             let lambda = self.level(r, kappa);
-            let skip = origin.filter(|o| o.0 == iv.shell).map(|o| o.2);
+            // Leave out the cell the shading point is in (its self-occlusion is the ellipsoid's).
+            let start = match origin {
+                Some((sh, _, cell)) if sh == iv.shell && iv.t0 == 0.0 => {
+                    cell.exit_fraction(a, b).min(1.0)
+                }
+                _ => 0.0,
+            };
+            if start >= 1.0 {
+                continue;
+            }
+            let a = a + (b - a) * start;
+            let len = len * (1.0 - start);
             let tau = self.scene.tau;
             stats.voxel_steps += texel.walk(
                 a,
                 b,
                 |_| lambda,
-                skip,
                 |s: &Step| {
                     depth += tau * blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
                     depth < SHADOW_DEPTH_MAX
@@ -446,18 +482,21 @@ impl<'a> Tracer<'a> {
         None
     }
 
-    /// Light arriving at `x` (on a surface with unit normal `n`, seen along `-v`) for Phong.
+    /// Light leaving an opaque surface point toward the viewer, Phong with shadows.
     fn shade_opaque(
         &self,
-        x: DVec3,
-        n: DVec3,
-        v: DVec3,
-        color: DVec3,
-        p: &PhongParams,
-        r: f64,
+        h: &SurfaceHit,
         scratch: &mut Vec<Interval>,
         stats: &mut RenderStats,
     ) -> DVec3 {
+        let SurfaceHit {
+            x,
+            n,
+            v,
+            color,
+            phong: p,
+            r,
+        } = *h;
         let mut out = self.scene.ambient * color;
         let x = x + n * (1e-6 * self.scene.scale);
         for light in &self.scene.lights {
@@ -465,9 +504,19 @@ impl<'a> Tracer<'a> {
             if n.dot(l) <= 0.0 {
                 continue;
             }
-            let ts = self.shadow(x, l, dist, r, None, scratch, stats);
+            let ts = self.shadow(
+                &ShadowRay {
+                    x,
+                    l,
+                    dist,
+                    r,
+                    origin: None,
+                },
+                scratch,
+                stats,
+            );
             if ts > 0.0 {
-                out += e * color * (ts * phong(n, v, l, p));
+                out += e * color * (ts * phong(n, v, l, &p));
             }
         }
         out
@@ -513,16 +562,15 @@ impl<'a> Tracer<'a> {
                     if n.dot(v) < 0.0 {
                         n = -n;
                     }
-                    radiance += self.shade_opaque(
+                    let hit = SurfaceHit {
                         x,
                         n,
                         v,
-                        albedo,
-                        &texel.phong,
-                        0.0,
-                        &mut scratch.shadow,
-                        stats,
-                    ) * transmittance;
+                        color: albedo,
+                        phong: texel.phong,
+                        r: 0.0,
+                    };
+                    radiance += self.shade_opaque(&hit, &mut scratch.shadow, stats) * transmittance;
                     transmittance = 0.0;
                     break 'intervals;
                 }
@@ -540,46 +588,62 @@ impl<'a> Tracer<'a> {
                 a,
                 b,
                 |f| self.level(slope * (iv.t0 + dt * f), kappa),
-                None,
                 |step: &Step| {
                     let ext = tau * blend_extinction(texel, step, w);
                     if ext <= 0.0 {
                         return true;
                     }
-                    let alpha = 1.0 - (-ext * (step.f1 - step.f0) * len).exp();
-                    if transmittance * alpha < 1e-5 {
-                        transmittance *= 1.0 - alpha;
-                        return transmittance >= T_MIN;
-                    }
-                    // Shade at the middle of the step.
-                    let fm = 0.5 * (step.f0 + step.f1);
-                    let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
-                    let t = iv.t0 + dt * fm;
-                    let x = o + d * t;
-                    let jt = texture_jacobian(&shell.patch, uvw);
+                    // A step through a uniform (collapsed) cell larger than the wanted voxel is
+                    // shaded once per wanted voxel, so lighting can vary along it.
+                    let lambda = self
+                        .level(slope * (iv.t0 + dt * 0.5 * (step.f0 + step.f1)), kappa)
+                        .clamp(0.0, texel.depth as f64);
+                    let fine_level = lambda.ceil() as u32;
+                    let voxel = 1.0 / (1u64 << fine_level) as f64;
+                    let span = (step.f1 - step.f0) * len;
+                    let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
                     let (q_inv, albedo) = blend_shape(texel, step, w);
-                    let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
-                    let r = slope * t;
-                    let mut local = s.ambient * albedo;
-                    for light in &s.lights {
-                        let (l, e, dist) = light.toward(x);
-                        let ts = self.shadow(
-                            x,
-                            l,
-                            dist,
-                            r,
-                            Some((iv.shell, uvw, step.cell)),
-                            &mut shadow_buf,
-                            stats,
-                        );
-                        if ts > 0.0 {
-                            local +=
-                                e * albedo * (ts * reflectance_fast(&a_world, v, l, &texel.phong));
+                    for k in 0..parts {
+                        let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;
+                        let f1 = step.f0 + (step.f1 - step.f0) * (k + 1) as f64 / parts as f64;
+                        let alpha = 1.0 - (-ext * (f1 - f0) * len).exp();
+                        if transmittance * alpha < 1e-5 {
+                            transmittance *= 1.0 - alpha;
+                            continue;
+                        }
+                        // Shade at the middle of the part.
+                        let fm = 0.5 * (f0 + f1);
+                        let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
+                        let t = iv.t0 + dt * fm;
+                        let x = o + d * t;
+                        let cell = CellId::at(a + (b - a) * fm, fine_level);
+                        let jt = texture_jacobian(&shell.patch, uvw);
+                        let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
+                        let r = slope * t;
+                        let mut local = s.ambient * albedo;
+                        for light in &s.lights {
+                            let (l, e, dist) = light.toward(x);
+                            let ray = ShadowRay {
+                                x,
+                                l,
+                                dist,
+                                r,
+                                origin: Some((iv.shell, uvw, cell)),
+                            };
+                            let ts = self.shadow(&ray, &mut shadow_buf, stats);
+                            if ts > 0.0 {
+                                local += e
+                                    * albedo
+                                    * (ts * reflectance_fast(&a_world, v, l, &texel.phong));
+                            }
+                        }
+                        radiance += local * (transmittance * alpha);
+                        transmittance *= 1.0 - alpha;
+                        if transmittance < T_MIN {
+                            return false;
                         }
                     }
-                    radiance += local * (transmittance * alpha);
-                    transmittance *= 1.0 - alpha;
-                    transmittance >= T_MIN
+                    true
                 },
             );
             scratch.shadow = shadow_buf;
@@ -610,16 +674,15 @@ impl<'a> Tracer<'a> {
                         n = -n;
                     }
                     let m = &s.materials[material as usize];
-                    self.shade_opaque(
+                    let hit = SurfaceHit {
                         x,
                         n,
                         v,
-                        m.color,
-                        &m.phong,
-                        slope * t,
-                        &mut scratch.shadow,
-                        stats,
-                    )
+                        color: m.color,
+                        phong: m.phong,
+                        r: slope * t,
+                    };
+                    self.shade_opaque(&hit, &mut scratch.shadow, stats)
                 }
                 None => s.background,
             };

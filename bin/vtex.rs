@@ -90,6 +90,9 @@ enum Command {
         /// Repetitions per case (the best time is reported).
         #[arg(long, default_value_t = 3)]
         repeat: u32,
+        /// Folder for the files the render benchmarks generate (scenes, texels, images).
+        #[arg(long, default_value = "target/bench")]
+        work: PathBuf,
     },
 }
 
@@ -98,6 +101,10 @@ enum BenchWhat {
     Voxelize,
     Filter,
     Map,
+    /// The paper's render figures (4, 6, 7) and the apparent-complexity pair.
+    Render,
+    /// Fidelity against --reference, and aliasing at 1 versus 64 spp (slow: minutes).
+    Fidelity,
 }
 
 #[derive(Args)]
@@ -607,6 +614,7 @@ fn render(args: &RenderArgs, common: &Common) -> Result<()> {
         "shells": scene.shells.len(),
         "triangles": scene.triangles.len(),
         "file_bytes": bytes,
+        "peak_rss_bytes": vtex::bench::peak_rss_bytes(),
     });
     print_json_or(common, value, || {
         format!(
@@ -677,11 +685,14 @@ fn run(cli: Cli) -> Result<()> {
             what,
             assets,
             repeat,
+            work,
         } => {
             let report = match what {
                 BenchWhat::Voxelize => vtex::bench::voxelize(&assets, repeat.max(1))?,
                 BenchWhat::Filter => vtex::bench::filter(repeat.max(1))?,
                 BenchWhat::Map => vtex::bench::map(&assets, repeat.max(1))?,
+                BenchWhat::Render => vtex::bench::render(&work, repeat.max(1))?,
+                BenchWhat::Fidelity => vtex::bench::fidelity(&work)?,
             };
             if common.json {
                 emit(

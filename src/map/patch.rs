@@ -103,6 +103,53 @@ impl Bilinear {
     }
 }
 
+/// A ray crossing a shell face.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Crossing {
+    pub t: f64,
+    pub uvw: DVec3,
+    pub entering: bool,
+}
+
+impl Crossing {
+    pub const NONE: Crossing = Crossing {
+        t: 0.0,
+        uvw: DVec3::ZERO,
+        entering: false,
+    };
+}
+
+/// Pair sorted crossings into inside stretches: from an entry to the next exit. A first exit
+/// with no entry before it means the ray starts inside: its stretch starts at `-inf` (the
+/// returned entry has `t = -inf` and the exit's coordinates). Stray crossings (a second entry,
+/// an exit with none open) are skipped, so a missed hit cannot make an interval run outside.
+pub fn inside_intervals(c: &[Crossing]) -> impl Iterator<Item = (Crossing, Crossing)> + '_ {
+    let mut open: Option<Crossing> = None;
+    let mut first = true;
+    c.iter().filter_map(move |x| {
+        let was_first = first;
+        first = false;
+        if x.entering {
+            if open.is_none() {
+                open = Some(*x);
+            }
+            None
+        } else if let Some(a) = open.take() {
+            Some((a, *x))
+        } else if was_first {
+            Some((
+                Crossing {
+                    t: f64::NEG_INFINITY,
+                    ..*x
+                },
+                *x,
+            ))
+        } else {
+            None
+        }
+    })
+}
+
 /// A base patch with its shell.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Patch {
@@ -256,10 +303,11 @@ impl Patch {
         }
     }
 
-    /// Every crossing of the ray `o + t d` with the shell's six faces, as `(t, (u, v, w))`
-    /// sorted by `t`; returns how many were written (at most 12). The shell coordinates come
-    /// from the face hit itself, so no inverse map is needed at a crossing.
-    pub fn crossings(&self, o: DVec3, d: DVec3, out: &mut [(f64, DVec3); 12]) -> usize {
+    /// Every crossing of the ray `o + t d` with the shell's six faces, sorted by `t`; returns
+    /// how many were written (at most 12). Each carries its shell coordinates, taken from the
+    /// face hit itself (no inverse map needed), and whether the ray enters the shell there: the
+    /// ray's direction in shell coordinates, `J^-1 d`, points inward across the face.
+    pub fn crossings(&self, o: DVec3, d: DVec3, out: &mut [Crossing; 12]) -> usize {
         let mut n = 0;
         for face in [
             Face::Bottom,
@@ -273,35 +321,47 @@ impl Patch {
             let (hits, k) = b.intersect(o, d, f64::NEG_INFINITY, f64::INFINITY, 1e-9);
             for h in &hits[..k] {
                 let (a, w) = (h.u.clamp(0.0, 1.0), h.v.clamp(0.0, 1.0));
-                let uvw = match face {
-                    Face::Bottom => DVec3::new(a, w, 0.0),
-                    Face::Top => DVec3::new(a, w, 1.0),
+                // (shell coordinates, the axis the face is normal to, +1 if the outside is the
+                // high side of that axis)
+                let (uvw, axis, high) = match face {
+                    Face::Bottom => (DVec3::new(a, w, 0.0), 2, false),
+                    Face::Top => (DVec3::new(a, w, 1.0), 2, true),
                     Face::Side(k) => {
                         // The face runs from corner k to k + 1, unless `face` swapped them.
                         let swapped =
                             b.q[0] != self.p[k as usize] || b.q[1] != self.p[(k as usize + 1) % 4];
                         let s = if swapped { 1.0 - a } else { a };
                         match k {
-                            0 => DVec3::new(s, 0.0, w),
-                            1 => DVec3::new(1.0, s, w),
-                            2 => DVec3::new(1.0 - s, 1.0, w),
-                            _ => DVec3::new(0.0, 1.0 - s, w),
+                            0 => (DVec3::new(s, 0.0, w), 1, false),
+                            1 => (DVec3::new(1.0, s, w), 0, true),
+                            2 => (DVec3::new(1.0 - s, 1.0, w), 1, true),
+                            _ => (DVec3::new(0.0, 1.0 - s, w), 0, false),
                         }
                     }
                 };
+                let j = self.jacobian(uvw.x, uvw.y, uvw.z);
+                let along = if j.determinant().abs() > 1e-300 {
+                    (j.inverse() * d)[axis]
+                } else {
+                    0.0
+                };
+                let entering = if high { along < 0.0 } else { along > 0.0 };
                 if n < out.len() {
-                    out[n] = (h.t, uvw);
+                    out[n] = Crossing {
+                        t: h.t,
+                        uvw,
+                        entering,
+                    };
                     n += 1;
                 }
             }
         }
-        out[..n].sort_by(|a, b| a.0.total_cmp(&b.0));
+        out[..n].sort_by(|a, b| a.t.total_cmp(&b.t));
         n
     }
 
     /// Where the ray is inside the shell: `(t_enter, t_exit)` intervals within `(t_min, t_max)`
-    /// from the crossings, paired from the left (a bounded, unfolded shell is entered and left
-    /// alternately). Returns the number of intervals written.
+    /// (see `inside_intervals`). Returns the number of intervals written.
     pub fn ray_intervals(
         &self,
         o: DVec3,
@@ -310,17 +370,15 @@ impl Patch {
         t_max: f64,
         out: &mut [(f64, f64); 4],
     ) -> usize {
-        let mut c = [(0.0, DVec3::ZERO); 12];
+        let mut c = [Crossing::NONE; 12];
         let n = self.crossings(o, d, &mut c);
         let mut count = 0;
-        let mut i = 0;
-        while i + 1 < n {
-            let (a, b) = (c[i].0.max(t_min), c[i + 1].0.min(t_max));
+        for (a, b) in inside_intervals(&c[..n]) {
+            let (a, b) = (a.t.max(t_min), b.t.min(t_max));
             if b > a && count < out.len() {
                 out[count] = (a, b);
                 count += 1;
             }
-            i += 2;
         }
         count
     }
@@ -584,9 +642,9 @@ mod tests {
             let target = patch.map(rng.next_f64(), rng.next_f64(), rng.next_f64());
             let o = target + rng.unit_vector() * 3.0;
             let d = (target - o).normalize();
-            let mut c = [(0.0, DVec3::ZERO); 12];
+            let mut c = [Crossing::NONE; 12];
             let n = patch.crossings(o, d, &mut c);
-            for &(t, uvw) in &c[..n] {
+            for &Crossing { t, uvw, .. } in &c[..n] {
                 let x = patch.map(uvw.x, uvw.y, uvw.z);
                 assert!(
                     (x - (o + d * t)).length() < 1e-7,

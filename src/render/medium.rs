@@ -164,9 +164,10 @@ impl RenderTexel {
         let mut f = 0.0f64;
         let mut steps = 0u64;
         let depth = self.depth as f64;
-        // A step always advances by at least this (fractions of the path): no stalls at edges.
-        let tiny = 1e-12 + 1e-9 / (dir.length() + 1e-300).max(1.0);
-        while f < 1.0 && steps < 1 << 24 {
+        // A step always advances by at least 1e-9 in texture space (a thousandth of a leaf at
+        // N = 1024) and 1e-12 of the path: no stalls on cell faces, whatever the path's length.
+        let tiny = (1e-9 / dir.length().max(1e-300)).max(1e-12);
+        while f < 1.0 && steps < 1 << 20 {
             let probe = (f + tiny).min(1.0);
             let p = a + dir * probe;
             let lambda = level(probe).clamp(0.0, depth);

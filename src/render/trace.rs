@@ -15,7 +15,7 @@
 //! (pixel, sample, seed); the image does not depend on the thread count.
 
 use crate::error::{Error, Result};
-use crate::map::patch::{Face, Patch};
+use crate::map::patch::{Crossing, Face, Patch, inside_intervals};
 use crate::math::{Rng, Sym3};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
@@ -324,26 +324,30 @@ impl<'a> Tracer<'a> {
         };
         s.shell_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
             let patch = &s.shells[i as usize].patch;
-            let mut c = [(0.0, DVec3::ZERO); 12];
+            let mut c = [Crossing::NONE; 12];
             let n = patch.crossings(o, d, &mut c);
-            let mut k = 0;
-            while k + 1 < n {
-                let (ta, ua) = c[k];
-                let (tb, ub) = c[k + 1];
-                k += 2;
+            for (ca, cb) in inside_intervals(&c[..n]) {
+                let (ta, tb) = (ca.t, cb.t);
                 if tb <= 0.0 || ta >= t_max || tb <= ta {
                     continue;
                 }
+                // A ray that starts inside: its shell coordinates at t = 0 are given for the
+                // origin shell, else found by the inverse map (or, failing that, the exit's).
+                let (ta, ua) = if ta.is_finite() {
+                    (ta, ca.uvw)
+                } else {
+                    let at_origin = match origin {
+                        Some((sh, uvw)) if sh == i => uvw,
+                        _ => patch
+                            .inverse(o)
+                            .map_or(cb.uvw, |u| u.clamp(DVec3::ZERO, DVec3::ONE)),
+                    };
+                    (0.0, at_origin)
+                };
+                let ub = cb.uvw;
                 // Clip to (0, t_max), moving straight in shell coordinates.
                 let lerp = |t: f64| ua + (ub - ua) * ((t - ta) / (tb - ta));
-                let (t0, uvw0) = if ta < 0.0 {
-                    match origin {
-                        Some((sh, uvw)) if sh == i => (0.0, uvw),
-                        _ => (0.0, lerp(0.0)),
-                    }
-                } else {
-                    (ta, ua)
-                };
+                let (t0, uvw0) = if ta < 0.0 { (0.0, lerp(0.0)) } else { (ta, ua) };
                 let (t1, uvw1) = if tb > t_max {
                     (t_max, lerp(t_max))
                 } else {
@@ -419,7 +423,7 @@ impl<'a> Tracer<'a> {
             let a = a + (b - a) * start;
             let len = len * (1.0 - start);
             let tau = self.scene.tau;
-            stats.voxel_steps += texel.walk(
+            let nsteps = texel.walk(
                 a,
                 b,
                 |_| lambda,
@@ -428,6 +432,7 @@ impl<'a> Tracer<'a> {
                     depth < SHADOW_DEPTH_MAX
                 },
             );
+            stats.voxel_steps += nsteps;
             if depth >= SHADOW_DEPTH_MAX {
                 return 0.0;
             }
@@ -584,7 +589,7 @@ impl<'a> Tracer<'a> {
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
-            stats.voxel_steps += texel.walk(
+            let nsteps = texel.walk(
                 a,
                 b,
                 |f| self.level(slope * (iv.t0 + dt * f), kappa),
@@ -646,6 +651,7 @@ impl<'a> Tracer<'a> {
                     true
                 },
             );
+            stats.voxel_steps += nsteps;
             scratch.shadow = shadow_buf;
         }
         scratch.primary = primary;

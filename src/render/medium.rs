@@ -167,60 +167,56 @@ impl RenderTexel {
         // A step always advances by at least 1e-9 in texture space (a thousandth of a leaf at
         // N = 1024) and 1e-12 of the path: no stalls on cell faces, whatever the path's length.
         let tiny = (1e-9 / dir.length().max(1e-300)).max(1e-12);
+        // The nodes of the last descent, level by level, valid down to `known`, with the leaf
+        // coordinates they were found for: the next step starts from the deepest ancestor the
+        // two cells share (usually a level or two up), not from the root.
+        let dmax = self.depth;
+        let full = 1u64 << dmax;
+        let mut path = [0u32; 16];
+        let mut known: u32 = 0;
+        let mut last: Option<((i64, i64), u64, u64, u64)> = None;
         while f < 1.0 && steps < 1 << 20 {
             let probe = (f + tiny).min(1.0);
             let p = a + dir * probe;
             let lambda = level(probe).clamp(0.0, depth);
-            let lf = lambda.floor();
-            let lc = lambda.ceil();
-            let (lf, lc) = (lf as u32, lc as u32);
+            let (lf, lc) = (lambda.floor() as u32, lambda.ceil() as u32);
             let w_fine = lambda - lf as f64;
             let tile = (p.x.floor() as i64, p.y.floor() as i64);
-            let local = DVec3::new(
-                p.x - tile.0 as f64,
-                p.y - tile.1 as f64,
-                p.z.clamp(0.0, 1.0),
-            );
-            // Descend to the fine level, noting the coarse node on the way.
-            let mut node = 0u32;
-            let mut coarse = if lf == 0 { Some(0) } else { None };
-            let mut reached = 0u32;
+            let leaf = |x: f64| ((x * full as f64).max(0.0) as u64).min(full - 1);
+            let (x, y, z) = (leaf(p.x - tile.0 as f64), leaf(p.y - tile.1 as f64), leaf(p.z.clamp(0.0, 1.0)));
+            let mut m = match last {
+                Some((t, lx, ly, lz)) if t == tile => {
+                    let diff = (x ^ lx) | (y ^ ly) | (z ^ lz);
+                    if diff == 0 { known } else { known.min(dmax - (64 - diff.leading_zeros()) ) }
+                }
+                _ => 0,
+            };
+            last = Some((tile, x, y, z));
+            // Descend to the fine level (or a terminal node, or an empty octant).
             let mut empty = false;
-            for m in 0..lc {
-                let n = &self.nodes[node as usize];
+            while m < lc {
+                let n = &self.nodes[path[m as usize] as usize];
                 if n.mask == 0 {
                     break;
                 }
-                let scale = (1u64 << (m + 1)) as f64;
-                let ix = ((local.x * scale) as u64).min((1 << (m + 1)) - 1);
-                let iy = ((local.y * scale) as u64).min((1 << (m + 1)) - 1);
-                let iz = ((local.z * scale) as u64).min((1 << (m + 1)) - 1);
-                let octant = (ix & 1) | ((iy & 1) << 1) | ((iz & 1) << 2);
-                reached = m + 1;
+                let shift = dmax - (m + 1);
+                let octant = ((x >> shift) & 1) | (((y >> shift) & 1) << 1) | (((z >> shift) & 1) << 2);
                 if n.mask & (1 << octant) == 0 {
                     empty = true;
                     break;
                 }
                 let before = (n.mask & ((1u8 << octant) - 1)).count_ones();
-                node = n.first_child + before;
-                if m + 1 == lf {
-                    coarse = Some(node);
-                }
+                path[m as usize + 1] = n.first_child + before;
+                m += 1;
             }
-            // The cell the step covers: at the level the descent reached.
+            known = m;
+            // The cell the step covers: at the level the descent reached (one below the last
+            // node when the octant there is empty).
+            let reached = if empty { m + 1 } else { m };
+            let shift = dmax - reached;
+            let idx = ((x >> shift) as u32, (y >> shift) as u32, (z >> shift) as u32);
             let size = 1.0 / (1u64 << reached) as f64;
-            let scale = (1u64 << reached) as f64;
-            let max_index = (1u64 << reached) - 1;
-            let idx = (
-                ((local.x * scale) as u64).min(max_index) as u32,
-                ((local.y * scale) as u64).min(max_index) as u32,
-                ((local.z * scale) as u64).min(max_index) as u32,
-            );
-            let lo = DVec3::new(
-                tile.0 as f64 + idx.0 as f64 * size,
-                tile.1 as f64 + idx.1 as f64 * size,
-                idx.2 as f64 * size,
-            );
+            let lo = DVec3::new(tile.0 as f64 + idx.0 as f64 * size, tile.1 as f64 + idx.1 as f64 * size, idx.2 as f64 * size);
             let hi = lo + DVec3::splat(size);
             let mut exit = 1.0f64;
             for k in 0..3 {
@@ -231,34 +227,14 @@ impl RenderTexel {
                 }
             }
             let next = exit.max(f + tiny).min(1.0);
-            let cell = CellId {
-                tile,
-                level: reached as u8,
-                index: idx,
-            };
             steps += 1;
-            let (c, fine) = if empty {
-                // Empty at `reached`: if that is at or above the coarse level both are empty.
-                if reached <= lf {
-                    (None, None)
-                } else {
-                    (coarse, None)
-                }
-            } else if reached < lc {
-                // A uniform subtree: the node stands for every level below it.
-                (if reached <= lf { Some(node) } else { coarse }, Some(node))
-            } else {
-                (coarse.or(Some(node)), Some(node))
-            };
-            if c.is_some() || fine.is_some() {
-                let step = Step {
-                    f0: f,
-                    f1: next,
-                    coarse: c,
-                    fine,
-                    w_fine,
-                    cell,
-                };
+            // Coarse: the node at `lf`, or the terminal node that stands for it; fine: the node
+            // found, unless the octant was empty.
+            let coarse = if lf <= known { Some(path[lf as usize]) } else if empty { None } else { Some(path[known as usize]) };
+            let fine = (!empty).then_some(path[known as usize]);
+            if coarse.is_some() || fine.is_some() {
+                let cell = CellId { tile, level: reached as u8, index: idx };
+                let step = Step { f0: f, f1: next, coarse, fine, w_fine, cell };
                 if !visit(&step) {
                     return steps;
                 }

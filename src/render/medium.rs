@@ -183,11 +183,19 @@ impl RenderTexel {
             let w_fine = lambda - lf as f64;
             let tile = (p.x.floor() as i64, p.y.floor() as i64);
             let leaf = |x: f64| ((x * full as f64).max(0.0) as u64).min(full - 1);
-            let (x, y, z) = (leaf(p.x - tile.0 as f64), leaf(p.y - tile.1 as f64), leaf(p.z.clamp(0.0, 1.0)));
+            let (x, y, z) = (
+                leaf(p.x - tile.0 as f64),
+                leaf(p.y - tile.1 as f64),
+                leaf(p.z.clamp(0.0, 1.0)),
+            );
             let mut m = match last {
                 Some((t, lx, ly, lz)) if t == tile => {
                     let diff = (x ^ lx) | (y ^ ly) | (z ^ lz);
-                    if diff == 0 { known } else { known.min(dmax - (64 - diff.leading_zeros()) ) }
+                    if diff == 0 {
+                        known
+                    } else {
+                        known.min(dmax - (64 - diff.leading_zeros()))
+                    }
                 }
                 _ => 0,
             };
@@ -200,7 +208,8 @@ impl RenderTexel {
                     break;
                 }
                 let shift = dmax - (m + 1);
-                let octant = ((x >> shift) & 1) | (((y >> shift) & 1) << 1) | (((z >> shift) & 1) << 2);
+                let octant =
+                    ((x >> shift) & 1) | (((y >> shift) & 1) << 1) | (((z >> shift) & 1) << 2);
                 if n.mask & (1 << octant) == 0 {
                     empty = true;
                     break;
@@ -214,9 +223,17 @@ impl RenderTexel {
             // node when the octant there is empty).
             let reached = if empty { m + 1 } else { m };
             let shift = dmax - reached;
-            let idx = ((x >> shift) as u32, (y >> shift) as u32, (z >> shift) as u32);
+            let idx = (
+                (x >> shift) as u32,
+                (y >> shift) as u32,
+                (z >> shift) as u32,
+            );
             let size = 1.0 / (1u64 << reached) as f64;
-            let lo = DVec3::new(tile.0 as f64 + idx.0 as f64 * size, tile.1 as f64 + idx.1 as f64 * size, idx.2 as f64 * size);
+            let lo = DVec3::new(
+                tile.0 as f64 + idx.0 as f64 * size,
+                tile.1 as f64 + idx.1 as f64 * size,
+                idx.2 as f64 * size,
+            );
             let hi = lo + DVec3::splat(size);
             let mut exit = 1.0f64;
             for k in 0..3 {
@@ -230,11 +247,28 @@ impl RenderTexel {
             steps += 1;
             // Coarse: the node at `lf`, or the terminal node that stands for it; fine: the node
             // found, unless the octant was empty.
-            let coarse = if lf <= known { Some(path[lf as usize]) } else if empty { None } else { Some(path[known as usize]) };
+            let coarse = if lf <= known {
+                Some(path[lf as usize])
+            } else if empty {
+                None
+            } else {
+                Some(path[known as usize])
+            };
             let fine = (!empty).then_some(path[known as usize]);
             if coarse.is_some() || fine.is_some() {
-                let cell = CellId { tile, level: reached as u8, index: idx };
-                let step = Step { f0: f, f1: next, coarse, fine, w_fine, cell };
+                let cell = CellId {
+                    tile,
+                    level: reached as u8,
+                    index: idx,
+                };
+                let step = Step {
+                    f0: f,
+                    f1: next,
+                    coarse,
+                    fine,
+                    w_fine,
+                    cell,
+                };
                 if !visit(&step) {
                     return steps;
                 }

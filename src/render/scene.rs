@@ -30,6 +30,7 @@ struct SceneFile {
     spp: Option<u32>,
     seed: Option<u64>,
     lod_bias: Option<f64>,
+    shadow_lod_bias: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -190,6 +191,8 @@ pub struct Scene {
     pub ambient: DVec3,
     pub tau: f64,
     pub lod_bias: f64,
+    /// Added to the level of shadow rays (default 0; negative is coarser: faster, blurrier).
+    pub shadow_lod_bias: f64,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
     pub shells: Vec<Shell>,
@@ -462,6 +465,7 @@ pub fn load(path: &Path) -> Result<Scene> {
     let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
     let tau = desc.tau.unwrap_or(1.0);
     let lod_bias = desc.lod_bias.unwrap_or(0.0);
+    let shadow_lod_bias = desc.shadow_lod_bias.unwrap_or(0.0);
     check_finite(
         path,
         "background, ambient, tau, lod_bias",
@@ -537,6 +541,7 @@ pub fn load(path: &Path) -> Result<Scene> {
         ambient,
         tau,
         lod_bias,
+        shadow_lod_bias,
         materials,
         opaque,
         opaque_bvh: Bvh::build(&opaque_boxes),

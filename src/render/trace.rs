@@ -27,8 +27,8 @@ use rayon::prelude::*;
 
 /// Transmittance under which a primary path stops.
 const T_MIN: f64 = 1e-3;
-/// Optical depth over which a shadow ray counts as blocked.
-const SHADOW_DEPTH_MAX: f64 = 9.0;
+/// Optical depth over which a shadow ray counts as blocked (transmittance under 0.1%).
+const SHADOW_DEPTH_MAX: f64 = 7.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -409,7 +409,7 @@ impl<'a> Tracer<'a> {
                 .determinant()
                 .abs()
                 .powf(-1.0 / 3.0);
-            let lambda = self.level(r, kappa);
+            let lambda = self.level(r, kappa) + self.scene.shadow_lod_bias;
             // Leave out the cell the shading point is in (its self-occlusion is the ellipsoid's).
             let start = match origin {
                 Some((sh, _, cell)) if sh == iv.shell && iv.t0 == 0.0 => {

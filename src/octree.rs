@@ -207,6 +207,11 @@ pub struct Octree {
     pub first_child: Vec<u32>,
     /// The sample's triangles (reference volume coordinates), for reference renders.
     pub source: Vec<crate::voxelize::SourceTriangle>,
+    /// Per node, the occlusion factor `k` in (0, 1]: a renderer that wants a coarse node to
+    /// block light like the leaves below it on average (mean transmittance, not mean optical
+    /// depth) uses `k rho` as its density. 1 at the leaves and in uniform regions. `rho` itself
+    /// stays the exact mean.
+    pub occlusion: Vec<f32>,
 }
 
 /// Per node during the build: its key at its level, payload, and whether it is terminal.
@@ -219,6 +224,8 @@ struct Work {
     /// Child range in the level below (empty for leaves).
     children: (u32, u32),
     kept: bool,
+    /// Occlusion factor (see `Octree::occlusion`).
+    k: f32,
 }
 
 /// Filter the leaves up to the root.
@@ -243,6 +250,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
                 spread: Spread::exact(&v),
                 children: (0, 0),
                 kept: true,
+                k: 1.0,
             }
         })
         .collect();
@@ -260,7 +268,15 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
         starts.push(children.len() as u32);
         let parents: Vec<Work> = starts
             .par_windows(2)
-            .map(|w| parent_of(&children[w[0] as usize..w[1] as usize], w[0], options))
+            .map(|w| {
+                let child_size = 1.0 / (1u64 << (level + 1)) as f64;
+                parent_of(
+                    &children[w[0] as usize..w[1] as usize],
+                    w[0],
+                    child_size,
+                    options,
+                )
+            })
             .collect();
         for p in &parents {
             if p.terminal {
@@ -286,6 +302,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
             spread: Spread::exact(&empty),
             children: (0, 0),
             kept: true,
+            k: 1.0,
         });
     }
 
@@ -304,6 +321,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
         nodes: Vec::new(),
         first_child: Vec::new(),
         source: leaves.source.clone(),
+        occlusion: Vec::new(),
     };
     for level in 0..=depth {
         let below = levels.get(level + 1);
@@ -317,6 +335,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
             }
             octree.masks.push(mask);
             octree.nodes.push(w.voxel);
+            octree.occlusion.push(w.k);
             count += 1;
         }
         octree.level_counts.push(count);
@@ -326,7 +345,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
 }
 
 /// The parent of one group of siblings (all with the same `key >> 3`).
-fn parent_of(group: &[Work], first: u32, options: &BuildOptions) -> Work {
+fn parent_of(group: &[Work], first: u32, child_size: f64, options: &BuildOptions) -> Work {
     let voxels: Vec<Voxel> = group.iter().map(|c| c.voxel).collect();
     let full = group.len() == 8 && group.iter().all(|c| c.terminal);
     let mut work = Work {
@@ -336,14 +355,20 @@ fn parent_of(group: &[Work], first: u32, options: &BuildOptions) -> Work {
         spread: Spread::exact(&voxels[0]),
         children: (first, first + group.len() as u32),
         kept: true,
+        k: group[0].k,
     };
     // Identical terminal children: the parent is the child itself, exactly.
-    if full && group.iter().all(|c| c.voxel.same_bits(&group[0].voxel)) {
+    if full
+        && group
+            .iter()
+            .all(|c| c.voxel.same_bits(&group[0].voxel) && c.k == group[0].k)
+    {
         work.terminal = true;
         work.spread = union_spread(group, &work.voxel);
         return work;
     }
     work.voxel = filter(options.rule, &voxels);
+    work.k = occlusion_factor(group, child_size);
     if full && options.tolerance > 0.0 {
         work.spread = match merged_spread(group, &work.voxel, options.tolerance) {
             Some(spread) => {
@@ -354,6 +379,43 @@ fn parent_of(group: &[Work], first: u32, options: &BuildOptions) -> Work {
         };
     }
     work
+}
+
+/// The factor `k <= 1` by which a parent's mean density must be scaled so that its optical
+/// depth across the cell along each axis, `k rho sigma L`, gives the children's mean
+/// transmittance rather than their mean optical depth (by Jensen's inequality the mean of
+/// `exp(-d)` exceeds `exp(-mean d)`: averaging densities over-occludes, most for opaque voxels
+/// beside empty ones). Along axis `a` the cell is 4 columns of 2 children; the children's own
+/// factors `k_c` are used, so the correction composes up the levels. `k = sum_a D_a / sum_a M_a`
+/// with `D_a = -ln(mean over columns of exp(-column depth))` and `M_a` the mean column depth.
+fn occlusion_factor(group: &[Work], child_size: f64) -> f32 {
+    let mut depth = [[0.0f64; 8]; 3];
+    for c in group {
+        let e = c.voxel.ellipsoid.to_ellipsoid();
+        for (a, axis) in [DVec3::X, DVec3::Y, DVec3::Z].into_iter().enumerate() {
+            depth[a][(c.key & 7) as usize] =
+                c.k as f64 * c.voxel.rho as f64 * e.projected_area(axis) * child_size;
+        }
+    }
+    let (mut d_sum, mut m_sum) = (0.0, 0.0);
+    for (a, d) in depth.iter().enumerate() {
+        let bit = 1usize << a;
+        // Mean opacity 1 - exp(-d) by expm1, so thin media keep their precision.
+        let mut mean_opacity = 0.0;
+        let mut mean_d = 0.0;
+        for o in (0..8).filter(|o| o & bit == 0) {
+            let column = d[o] + d[o | bit];
+            mean_opacity += -(-column).exp_m1() / 4.0;
+            mean_d += column / 4.0;
+        }
+        d_sum += -(-mean_opacity.min(1.0 - 1e-300)).ln_1p();
+        m_sum += mean_d;
+    }
+    if m_sum > 0.0 {
+        (d_sum / m_sum).clamp(1e-6, 1.0) as f32
+    } else {
+        1.0
+    }
 }
 
 /// The spread of the leaves below `group` once merged into `parent`.
@@ -687,6 +749,38 @@ mod tests {
                 assert!((a.projected_area(w) - b.projected_area(w)).abs() <= t + 1e-5);
             }
         }
+    }
+
+    #[test]
+    fn occlusion_factor_restores_mean_transmittance() {
+        // One isotropic (sphere) child of density rho in an otherwise empty 2^3 block: along any
+        // axis one column of four holds it, so the mean transmittance across the block is
+        // (3 + exp(-rho h)) / 4 with h the child size; the parent's k rho_p sigma 2h must give it.
+        let sphere = Ellipsoid::sphere();
+        let v = Voxel {
+            rho: 40.0,
+            albedo: [0.5; 3],
+            ellipsoid: sphere.to_stored(),
+        };
+        let t = build(&leaves_of(&[(0, 0, 0, v)], 2), &BuildOptions::default()).expect("builds");
+        let h = 0.5;
+        let want_t = (3.0 + (-(40.0f64) * h).exp()) / 4.0;
+        let (k, rho) = (t.occlusion[0] as f64, t.nodes[0].rho as f64);
+        let sigma = t.nodes[0].ellipsoid.to_ellipsoid().projected_area(DVec3::X);
+        let got_t = (-k * rho * sigma * 2.0 * h).exp();
+        assert!((got_t - want_t).abs() < 1e-6, "{got_t} vs {want_t}");
+        assert!(k < 1.0 && t.occlusion[1] == 1.0, "leaves keep k = 1");
+        // A uniform block is linear: k stays 1.
+        let mut all = Vec::new();
+        for z in 0..4 {
+            for y in 0..4 {
+                for x in 0..4 {
+                    all.push((x, y, z, v));
+                }
+            }
+        }
+        let u = build(&leaves_of(&all, 4), &BuildOptions::default()).expect("builds");
+        assert_eq!(u.occlusion, vec![1.0]);
     }
 
     #[test]

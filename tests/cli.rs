@@ -618,3 +618,130 @@ mod map {
         assert!(!d.join("o.vpatch").exists());
     }
 }
+
+mod render {
+    use super::*;
+
+    fn scene(d: &Path, extra: &str) -> PathBuf {
+        let root = root().join("fixtures");
+        let text = format!(
+            "background = [0.5, 0.6, 0.8]\n[camera]\neye = [0.5, -0.8, 0.8]\ntarget = [0.5, 0.5, 0.0]\nwidth = 40\nheight = 30\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 16\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.2\ntiles = [2.0, 2.0]\n{extra}",
+            root.join("bases/plane.obj").display(),
+            root.join("samples/lawn.obj").display()
+        );
+        let p = d.join("scene.toml");
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn render_reports_the_contract_keys_and_is_thread_independent() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let s = scene(d, "");
+        let s = s.to_str().unwrap();
+        let v = json(&vtex_in(
+            d,
+            &["render", s, "-o", "a.exr", "--json"],
+            Some(1),
+        ));
+        for key in [
+            "width",
+            "height",
+            "spp",
+            "seconds",
+            "primary_rays",
+            "shadow_rays",
+            "voxel_steps",
+        ] {
+            assert!(v.get(key).is_some(), "missing {key}");
+        }
+        assert_eq!(
+            (v["width"].as_u64(), v["height"].as_u64(), v["spp"].as_u64()),
+            (Some(40), Some(30), Some(1))
+        );
+        assert_eq!(v["primary_rays"].as_u64(), Some(1200));
+        assert!(
+            vtex_in(d, &["render", s, "-o", "b.exr", "-q"], Some(2))
+                .status
+                .success()
+        );
+        assert!(std::fs::read(d.join("a.exr")).unwrap() == std::fs::read(d.join("b.exr")).unwrap());
+        // Flags override the camera; PNG output; compare of an image with itself is exact.
+        let v = json(&vtex(
+            d,
+            &[
+                "render", s, "-o", "c.png", "--width", "20", "--height", "10", "--spp", "4",
+                "--json",
+            ],
+        ));
+        assert_eq!(
+            (
+                v["width"].as_u64(),
+                v["spp"].as_u64(),
+                v["primary_rays"].as_u64()
+            ),
+            (Some(20), Some(4), Some(800))
+        );
+        let c = json(&vtex(d, &["compare", "a.exr", "b.exr", "--json"]));
+        for key in ["rmse", "psnr", "mae", "flip"] {
+            assert!(c.get(key).is_some(), "missing {key}");
+        }
+        assert_eq!(c["rmse"].as_f64(), Some(0.0));
+        // The reference render of the same scene runs and differs from the volume, but not wildly.
+        assert!(
+            vtex(
+                d,
+                &[
+                    "render",
+                    s,
+                    "-o",
+                    "r.exr",
+                    "--reference",
+                    "--spp",
+                    "4",
+                    "-q"
+                ]
+            )
+            .status
+            .success()
+        );
+        let c = json(&vtex(d, &["compare", "a.exr", "r.exr", "--json"]));
+        let rmse = c["rmse"].as_f64().unwrap();
+        assert!(rmse > 0.0 && rmse < 0.3, "{rmse}");
+        // Sizes must match.
+        let out = vtex(d, &["compare", "a.exr", "c.png"]);
+        assert_eq!(out.status.code(), Some(2));
+    }
+
+    #[test]
+    fn bad_scenes_are_refused_with_a_place() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let good = scene(d, "");
+        let g = good.to_str().unwrap();
+        std::fs::write(d.join("syntax.toml"), "[camera\neye = [0, 0, 0]\n").unwrap();
+        std::fs::write(d.join("unknown.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\nzoom = 3\n").unwrap();
+        std::fs::write(d.join("missing.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n[[texel]]\npatches = \"nope.vpatch\"\n").unwrap();
+        std::fs::write(d.join("light.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n[[light]]\nkind = \"spot\"\n").unwrap();
+        let cases: &[(&[&str], &str)] = &[
+            (&["render", "syntax.toml", "-o", "o.png"], "syntax.toml:"),
+            (&["render", "unknown.toml", "-o", "o.png"], "zoom"),
+            (&["render", "missing.toml", "-o", "o.png"], "nope.vpatch"),
+            (&["render", "light.toml", "-o", "o.png"], "spot"),
+            (&["render", "absent.toml", "-o", "o.png"], "absent.toml"),
+            (&["render", g, "-o", "o.tiff"], "unknown image extension"),
+            (&["render", g, "-o", "o.png", "--spp", "0"], "spp"),
+        ];
+        for (args, needle) in cases {
+            let out = vtex(d, args);
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+            let e = stderr(&out);
+            assert!(
+                e.starts_with("vtex: error: ") && e.contains(needle),
+                "{args:?}: {e}"
+            );
+        }
+        assert!(!d.join("o.png").exists());
+    }
+}

@@ -30,6 +30,8 @@ pub const ROTATION: [u8; 4] = *b"ROTN";
 pub const SIGMA: [u8; 4] = *b"SIGM";
 /// Optional: the sample's triangles, for reference renders.
 pub const SOURCE: [u8; 4] = *b"SRCT";
+/// Optional: per-node occlusion factors (1 where absent).
+pub const OCCLUSION: [u8; 4] = *b"KOCC";
 
 /// Raw bytes one stored node costs in the sections (mask 1, rho 4, albedo 6, rotation 8, sigma 6).
 pub const NODE_BYTES: usize = 25;
@@ -172,6 +174,7 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
     let rotation = encode_vec(&rotation)?;
     let sigma = encode_vec(&sigma)?;
     let source = super::columns::put_triangles(&t.source);
+    let occlusion = encode_vec(&t.occlusion)?;
 
     let mut fixed = Vec::with_capacity(FIXED_BYTES);
     fixed.extend_from_slice(&t.resolution.to_le_bytes());
@@ -210,6 +213,7 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
             (ROTATION, &rotation),
             (SIGMA, &sigma),
             (SOURCE, &source),
+            (OCCLUSION, &occlusion),
         ],
     }
     .to_bytes()
@@ -387,6 +391,18 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Texel> {
         });
     }
     let first_child = first_children(&masks);
+    let occlusion: Vec<f32> = if r.sections.iter().any(|s| s.id == OCCLUSION) {
+        let k: Vec<f32> = decode_vec(r, &OCCLUSION, n, 4)?;
+        if let Some(i) = k.iter().position(|x| !(*x > 0.0 && *x <= 1.0)) {
+            return Err(r.section_error(
+                &OCCLUSION,
+                format!("node {i}: occlusion factor {} is not in (0, 1]", k[i]),
+            ));
+        }
+        k
+    } else {
+        vec![1.0; n]
+    };
     Ok(Texel {
         octree: Octree {
             resolution: h.resolution,
@@ -401,6 +417,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Texel> {
             nodes,
             first_child,
             source: super::leaves::read_source(r, &SOURCE)?,
+            occlusion,
         },
         phong: h.phong,
     })

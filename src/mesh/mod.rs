@@ -290,6 +290,47 @@ mod tests {
     }
 
     #[test]
+    fn gltf_strips_mirrors_and_skipped_points() {
+        // One mesh: a triangle strip over a unit square, and a points primitive; placed by two
+        // nodes, one mirrored in x. Strips give n - 2 triangles, points are skipped with a
+        // warning, and the mirrored copy's winding is flipped so its normals still face +z.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let square: [f32; 12] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0];
+        let bin: Vec<u8> = square.iter().flat_map(|f| f.to_le_bytes()).collect();
+        std::fs::write(dir.path().join("sq.bin"), &bin).expect("writes");
+        let gltf = r#"{
+  "asset": {"version": "2.0"},
+  "buffers": [{"uri": "sq.bin", "byteLength": 48}],
+  "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48}],
+  "accessors": [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+                 "min": [0, 0, 0], "max": [1, 1, 0]}],
+  "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "mode": 5},
+                             {"attributes": {"POSITION": 0}, "mode": 0}]}],
+  "nodes": [{"mesh": 0, "translation": [0, 0, 1]}, {"mesh": 0, "scale": [-1, 1, 1]}],
+  "scenes": [{"nodes": [0, 1]}],
+  "scene": 0
+}"#;
+        let path = dir.path().join("sq.gltf");
+        std::fs::write(&path, gltf).expect("writes");
+        let mesh = load(&path).expect("loads");
+        assert_eq!(mesh.triangle_count(), 4);
+        assert!(
+            mesh.warnings
+                .iter()
+                .any(|w| w.contains("skipped 2 point or line")),
+            "{:?}",
+            mesh.warnings
+        );
+        for (t, _) in mesh.triangles() {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize].as_dvec3());
+            assert!((b - a).cross(c - a).z > 0.0, "a triangle faces -z");
+        }
+        assert!((mesh.area() - 2.0).abs() < 1e-6);
+        let (lo, hi) = mesh.bounds().expect("non-empty");
+        assert_eq!((lo.x, hi.x, hi.z), (-1.0, 1.0, 1.0));
+    }
+
+    #[test]
     fn unknown_extension_is_refused() {
         let e = load(Path::new("mesh.stl")).unwrap_err();
         assert_eq!(e.exit_code(), 2);

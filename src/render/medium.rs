@@ -131,7 +131,8 @@ impl RenderTexel {
                 RNode {
                     first_child: t.first_child[i],
                     mask: t.masks[i],
-                    rho: v.rho,
+                    // The density that reproduces the leaves' mean transmittance.
+                    rho: v.rho * t.occlusion.get(i).copied().unwrap_or(1.0),
                     sggx: e.sggx().0.map(|x| x as f32),
                     q_inv: e.q_inv().0.map(|x| x as f32),
                     albedo: v.albedo,
@@ -289,6 +290,10 @@ mod tests {
     use std::path::Path;
 
     fn lawn() -> RenderTexel {
+        lawn_with_octree().0
+    }
+
+    fn lawn_with_octree() -> (RenderTexel, crate::octree::Octree) {
         let mesh = crate::mesh::load(
             &Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples/lawn.obj"),
         )
@@ -301,10 +306,11 @@ mod tests {
         };
         let (leaves, _) = voxelize(&mesh, &options, &Silent).expect("voxelizes");
         let octree = build(&leaves, &BuildOptions::default()).expect("builds");
-        RenderTexel::from_texel(&Texel {
+        let texel = Texel {
             octree,
             phong: Phong::default(),
-        })
+        };
+        (RenderTexel::from_texel(&texel), texel.octree)
     }
 
     #[test]
@@ -373,8 +379,9 @@ mod tests {
     fn root_density_is_the_mean_over_the_leaf_cells() {
         // Density is filtered exactly: the mean of the leaf densities found by the walk at the
         // centre of every leaf cell equals the root's density.
-        let texel = lawn();
-        let root = texel.nodes[0].rho as f64;
+        // (Leaves have occlusion factor 1, so the walk's leaf densities are the stored ones.)
+        let (texel, octree) = lawn_with_octree();
+        let root = octree.nodes[0].rho as f64;
         let mut sum = 0.0;
         let n = 32;
         for z in 0..n {

@@ -639,8 +639,8 @@ fn compare(a: &std::path::Path, b: &std::path::Path, common: &Common) -> Result<
     let value = serde_json::to_value(c).map_err(|e| Error::failure(format!("json: {e}")))?;
     print_json_or(common, value, || {
         format!(
-            "rmse {:.6}  psnr {:.2} dB  mae {:.6}  flip {:.4}  ({}x{})",
-            c.rmse, c.psnr, c.mae, c.flip, c.width, c.height
+            "rmse {:.6}  psnr {:.2} dB  mae {:.6}  flip {:.4}  mean {:.4?} vs {:.4?}  ({}x{})",
+            c.rmse, c.psnr, c.mae, c.flip, c.mean_a, c.mean_b, c.width, c.height
         )
     });
     Ok(())

@@ -212,6 +212,9 @@ pub struct Comparison {
     pub mae: f64,
     /// Mean FLIP error (0 identical, 1 most different), at 67 pixels per degree.
     pub flip: f64,
+    /// Mean linear RGB of each image (a difference here is a bias, not noise).
+    pub mean_a: [f64; 3],
+    pub mean_b: [f64; 3],
     pub width: u32,
     pub height: u32,
 }
@@ -226,8 +229,12 @@ pub fn compare(a: &Image, b: &Image) -> Result<Comparison> {
     }
     let n = (a.pixels.len() * 3).max(1) as f64;
     let (mut se, mut ae) = (0.0f64, 0.0f64);
+    let (mut mean_a, mut mean_b) = ([0.0f64; 3], [0.0f64; 3]);
+    let pixels = a.pixels.len().max(1) as f64;
     for (p, q) in a.pixels.iter().zip(&b.pixels) {
         for k in 0..3 {
+            mean_a[k] += p[k] as f64 / pixels;
+            mean_b[k] += q[k] as f64 / pixels;
             let d = (p[k] - q[k]) as f64;
             se += d * d;
             ae += d.abs();
@@ -249,6 +256,8 @@ pub fn compare(a: &Image, b: &Image) -> Result<Comparison> {
         psnr,
         mae: ae / n,
         flip,
+        mean_a,
+        mean_b,
         width: a.width,
         height: a.height,
     })

@@ -133,6 +133,14 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
         };
         let (encode_seconds, bytes) = best_of(repeat, || crate::format::vtex::encode(&texel))?;
         let t = &texel.octree;
+        let header = crate::format::vtex::open(Path::new("bench.vtex"), &bytes)?;
+        let node_bytes: u64 = header
+            .reader
+            .sections
+            .iter()
+            .filter(|s| &s.id != b"SRCT")
+            .map(|s| s.stored_len)
+            .sum();
         out.push(BenchResult::new(
             format!("filter {name} N={n}"),
             json!({
@@ -142,8 +150,9 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
                 "seconds": seconds,
                 "encode_seconds": encode_seconds,
                 "file_bytes": bytes.len(),
-                "raw_bytes_per_node": crate::format::vtex::NODE_BYTES,
-                "bytes_per_node": bytes.len() as f64 / t.stored_nodes() as f64,
+                "raw_bytes_per_node": crate::format::vtex::NODE_BYTES + 4,
+                "bytes_per_node": node_bytes as f64 / t.stored_nodes() as f64,
+                "source_triangle_bytes": bytes.len() as u64 - node_bytes,
                 "threads": rayon::current_num_threads(),
             }),
         ));

@@ -39,8 +39,13 @@ pub struct Report {
     /// Section bytes before and after zstd.
     pub raw_bytes: u64,
     pub stored_bytes: u64,
+    /// Bytes per stored node of the node sections (the source triangles, kept for reference
+    /// renders, are counted apart in `source_bytes`), before and after zstd.
     pub bytes_per_node_raw: f64,
     pub bytes_per_node_stored: f64,
+    /// Stored bytes of the sample's triangles (section SRCT), and their count.
+    pub source_bytes: u64,
+    pub source_triangles: u64,
     pub leaf_count: u64,
     pub cyclic: bool,
     pub solid: bool,
@@ -111,6 +116,20 @@ pub fn octree_levels(t: &Octree) -> Vec<LevelStats> {
     out
 }
 
+/// Raw and stored bytes of the node sections, and stored bytes of the source triangles.
+fn node_bytes(r: &crate::format::container::Reader) -> (u64, u64, u64) {
+    let (mut raw, mut stored, mut source) = (0, 0, 0);
+    for s in &r.sections {
+        if &s.id == b"SRCT" {
+            source += s.stored_len;
+        } else {
+            raw += s.raw_len;
+            stored += s.stored_len;
+        }
+    }
+    (raw, stored, source)
+}
+
 /// Inspect a `.vleaf` or `.vtex` file, chosen by its magic.
 pub fn inspect(path: &Path) -> Result<Report> {
     let bytes = crate::format::read_file(path)?;
@@ -119,8 +138,7 @@ pub fn inspect(path: &Path) -> Result<Report> {
         let l = leaves::decode(path, &bytes)?;
         let h = leaves::open(path, &bytes)?;
         let voxels: Vec<Voxel> = l.leaves.iter().map(Voxel::from_leaf).collect();
-        let raw = h.reader.raw_bytes();
-        let stored = h.reader.stored_bytes();
+        let (raw, stored, source_bytes) = node_bytes(&h.reader);
         let n = voxels.len() as u64;
         let k = l.resolution.trailing_zeros() as usize;
         let cells = (l.resolution as u64).pow(3);
@@ -137,6 +155,8 @@ pub fn inspect(path: &Path) -> Result<Report> {
             stored_bytes: stored,
             bytes_per_node_raw: raw as f64 / n.max(1) as f64,
             bytes_per_node_stored: stored as f64 / n.max(1) as f64,
+            source_bytes,
+            source_triangles: l.source.len() as u64,
             leaf_count: n,
             cyclic: l.cyclic,
             solid: l.solid,
@@ -148,8 +168,7 @@ pub fn inspect(path: &Path) -> Result<Report> {
         let h = vtex::open(path, &bytes)?;
         let t = &texel.octree;
         let n = t.stored_nodes() as u64;
-        let raw = h.reader.raw_bytes();
-        let stored = h.reader.stored_bytes();
+        let (raw, stored, source_bytes) = node_bytes(&h.reader);
         Ok(Report {
             file,
             kind: "texel",
@@ -163,6 +182,8 @@ pub fn inspect(path: &Path) -> Result<Report> {
             stored_bytes: stored,
             bytes_per_node_raw: raw as f64 / n as f64,
             bytes_per_node_stored: stored as f64 / n as f64,
+            source_bytes,
+            source_triangles: t.source.len() as u64,
             leaf_count: t.leaf_count,
             cyclic: t.cyclic,
             solid: t.solid,
@@ -188,7 +209,7 @@ impl Report {
     /// The one-line summary.
     pub fn summary(&self) -> String {
         format!(
-            "{}: {} {}^3, {} levels, {} stored nodes, compression {:.2}%, {} bytes ({:.1} B/node raw, {:.2} B/node after zstd)",
+            "{}: {} {}^3, {} levels, {} stored nodes, compression {:.2}%, {} bytes ({:.1} B/node raw, {:.2} B/node after zstd; {} source triangles in {} bytes)",
             self.file,
             self.kind,
             self.resolution,
@@ -199,7 +220,9 @@ impl Report {
             100.0 * self.compression,
             self.file_bytes,
             self.bytes_per_node_raw,
-            self.bytes_per_node_stored
+            self.bytes_per_node_stored,
+            self.source_triangles,
+            self.source_bytes
         )
     }
 

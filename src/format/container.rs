@@ -330,6 +330,34 @@ impl<'a> Reader<'a> {
         Ok(out)
     }
 
+    /// An f32 column section (`columns::put_f32`) of exactly `count x width` finite values;
+    /// `what` names the records in messages ("leaves", "patches").
+    pub fn f32_column(
+        &self,
+        id: &[u8; 4],
+        count: usize,
+        width: usize,
+        what: &str,
+    ) -> Result<Vec<f32>> {
+        let raw = self.section(id)?;
+        let v = super::columns::get_f32(&raw)
+            .ok_or_else(|| self.section_error(id, "length is not a multiple of 4"))?;
+        if v.len() != count * width {
+            return Err(self.section_error(
+                id,
+                format!(
+                    "{} values; expected {count} {what} x {width} = {}",
+                    v.len(),
+                    count * width
+                ),
+            ));
+        }
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(self.section_error(id, format!("value {i} is not finite")));
+        }
+        Ok(v)
+    }
+
     /// Total stored (compressed) bytes of the sections.
     pub fn stored_bytes(&self) -> u64 {
         self.sections.iter().map(|s| s.stored_len).sum()

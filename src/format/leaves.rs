@@ -1,9 +1,7 @@
 //! The leaves file (`.vleaf`, spec: `formats/vleaf.md`): the sparse output of `vtex voxelize`,
 //! one column section per leaf field, on the shared container.
 
-use super::columns::{
-    get_f32, get_sorted_u32, get_triangles, put_f32, put_sorted_u32, put_triangles,
-};
+use super::columns::{get_sorted_u32, get_triangles, put_f32, put_sorted_u32, put_triangles};
 use super::container::{Reader, Writer};
 use crate::ellipsoid::StoredEllipsoid;
 use crate::error::{Error, Result};
@@ -160,22 +158,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Leaves> {
     let keys_raw = r.section(&KEYS)?;
     let keys = get_sorted_u32(&keys_raw, n)
         .map_err(|(at, why)| r.section_error(&KEYS, format!("byte {at} of the data: {why}")))?;
-    let column = |id: &[u8; 4], width: usize| -> Result<Vec<f32>> {
-        let raw = r.section(id)?;
-        let v =
-            get_f32(&raw).ok_or_else(|| r.section_error(id, "length is not a multiple of 4"))?;
-        if v.len() != n * width {
-            return Err(r.section_error(
-                id,
-                format!(
-                    "{} values; expected {n} leaves x {width} = {}",
-                    v.len(),
-                    n * width
-                ),
-            ));
-        }
-        Ok(v)
-    };
+    let column = |id: &[u8; 4], width: usize| r.f32_column(id, n, width, "leaves");
     let rho = column(&RHO, 1)?;
     let area = column(&AREA, 1)?;
     let albedo = column(&ALBEDO, 3)?;

@@ -1,7 +1,7 @@
 //! The patch-set file (`.vpatch`, spec: `formats/vpatch.md`): the bilinear patches of a base
 //! mesh with their shells, and the texel they carry by path and content hash.
 
-use super::columns::{get_f32, get_u32, put_f32, put_u32};
+use super::columns::{get_u32, put_f32, put_u32};
 use super::container::{PREAMBLE_BYTES, Reader, Writer};
 use crate::error::{Error, Result};
 use crate::map::patch::Patch;
@@ -149,21 +149,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
         seed: u64::from_le_bytes(le(f, 88)),
     };
     options.check().map_err(|e| bad(16, e.to_string()))?;
-    let column = |id: &[u8; 4], width: usize| -> Result<Vec<f32>> {
-        let raw = r.section(id)?;
-        let v =
-            get_f32(&raw).ok_or_else(|| r.section_error(id, "length is not a multiple of 4"))?;
-        if v.len() != n * width {
-            return Err(r.section_error(
-                id,
-                format!("{} values; expected {n} patches x {width}", v.len()),
-            ));
-        }
-        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-            return Err(r.section_error(id, format!("value {i} is not finite")));
-        }
-        Ok(v)
-    };
+    let column = |id: &[u8; 4], width: usize| r.f32_column(id, n, width, "patches");
     let pos = column(&POSITIONS, 12)?;
     let nrm = column(&NORMALS, 12)?;
     let hgt = column(&HEIGHTS, 4)?;

@@ -27,6 +27,11 @@ use rayon::prelude::*;
 
 /// Transmittance under which a primary path stops.
 const T_MIN: f64 = 1e-3;
+/// A shading part whose weight `T alpha` is below this reuses the last shadow transmittance
+/// computed along the same primary ray (per light) instead of tracing a new shadow ray.
+const SHADOW_REUSE_BELOW: f64 = 0.002;
+/// Lights whose shadows can be reused that way (further lights always trace).
+const REUSE_LIGHTS: usize = 8;
 /// Optical depth over which a shadow ray counts as blocked (transmittance under 0.1%).
 const SHADOW_DEPTH_MAX: f64 = 7.0;
 
@@ -545,6 +550,7 @@ impl<'a> Tracer<'a> {
         let mut radiance = DVec3::ZERO;
         let mut transmittance = 1.0;
         let v = -d;
+        let mut last_shadow = [None::<f64>; REUSE_LIGHTS];
         'intervals: for iv in &primary {
             if transmittance < T_MIN {
                 break;
@@ -626,16 +632,29 @@ impl<'a> Tracer<'a> {
                         let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
                         let r = slope * t;
                         let mut local = s.ambient * albedo;
-                        for light in &s.lights {
+                        // Parts that add little light reuse the last shadow computed along
+                        // this ray for the light (nearby, so nearly the same).
+                        let cheap = transmittance * alpha < SHADOW_REUSE_BELOW;
+                        for (li, light) in s.lights.iter().enumerate() {
                             let (l, e, dist) = light.toward(x);
-                            let ray = ShadowRay {
-                                x,
-                                l,
-                                dist,
-                                r,
-                                origin: Some((iv.shell, uvw, cell)),
+                            let reuse = last_shadow.get(li).copied().flatten().filter(|_| cheap);
+                            let ts = match reuse {
+                                Some(ts) => ts,
+                                None => {
+                                    let ray = ShadowRay {
+                                        x,
+                                        l,
+                                        dist,
+                                        r,
+                                        origin: Some((iv.shell, uvw, cell)),
+                                    };
+                                    let ts = self.shadow(&ray, &mut shadow_buf, stats);
+                                    if let Some(slot) = last_shadow.get_mut(li) {
+                                        *slot = Some(ts);
+                                    }
+                                    ts
+                                }
                             };
-                            let ts = self.shadow(&ray, &mut shadow_buf, stats);
                             if ts > 0.0 {
                                 local += e
                                     * albedo

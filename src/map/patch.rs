@@ -339,9 +339,12 @@ impl Patch {
                         }
                     }
                 };
+                // Component `axis` of J^-1 d, by Cramer's rule: (c_b x c_c) . d / det J.
                 let j = self.jacobian(uvw.x, uvw.y, uvw.z);
-                let along = if j.determinant().abs() > 1e-300 {
-                    (j.inverse() * d)[axis]
+                let cof = j.col((axis + 1) % 3).cross(j.col((axis + 2) % 3));
+                let det = j.col(axis).dot(cof);
+                let along = if det.abs() > 1e-300 {
+                    cof.dot(d) / det
                 } else {
                     0.0
                 };

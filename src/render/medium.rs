@@ -173,6 +173,7 @@ impl RenderTexel {
         // two cells share (usually a level or two up), not from the root.
         let dmax = self.depth;
         let full = 1u64 << dmax;
+        let inv_dir = DVec3::ONE / dir;
         let mut path = [0u32; 16];
         let mut known: u32 = 0;
         let mut last: Option<((i64, i64), u64, u64, u64)> = None;
@@ -239,9 +240,9 @@ impl RenderTexel {
             let mut exit = 1.0f64;
             for k in 0..3 {
                 if dir[k] > 0.0 {
-                    exit = exit.min((hi[k] - a[k]) / dir[k]);
+                    exit = exit.min((hi[k] - a[k]) * inv_dir[k]);
                 } else if dir[k] < 0.0 {
-                    exit = exit.min((lo[k] - a[k]) / dir[k]);
+                    exit = exit.min((lo[k] - a[k]) * inv_dir[k]);
                 }
             }
             let next = exit.max(f + tiny).min(1.0);

@@ -722,7 +722,8 @@ impl<'a> Tracer<'a> {
 fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
     let e = |n: Option<u32>| n.map_or(0.0, |i| texel.nodes[i as usize].extinction(w));
     match (s.coarse, s.fine) {
-        (c, f) if c == f => e(c),
+        (c, f) if c == f || s.w_fine <= 0.0 => e(c),
+        (_, f) if s.w_fine >= 1.0 => e(f),
         (c, f) => (1.0 - s.w_fine) * e(c) + s.w_fine * e(f),
     }
 }

@@ -213,9 +213,7 @@ impl Report {
             self.file,
             self.kind,
             self.resolution,
-            self.levels
-                .len()
-                .max(if self.kind == "leaves" { 1 } else { 0 }),
+            self.levels.len(),
             self.stored_nodes,
             100.0 * self.compression,
             self.file_bytes,

@@ -8,8 +8,10 @@
 //! length: optical depth is that of the deformed sample geometry, whatever the mapping's scale
 //! (it equals `tau rho' sigma dL` in world lengths with `rho' = rho dL_t / dL`). Local light is
 //! light x shadow transmittance x ellipsoid reflectance x albedo; the shadow ray starts at the
-//! shading point but leaves out the octree cell it starts in, whose own occlusion the ellipsoid's
-//! self-shadowing already accounts for (paper §3.2).
+//! shading point but leaves out the leaf voxel it starts in, whose own occlusion the ellipsoid's
+//! self-shadowing already accounts for (paper §3.2); beyond that voxel it walks at the level of
+//! the shading point's cone. (Leaving out the whole cell of that level instead drops the
+//! occlusion between separate blades in a coarse cell: measured 8% worse RMSE on the lawn.)
 //!
 //! Determinism: every pixel is computed on its own, with sub-pixel positions from a hash of
 //! (pixel, sample, seed); the image does not depend on the thread count.
@@ -165,7 +167,8 @@ enum Surface {
 }
 
 /// A shadow ray: from `x` along unit `l` to a light at `dist`, with the cone radius `r` that
-/// sets its octree level, and the shell, shell coordinates and cell it starts in (volume points).
+/// sets its octree level, and the shell, shell coordinates and leaf cell it starts in (volume
+/// points).
 #[derive(Clone, Copy)]
 struct ShadowRay {
     x: DVec3,
@@ -627,7 +630,7 @@ impl<'a> Tracer<'a> {
                         let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
                         let t = iv.t0 + dt * fm;
                         let x = o + d * t;
-                        let cell = CellId::at(a + (b - a) * fm, fine_level);
+                        let cell = CellId::at(a + (b - a) * fm, texel.depth);
                         let jt = texture_jacobian(&shell.patch, uvw);
                         let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
                         let r = slope * t;

@@ -172,6 +172,18 @@ pub enum Face {
     Side(u8),
 }
 
+impl Face {
+    /// The six faces of a shell.
+    pub const ALL: [Face; 6] = [
+        Face::Bottom,
+        Face::Top,
+        Face::Side(0),
+        Face::Side(1),
+        Face::Side(2),
+        Face::Side(3),
+    ];
+}
+
 impl Patch {
     /// Corner `i` raised to height fraction `w`.
     pub fn corner(&self, i: usize, w: f64) -> DVec3 {
@@ -309,14 +321,7 @@ impl Patch {
     /// ray's direction in shell coordinates, `J^-1 d`, points inward across the face.
     pub fn crossings(&self, o: DVec3, d: DVec3, out: &mut [Crossing; 12]) -> usize {
         let mut n = 0;
-        for face in [
-            Face::Bottom,
-            Face::Top,
-            Face::Side(0),
-            Face::Side(1),
-            Face::Side(2),
-            Face::Side(3),
-        ] {
+        for face in Face::ALL {
             let b = self.face(face);
             let (hits, k) = b.intersect(o, d, f64::NEG_INFINITY, f64::INFINITY, 1e-9);
             for h in &hits[..k] {
@@ -584,14 +589,7 @@ mod tests {
                     let d = (target - o).normalize();
                     let mut hit = false;
                     for p in [&a, &b] {
-                        for face in [
-                            Face::Bottom,
-                            Face::Top,
-                            Face::Side(0),
-                            Face::Side(1),
-                            Face::Side(2),
-                            Face::Side(3),
-                        ] {
+                        for face in Face::ALL {
                             hit |= p.face(face).intersect(o, d, 0.0, f64::INFINITY, 1e-9).1 > 0;
                         }
                     }

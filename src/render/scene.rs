@@ -31,6 +31,7 @@ struct SceneFile {
     seed: Option<u64>,
     lod_bias: Option<f64>,
     shadow_lod_bias: Option<f64>,
+    shadows: Option<bool>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -191,6 +192,8 @@ pub struct Scene {
     pub ambient: DVec3,
     pub tau: f64,
     pub lod_bias: f64,
+    /// Whether lights are shadowed (default true; false gives a fast preview).
+    pub shadows: bool,
     /// Added to the level of shadow rays (default 0; negative is coarser: faster, blurrier).
     pub shadow_lod_bias: f64,
     pub materials: Vec<Material>,
@@ -542,6 +545,7 @@ pub fn load(path: &Path) -> Result<Scene> {
         tau,
         lod_bias,
         shadow_lod_bias,
+        shadows: desc.shadows.unwrap_or(true),
         materials,
         opaque,
         opaque_bvh: Bvh::build(&opaque_boxes),

@@ -382,6 +382,9 @@ impl<'a> Tracer<'a> {
 
     /// Transmittance from `q.x` toward a light at distance `q.dist` along `q.l`.
     fn shadow(&self, q: &ShadowRay, scratch: &mut Vec<Interval>, stats: &mut RenderStats) -> f64 {
+        if !self.scene.shadows {
+            return 1.0;
+        }
         let ShadowRay {
             x,
             l,

@@ -150,7 +150,7 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
                 "seconds": seconds,
                 "encode_seconds": encode_seconds,
                 "file_bytes": bytes.len(),
-                "raw_bytes_per_node": crate::format::vtex::NODE_BYTES + 4,
+                "raw_bytes_per_node": crate::format::vtex::NODE_BYTES,
                 "bytes_per_node": node_bytes as f64 / t.stored_nodes() as f64,
                 "source_triangle_bytes": bytes.len() as u64 - node_bytes,
                 "threads": rayon::current_num_threads(),

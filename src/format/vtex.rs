@@ -33,9 +33,9 @@ pub const SOURCE: [u8; 4] = *b"SRCT";
 /// Optional: per-node occlusion factors (1 where absent).
 pub const OCCLUSION: [u8; 4] = *b"KOCC";
 
-/// Raw bytes one stored node costs in the required sections (mask 1, rho 4, albedo 6, rotation
-/// 8, sigma 6); the occlusion factor (KOCC) adds 4.
-pub const NODE_BYTES: usize = 25;
+/// Raw bytes one stored node costs in the sections vtex writes (mask 1, rho 4, albedo 6,
+/// rotation 8, sigma 6, occlusion factor 4).
+pub const NODE_BYTES: usize = 29;
 /// Largest apparent surface along a principal axis of a normalised ellipsoid (mean of 3 is 1).
 const SIGMA_MAX: f64 = 3.0;
 

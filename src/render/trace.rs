@@ -628,8 +628,17 @@ impl<'a> Tracer<'a> {
                             transmittance *= 1.0 - alpha;
                             continue;
                         }
-                        // Shade at the middle of the part.
-                        let fm = 0.5 * (f0 + f1);
+                        // Shade where the light scatters on average within the part: the
+                        // T-alpha weighted mean depth, 1/2 for thin parts, near the front of
+                        // dense ones.
+                        let tau_part = ext * (f1 - f0) * len;
+                        let g = if tau_part < 1e-4 {
+                            0.5
+                        } else {
+                            let e = (-tau_part).exp();
+                            ((1.0 - (1.0 + tau_part) * e) / (tau_part * (1.0 - e))).clamp(0.0, 0.5)
+                        };
+                        let fm = f0 + (f1 - f0) * g;
                         let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
                         let t = iv.t0 + dt * fm;
                         let x = o + d * t;

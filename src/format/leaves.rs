@@ -15,8 +15,7 @@ pub const VERSION: u32 = 1;
 pub const HISTORY: &str = "1 = leaves-1, the first";
 pub const FIXED_BYTES: usize = 4 + 8 + 48 + 4 + 4;
 
-pub const FLAG_CYCLIC: u32 = 1;
-pub const FLAG_SOLID: u32 = 2;
+pub use super::{FLAG_CYCLIC, FLAG_SOLID};
 
 const KEYS: [u8; 4] = *b"KEYS";
 const RHO: [u8; 4] = *b"RHO ";
@@ -59,13 +58,7 @@ pub fn encode(leaves: &Leaves) -> Result<Vec<u8>> {
     };
     fixed.extend_from_slice(&density.to_le_bytes());
     fixed.extend_from_slice(&0u32.to_le_bytes());
-    let mut flags = 0;
-    if leaves.cyclic {
-        flags |= FLAG_CYCLIC;
-    }
-    if leaves.solid {
-        flags |= FLAG_SOLID;
-    }
+    let flags = super::texel_flags(leaves.cyclic, leaves.solid);
     Writer {
         magic: MAGIC,
         version: VERSION,

@@ -14,6 +14,15 @@ use crate::error::{Error, Result};
 use std::io::Write;
 use std::path::Path;
 
+/// Header flag bits shared by `.vleaf` and `.vtex`: bit 0 cyclic, bit 1 solid.
+pub const FLAG_CYCLIC: u32 = 1;
+pub const FLAG_SOLID: u32 = 2;
+
+/// The shared flag word of a texel's files.
+pub fn texel_flags(cyclic: bool, solid: bool) -> u32 {
+    (if cyclic { FLAG_CYCLIC } else { 0 }) | (if solid { FLAG_SOLID } else { 0 })
+}
+
 /// Write `bytes` to `path` atomically (temporary file in the same folder, then rename), so a
 /// reader never sees a half-written file and a failed run leaves no output.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {

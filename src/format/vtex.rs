@@ -19,8 +19,7 @@ pub const VERSION: u32 = 1;
 pub const HISTORY: &str = "1 = octree-1, the first";
 pub const FIXED_BYTES: usize = 100;
 
-pub const FLAG_CYCLIC: u32 = 1;
-pub const FLAG_SOLID: u32 = 2;
+pub use super::{FLAG_CYCLIC, FLAG_SOLID};
 
 pub const LEVELS: [u8; 4] = *b"LVLS";
 pub const MASKS: [u8; 4] = *b"MASK";
@@ -194,13 +193,7 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
     }
     fixed.extend_from_slice(&0u32.to_le_bytes());
     debug_assert_eq!(fixed.len(), FIXED_BYTES);
-    let mut flags = 0;
-    if t.cyclic {
-        flags |= FLAG_CYCLIC;
-    }
-    if t.solid {
-        flags |= FLAG_SOLID;
-    }
+    let flags = super::texel_flags(t.cyclic, t.solid);
     Writer {
         magic: MAGIC,
         version: VERSION,

@@ -61,7 +61,8 @@ enum Command {
     /// Compare two images (PNG or EXR): RMSE, PSNR and MAE on linear values, mean FLIP.
     #[command(after_help = "Example:\n  vtex compare lawn.png truth.exr --json")]
     Compare { a: PathBuf, b: PathBuf },
-    /// Statistics of a .vleaf or .vtex file: one summary line, or a per-level table with -l.
+    /// Statistics of a .vleaf, .vtex or .vpatch file: one summary line, and for texels a
+    /// per-level table with -l.
     /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
     #[command(after_help = "Example:\n  vtex inspect -l lawn.vtex")]
     Inspect {
@@ -647,14 +648,15 @@ fn compare(a: &std::path::Path, b: &std::path::Path, common: &Common) -> Result<
 }
 
 fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> {
-    let report = vtex::inspect::inspect(file)?;
+    let report = vtex::inspect::inspect_any(file)?;
     if common.json {
         let v = serde_json::to_value(&report).map_err(|e| Error::failure(format!("json: {e}")))?;
         emit(&v.to_string());
     } else {
         emit(&report.summary());
-        if levels {
-            emit(report.table().trim_end());
+        let table = report.table();
+        if levels && !table.is_empty() {
+            emit(table.trim_end());
         }
     }
     Ok(())

@@ -1,8 +1,9 @@
 //! `vtex inspect`: statistics of a leaves file or a `.vtex` texel, per level like OpenVDB's
-//! `vdb_print -l` — stored, uniform and empty nodes, mean density and anisotropy, bytes.
+//! `vdb_print -l` — stored, uniform and empty nodes, mean density and anisotropy, bytes — and a
+//! summary of a `.vpatch` patch set.
 
 use crate::error::{Error, Result};
-use crate::format::{leaves, vtex};
+use crate::format::{leaves, vpatch, vtex};
 use crate::octree::{Octree, Voxel};
 use serde::Serialize;
 use std::path::Path;
@@ -52,6 +53,100 @@ pub struct Report {
     /// The filter rule (texels only).
     pub rule: Option<&'static str>,
     pub tolerance: Option<f64>,
+}
+
+/// The statistics of a patch set.
+#[derive(Debug, Clone, Serialize)]
+pub struct PatchReport {
+    pub file: String,
+    /// `patches`.
+    pub kind: &'static str,
+    pub version: u32,
+    pub patches: u64,
+    pub input_faces: u64,
+    pub folded: u64,
+    pub degenerate: u64,
+    pub height: f64,
+    pub tiles: [f64; 2],
+    pub uses_uvs: bool,
+    /// The texel's path as stored (relative to the patch set's folder) and its BLAKE3 hash.
+    pub texel: String,
+    pub texel_blake3: String,
+    pub file_bytes: u64,
+}
+
+impl PatchReport {
+    pub fn summary(&self) -> String {
+        format!(
+            "{}: patches, {} patches from {} faces ({} folded, {} degenerate), height {}, tiles {}x{}{}, texel {} (blake3 {}), {} bytes",
+            self.file,
+            self.patches,
+            self.input_faces,
+            self.folded,
+            self.degenerate,
+            self.height,
+            self.tiles[0],
+            self.tiles[1],
+            if self.uses_uvs {
+                " per UV unit"
+            } else {
+                " per patch"
+            },
+            self.texel,
+            &self.texel_blake3[..16],
+            self.file_bytes
+        )
+    }
+}
+
+/// What `inspect` found.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum Inspected {
+    Texel(Report),
+    Patches(PatchReport),
+}
+
+impl Inspected {
+    pub fn summary(&self) -> String {
+        match self {
+            Inspected::Texel(r) => r.summary(),
+            Inspected::Patches(p) => p.summary(),
+        }
+    }
+
+    /// The per-level table (empty for patch sets).
+    pub fn table(&self) -> String {
+        match self {
+            Inspected::Texel(r) => r.table(),
+            Inspected::Patches(_) => String::new(),
+        }
+    }
+}
+
+/// Inspect a `.vleaf`, `.vtex` or `.vpatch` file, chosen by its magic.
+pub fn inspect_any(path: &Path) -> Result<Inspected> {
+    let bytes = crate::format::read_file(path)?;
+    if bytes.starts_with(&vpatch::MAGIC) {
+        let set = vpatch::decode(path, &bytes)?;
+        let count = |flag: u8| set.patches.flags.iter().filter(|&&f| f & flag != 0).count() as u64;
+        return Ok(Inspected::Patches(PatchReport {
+            file: path.display().to_string(),
+            kind: "patches",
+            version: vpatch::VERSION,
+            patches: set.patches.patches.len() as u64,
+            input_faces: set.patches.input_faces as u64,
+            folded: count(crate::map::FLAG_FOLDED),
+            degenerate: count(crate::map::FLAG_DEGENERATE),
+            height: set.options.height,
+            tiles: set.options.tiles.to_array(),
+            uses_uvs: set.patches.uses_uvs,
+            texel: set.texel.path.clone(),
+            texel_blake3: set.texel.hash.iter().map(|b| format!("{b:02x}")).collect(),
+            file_bytes: bytes.len() as u64,
+        }));
+    }
+    inspect(path).map(Inspected::Texel)
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {
@@ -196,10 +291,11 @@ pub fn inspect(path: &Path) -> Result<Report> {
             path,
             Some("offset 0x0"),
             format!(
-                "not a vtex file: magic {:?}, expected {:?} or {:?}",
+                "not a vtex file: magic {:?}, expected {:?}, {:?} or {:?}",
                 String::from_utf8_lossy(&got),
                 String::from_utf8_lossy(&leaves::MAGIC),
-                String::from_utf8_lossy(&vtex::MAGIC)
+                String::from_utf8_lossy(&vtex::MAGIC),
+                String::from_utf8_lossy(&vpatch::MAGIC)
             ),
         ))
     }

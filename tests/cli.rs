@@ -534,6 +534,13 @@ mod map {
             std::fs::read(d.join("a.vpatch")).unwrap()
                 == std::fs::read(d.join("b.vpatch")).unwrap()
         );
+        // inspect reads patch sets too.
+        let report = json(&vtex(d, &["inspect", "a.vpatch", "--json"]));
+        assert_eq!(
+            (report["kind"].as_str(), report["patches"].as_u64()),
+            (Some("patches"), Some(240))
+        );
+        assert_eq!(report["texel"], "t.vtex");
         // The torus' inner radius is 0.65: a shell of height 1 folds on the inside.
         let out = vtex(
             d,

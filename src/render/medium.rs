@@ -116,7 +116,6 @@ pub struct Step {
     pub coarse: Option<u32>,
     pub fine: Option<u32>,
     pub w_fine: f64,
-    pub cell: CellId,
 }
 
 impl RenderTexel {
@@ -258,18 +257,12 @@ impl RenderTexel {
             };
             let fine = (!empty).then_some(path[known as usize]);
             if coarse.is_some() || fine.is_some() {
-                let cell = CellId {
-                    tile,
-                    level: reached as u8,
-                    index: idx,
-                };
                 let step = Step {
                     f0: f,
                     f1: next,
                     coarse,
                     fine,
                     w_fine,
-                    cell,
                 };
                 if !visit(&step) {
                     return steps;

@@ -10,7 +10,7 @@
 //! Ellipsoids are kept *normalised*: the mean apparent surface over the three principal axes is 1,
 //! `pi (l2 l3 + l1 l3 + l1 l2) / 3 = 1`, so that `sigma(w) = S(w)` modulates a density by direction.
 
-use crate::math::{Sym3, canonical_sign};
+use crate::math::Sym3;
 use glam::{DMat3, DQuat, DVec3, Quat, Vec3};
 use std::f64::consts::PI;
 
@@ -166,18 +166,6 @@ impl StoredEllipsoid {
             && (q_len2 - 1.0).abs() < 1e-3
             && self.lengths.iter().all(|l| l.is_finite() && *l > 0.0)
     }
-}
-
-/// The principal axis that is most nearly `dir`, with its sign made canonical.
-pub fn axis_nearest(basis: &DMat3, dir: DVec3) -> (usize, DVec3) {
-    let mut best = (0, 0.0f64);
-    for i in 0..3 {
-        let c = basis.col(i).dot(dir).abs();
-        if c > best.1 {
-            best = (i, c);
-        }
-    }
-    (best.0, canonical_sign(basis.col(best.0)))
 }
 
 #[cfg(test)]

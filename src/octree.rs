@@ -490,15 +490,6 @@ impl Octree {
         1.0 - self.nodes.len() as f64 / (self.resolution as f64).powi(3)
     }
 
-    /// Level of each node, from the level counts.
-    pub fn node_levels(&self) -> Vec<u8> {
-        let mut out = Vec::with_capacity(self.nodes.len());
-        for (l, &c) in self.level_counts.iter().enumerate() {
-            out.extend(std::iter::repeat_n(l as u8, c as usize));
-        }
-        out
-    }
-
     /// The node that holds voxel `(x, y, z)` of `level` (or the terminal node above it), with the
     /// level it sits at; `None` where the volume is empty.
     pub fn lookup(&self, level: usize, x: u32, y: u32, z: u32) -> Option<(usize, usize)> {

@@ -357,15 +357,6 @@ impl<'a> Reader<'a> {
         }
         Ok(v)
     }
-
-    /// Total stored (compressed) bytes of the sections.
-    pub fn stored_bytes(&self) -> u64 {
-        self.sections.iter().map(|s| s.stored_len).sum()
-    }
-
-    pub fn raw_bytes(&self) -> u64 {
-        self.sections.iter().map(|s| s.raw_len).sum()
-    }
 }
 
 pub fn id_name(id: &[u8; 4]) -> String {

@@ -648,7 +648,7 @@ fn compare(a: &std::path::Path, b: &std::path::Path, common: &Common) -> Result<
 }
 
 fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> {
-    let report = vtex::inspect::inspect_any(file)?;
+    let report = vtex::inspect::inspect(file)?;
     if common.json {
         let v = serde_json::to_value(&report).map_err(|e| Error::failure(format!("json: {e}")))?;
         emit(&v.to_string());

@@ -125,7 +125,7 @@ impl Inspected {
 }
 
 /// Inspect a `.vleaf`, `.vtex` or `.vpatch` file, chosen by its magic.
-pub fn inspect_any(path: &Path) -> Result<Inspected> {
+pub fn inspect(path: &Path) -> Result<Inspected> {
     let bytes = crate::format::read_file(path)?;
     if bytes.starts_with(&vpatch::MAGIC) {
         let set = vpatch::decode(path, &bytes)?;
@@ -146,7 +146,7 @@ pub fn inspect_any(path: &Path) -> Result<Inspected> {
             file_bytes: bytes.len() as u64,
         }));
     }
-    inspect(path).map(Inspected::Texel)
+    texel_report(path, &bytes).map(Inspected::Texel)
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {
@@ -225,13 +225,12 @@ fn node_bytes(r: &crate::format::container::Reader) -> (u64, u64, u64) {
     (raw, stored, source)
 }
 
-/// Inspect a `.vleaf` or `.vtex` file, chosen by its magic.
-pub fn inspect(path: &Path) -> Result<Report> {
-    let bytes = crate::format::read_file(path)?;
+/// The report of a `.vleaf` or `.vtex` file's bytes.
+fn texel_report(path: &Path, bytes: &[u8]) -> Result<Report> {
     let file = path.display().to_string();
     if bytes.starts_with(&leaves::MAGIC) {
-        let l = leaves::decode(path, &bytes)?;
-        let h = leaves::open(path, &bytes)?;
+        let h = leaves::open(path, bytes)?;
+        let l = leaves::decode_sections(&h)?;
         let voxels: Vec<Voxel> = l.leaves.iter().map(Voxel::from_leaf).collect();
         let (raw, stored, source_bytes) = node_bytes(&h.reader);
         let n = voxels.len() as u64;
@@ -259,8 +258,8 @@ pub fn inspect(path: &Path) -> Result<Report> {
             tolerance: None,
         })
     } else if bytes.starts_with(&vtex::MAGIC) {
-        let texel = vtex::decode(path, &bytes)?;
-        let h = vtex::open(path, &bytes)?;
+        let h = vtex::open(path, bytes)?;
+        let texel = vtex::decode_sections(&h)?;
         let t = &texel.octree;
         let n = t.stored_nodes() as u64;
         let (raw, stored, source_bytes) = node_bytes(&h.reader);

@@ -145,7 +145,11 @@ pub fn open<'a>(path: &'a Path, bytes: &'a [u8]) -> Result<LeavesHeader<'a>> {
 
 /// Read a whole leaves file, every field checked.
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<Leaves> {
-    let h = open(path, bytes)?;
+    decode_sections(&open(path, bytes)?)
+}
+
+/// Read the sections of a file whose header `open` has checked.
+pub fn decode_sections(h: &LeavesHeader) -> Result<Leaves> {
     let r = &h.reader;
     let n = h.count as usize;
     let keys_raw = r.section(&KEYS)?;

@@ -321,7 +321,11 @@ pub fn open<'a>(path: &'a Path, bytes: &'a [u8]) -> Result<VtexHeader<'a>> {
 
 /// Read a whole `.vtex` file, every field checked.
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<Texel> {
-    let h = open(path, bytes)?;
+    decode_sections(&open(path, bytes)?)
+}
+
+/// Read the sections of a file whose header `open` has checked.
+pub fn decode_sections(h: &VtexHeader) -> Result<Texel> {
     let r = &h.reader;
     let n = h.node_count as usize;
     let level_counts: Vec<u32> = decode_vec(r, &LEVELS, h.levels as usize, 4)?;

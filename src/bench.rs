@@ -369,8 +369,7 @@ fn prepare(dir: &Path) -> Result<()> {
             bounds,
             ..Default::default()
         };
-        let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
-        let octree = build(&leaves, &BuildOptions::default())?;
+        let (octree, _) = crate::octree::bake(&mesh, &options, &BuildOptions::default())?;
         let bytes = crate::format::vtex::encode(&crate::format::vtex::Texel {
             octree,
             phong: Default::default(),

@@ -344,6 +344,16 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
     Ok(octree)
 }
 
+/// Voxelize a mesh and filter the leaves: `vtex bake` in memory.
+pub fn bake(
+    mesh: &crate::mesh::Mesh,
+    voxel: &crate::voxelize::VoxelizeOptions,
+    options: &BuildOptions,
+) -> Result<(Octree, crate::voxelize::VoxelizeStats)> {
+    let (leaves, stats) = crate::voxelize::voxelize(mesh, voxel, &crate::progress::Silent)?;
+    Ok((build(&leaves, options)?, stats))
+}
+
 /// The parent of one group of siblings (all with the same `key >> 3`).
 fn parent_of(group: &[Work], first: u32, child_size: f64, options: &BuildOptions) -> Work {
     let voxels: Vec<Voxel> = group.iter().map(|c| c.voxel).collect();

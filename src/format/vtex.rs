@@ -464,9 +464,8 @@ mod tests {
 #[cfg(test)]
 mod corruption {
     use super::*;
-    use crate::octree::{BuildOptions, build};
-    use crate::progress::Silent;
-    use crate::voxelize::{VoxelizeOptions, voxelize};
+    use crate::octree::{BuildOptions, bake};
+    use crate::voxelize::VoxelizeOptions;
 
     fn texel_bytes() -> (Texel, Vec<u8>) {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples/buildings.obj");
@@ -475,8 +474,7 @@ mod corruption {
             resolution: 16,
             ..Default::default()
         };
-        let (leaves, _) = voxelize(&mesh, &options, &Silent).expect("voxelizes");
-        let octree = build(&leaves, &BuildOptions::default()).expect("builds");
+        let (octree, _) = bake(&mesh, &options, &BuildOptions::default()).expect("bakes");
         let texel = Texel {
             octree,
             phong: Phong::default(),

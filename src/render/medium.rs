@@ -278,9 +278,8 @@ impl RenderTexel {
 mod tests {
     use super::*;
     use crate::format::vtex::Phong;
-    use crate::octree::{BuildOptions, build};
-    use crate::progress::Silent;
-    use crate::voxelize::{VoxelizeOptions, voxelize};
+    use crate::octree::{BuildOptions, bake};
+    use crate::voxelize::VoxelizeOptions;
     use std::path::Path;
 
     fn lawn() -> RenderTexel {
@@ -298,8 +297,7 @@ mod tests {
             bounds: Some((DVec3::ZERO, DVec3::ONE)),
             ..Default::default()
         };
-        let (leaves, _) = voxelize(&mesh, &options, &Silent).expect("voxelizes");
-        let octree = build(&leaves, &BuildOptions::default()).expect("builds");
+        let (octree, _) = bake(&mesh, &options, &BuildOptions::default()).expect("bakes");
         let texel = Texel {
             octree,
             phong: Phong::default(),

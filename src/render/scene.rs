@@ -583,8 +583,7 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<Texel> {
         solid: t.solid.unwrap_or(false),
         ..Default::default()
     };
-    let (leaves, _) = crate::voxelize::voxelize(&mesh, &options, &crate::progress::Silent)?;
-    let octree = crate::octree::build(&leaves, &Default::default())?;
+    let (octree, _) = crate::octree::bake(&mesh, &options, &Default::default())?;
     Ok(Texel {
         octree,
         phong: Default::default(),

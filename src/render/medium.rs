@@ -116,6 +116,8 @@ pub struct Step {
     pub coarse: Option<u32>,
     pub fine: Option<u32>,
     pub w_fine: f64,
+    /// The fine (`ceil`) level wanted at the step's start.
+    pub level: u32,
 }
 
 impl RenderTexel {
@@ -263,6 +265,7 @@ impl RenderTexel {
                     coarse,
                     fine,
                     w_fine,
+                    level: lc,
                 };
                 if !visit(&step) {
                     return steps;

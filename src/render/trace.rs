@@ -612,11 +612,7 @@ impl<'a> Tracer<'a> {
                     }
                     // A step through a uniform (collapsed) cell larger than the wanted voxel is
                     // shaded once per wanted voxel, so lighting can vary along it.
-                    let lambda = self
-                        .level(slope * (iv.t0 + dt * 0.5 * (step.f0 + step.f1)), kappa)
-                        .clamp(0.0, texel.depth as f64);
-                    let fine_level = lambda.ceil() as u32;
-                    let voxel = 1.0 / (1u64 << fine_level) as f64;
+                    let voxel = 1.0 / (1u64 << step.level) as f64;
                     let span = (step.f1 - step.f0) * len;
                     let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
                     let (q_inv, albedo) = blend_shape(texel, step, w);

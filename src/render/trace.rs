@@ -421,7 +421,8 @@ impl<'a> Tracer<'a> {
                 .abs()
                 .powf(-1.0 / 3.0);
             let lambda = self.level(r, kappa) + self.scene.shadow_lod_bias;
-            // Leave out the cell the shading point is in (its self-occlusion is the ellipsoid's).
+            // Leave out the leaf voxel the shading point is in (its self-occlusion is the
+            // ellipsoid's).
             let start = match origin {
                 Some((sh, _, cell)) if sh == iv.shell && iv.t0 == 0.0 => {
                     cell.exit_fraction(a, b).min(1.0)

@@ -222,6 +222,15 @@ fn texture_jacobian(p: &Patch, uvw: DVec3) -> DMat3 {
     DMat3::from_cols(col_s, col_t, j.z_axis)
 }
 
+/// Texture length per world length of a shell at `uvw`, `|det J|^(-1/3)`: the volume-preserving
+/// mean of the anisotropic footprint, which sets the octree level (formats/scene.md).
+fn texture_scale(p: &Patch, uvw: DVec3) -> f64 {
+    texture_jacobian(p, uvw)
+        .determinant()
+        .abs()
+        .powf(-1.0 / 3.0)
+}
+
 fn texture_point(p: &Patch, uvw: DVec3) -> DVec3 {
     let st: DVec2 = p.texel_st(uvw.x, uvw.y);
     DVec3::new(st.x, st.y, uvw.z)
@@ -416,10 +425,7 @@ impl<'a> Tracer<'a> {
             let texel = &self.scene.texels[shell.texel as usize];
             let w = (b - a) / len;
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
-            let kappa = texture_jacobian(&shell.patch, mid)
-                .determinant()
-                .abs()
-                .powf(-1.0 / 3.0);
+            let kappa = texture_scale(&shell.patch, mid);
             let lambda = self.level(r, kappa) + self.scene.shadow_lod_bias;
             // Leave out the leaf voxel the shading point is in (its self-occlusion is the
             // ellipsoid's).
@@ -595,10 +601,7 @@ impl<'a> Tracer<'a> {
                 continue;
             }
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
-            let kappa = texture_jacobian(&shell.patch, mid)
-                .determinant()
-                .abs()
-                .powf(-1.0 / 3.0);
+            let kappa = texture_scale(&shell.patch, mid);
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);

@@ -54,59 +54,6 @@ pub struct RenderTexel {
     pub source: Vec<SourceTriangle>,
 }
 
-/// Identifies an octree cell in tiled texture space.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct CellId {
-    pub tile: (i64, i64),
-    pub level: u8,
-    pub index: (u32, u32, u32),
-}
-
-impl CellId {
-    /// The cell of `level` containing texture point `p` (`w` clamped into the volume).
-    pub fn at(p: DVec3, level: u32) -> CellId {
-        let tile = (p.x.floor() as i64, p.y.floor() as i64);
-        let scale = (1u64 << level) as f64;
-        let max = (1u64 << level) - 1;
-        let i = |x: f64| ((x * scale).max(0.0) as u64).min(max) as u32;
-        CellId {
-            tile,
-            level: level as u8,
-            index: (
-                i(p.x - tile.0 as f64),
-                i(p.y - tile.1 as f64),
-                i(p.z.clamp(0.0, 1.0)),
-            ),
-        }
-    }
-
-    /// The cell's box in tiled texture space.
-    pub fn bounds(&self) -> (DVec3, DVec3) {
-        let size = 1.0 / (1u64 << self.level) as f64;
-        let lo = DVec3::new(
-            self.tile.0 as f64 + self.index.0 as f64 * size,
-            self.tile.1 as f64 + self.index.1 as f64 * size,
-            self.index.2 as f64 * size,
-        );
-        (lo, lo + DVec3::splat(size))
-    }
-
-    /// The fraction along `a -> b` where a path starting inside the cell leaves it.
-    pub fn exit_fraction(&self, a: DVec3, b: DVec3) -> f64 {
-        let (lo, hi) = self.bounds();
-        let dir = b - a;
-        let mut exit = f64::INFINITY;
-        for k in 0..3 {
-            if dir[k] > 0.0 {
-                exit = exit.min((hi[k] - a[k]) / dir[k]);
-            } else if dir[k] < 0.0 {
-                exit = exit.min((lo[k] - a[k]) / dir[k]);
-            }
-        }
-        exit.max(0.0)
-    }
-}
-
 /// One constant segment of the walk: fractions `f0..f1` of the path, and the nodes of the
 /// coarse (`floor`) and fine (`ceil`) levels with the fine level's weight. `None` is empty space.
 #[derive(Debug, Clone, Copy)]

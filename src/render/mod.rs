@@ -75,6 +75,10 @@ mod tests {
     }
 
     fn render_scene(dir: &Path, text: &str, threads: usize) -> Image {
+        render_scene_in(dir, text, threads, Mode::Volume)
+    }
+
+    fn render_scene_in(dir: &Path, text: &str, threads: usize, mode: Mode) -> Image {
         let path = dir.join("scene.toml");
         std::fs::write(&path, text).expect("writes");
         let scene = scene::load(&path).expect("scene loads");
@@ -86,7 +90,7 @@ mod tests {
             width: None,
             height: None,
             spp: None,
-            mode: Mode::Volume,
+            mode,
         };
         pool.install(|| render(&scene, &options, &crate::progress::Silent))
             .expect("renders")
@@ -213,6 +217,47 @@ mod tests {
             (lambert.pixels[0][0] - 0.9).abs() < 1e-4,
             "the plane is 0.6 x 1.5"
         );
+    }
+
+    #[test]
+    fn reference_surfaces_do_not_shadow_themselves() {
+        // One horizontal square in the texel, mapped onto a twisted (non-planar) patch whose
+        // slope (at most 0.4) is far under the light's (2): nothing lies between any point of
+        // it and the light, so every pixel that sees it is lit (brighter than ambient alone).
+        // A shadow ray that started from the hit point's inverse-mapped coordinates (off by
+        // the Newton tolerance) used to find the square again on 331 of 753 pixels.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        std::fs::write(
+            d.join("square.obj"),
+            "v 0 0 0.5\nv 1 0 0.5\nv 1 1 0.5\nv 0 1 0.5\nf 1 2 3 4\n",
+        )
+        .expect("writes");
+        std::fs::write(
+            d.join("twist.obj"),
+            "v 0 0 0\nv 2 0 0\nv 2 1 0.4\nv 0 1 0\nf 1 2 3 4\n",
+        )
+        .expect("writes");
+        let text = format!(
+            "background = [0.0, 0.0, 1.0]\nambient = [0.1, 0.1, 0.1]\n[camera]\neye = [1.0, -0.6, 0.9]\ntarget = [1.0, 0.5, 0.0]\nfov = 50.0\nwidth = 40\nheight = 30\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.4, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 8\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.1\ntiles = [4.0, 2.0]\nbase = false\n",
+            d.join("twist.obj").display(),
+            d.join("square.obj").display()
+        );
+        let img = render_scene_in(d, &text, 2, Mode::Reference);
+        let mut seen = 0;
+        let mut dark = 0;
+        for p in &img.pixels {
+            if p[2] == 1.0 && p[0] == 0.0 {
+                continue; // background
+            }
+            seen += 1;
+            // Ambient alone is 0.1 x albedo (0.8 by default); lit is far above it.
+            if p[0] <= 0.3 {
+                dark += 1;
+            }
+        }
+        assert!(dark == 0, "{dark} of {seen} shadowed");
+        assert!(seen > 600, "{seen} pixels see the square");
     }
 
     #[test]

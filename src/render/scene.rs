@@ -31,6 +31,7 @@ struct SceneFile {
     seed: Option<u64>,
     lod_bias: Option<f64>,
     shadow_lod_bias: Option<f64>,
+    shadow_skip: Option<f64>,
     shadows: Option<bool>,
 }
 
@@ -196,6 +197,8 @@ pub struct Scene {
     pub shadows: bool,
     /// Added to the level of shadow rays (default 0; negative is coarser: faster, blurrier).
     pub shadow_lod_bias: f64,
+    /// Leaf voxels a shadow ray from a texel point leaves out at its start (default 2).
+    pub shadow_skip: f64,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
     pub shells: Vec<Shell>,
@@ -469,9 +472,10 @@ pub fn load(path: &Path) -> Result<Scene> {
     let tau = desc.tau.unwrap_or(1.0);
     let lod_bias = desc.lod_bias.unwrap_or(0.0);
     let shadow_lod_bias = desc.shadow_lod_bias.unwrap_or(0.0);
+    let shadow_skip = desc.shadow_skip.unwrap_or(2.0);
     check_finite(
         path,
-        "background, ambient, tau, lod_bias",
+        "background, ambient, tau, lod_bias, shadow_lod_bias, shadow_skip",
         &[
             background.x,
             background.y,
@@ -481,14 +485,18 @@ pub fn load(path: &Path) -> Result<Scene> {
             ambient.z,
             tau,
             lod_bias,
+            shadow_lod_bias,
+            shadow_skip,
         ],
     )?;
-    if tau < 0.0 {
-        return Err(Error::input(
-            path,
-            None,
-            format!("tau {tau}: expected >= 0"),
-        ));
+    for (name, value) in [("tau", tau), ("shadow_skip", shadow_skip)] {
+        if value < 0.0 {
+            return Err(Error::input(
+                path,
+                None,
+                format!("{name} {value}: expected >= 0"),
+            ));
+        }
     }
 
     // BVHs: opaque triangles then shell bases; shells by their bounds.
@@ -545,6 +553,7 @@ pub fn load(path: &Path) -> Result<Scene> {
         tau,
         lod_bias,
         shadow_lod_bias,
+        shadow_skip,
         shadows: desc.shadows.unwrap_or(true),
         materials,
         opaque,

@@ -8,10 +8,13 @@
 //! length: optical depth is that of the deformed sample geometry, whatever the mapping's scale
 //! (it equals `tau rho' sigma dL` in world lengths with `rho' = rho dL_t / dL`). Local light is
 //! light x shadow transmittance x ellipsoid reflectance x albedo; the shadow ray starts at the
-//! shading point but leaves out the leaf voxel it starts in, whose own occlusion the ellipsoid's
-//! self-shadowing already accounts for (paper §3.2); beyond that voxel it walks at the level of
-//! the shading point's cone. (Leaving out the whole cell of that level instead drops the
-//! occlusion between separate blades in a coarse cell: measured 8% worse RMSE on the lawn.)
+//! shading point but leaves out its first `shadow_skip` leaf voxels (default 2): the surface the
+//! light leaves is smeared over a voxel or two, and its own occlusion is the ellipsoid's
+//! self-shadowing (paper §3.2). Beyond that it walks at the level of the shading point's cone.
+//! Measured against `--reference` (bench fidelity): a distance, not the exit of the cell the
+//! point is in (whose distance jumps from cell to cell and hatches lit blades and their shadows);
+//! in leaf voxels, not in voxels of the shading level (those skip the occlusion between separate
+//! leaves in a coarse cell: bush 60% worse).
 //!
 //! Determinism: every pixel is computed on its own, with sub-pixel positions from a hash of
 //! (pixel, sample, seed); the image does not depend on the thread count.
@@ -21,7 +24,7 @@ use crate::map::patch::{Crossing, Face, Patch, inside_intervals};
 use crate::math::{Rng, Sym3};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
-use crate::render::medium::{CellId, RenderTexel, Step};
+use crate::render::medium::{RenderTexel, Step};
 use crate::render::scene::{Opaque, Scene, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -167,15 +170,17 @@ enum Surface {
 }
 
 /// A shadow ray: from `x` along unit `l` to a light at `dist`, with the cone radius `r` that
-/// sets its octree level, and the shell, shell coordinates and leaf cell it starts in (volume
-/// points).
+/// sets its octree level, and the shell and shell coordinates it starts in (texel points).
 #[derive(Clone, Copy)]
 struct ShadowRay {
     x: DVec3,
     l: DVec3,
     dist: f64,
     r: f64,
-    origin: Option<(u32, DVec3, CellId)>,
+    origin: Option<(u32, DVec3)>,
+    /// Reference mode: the source triangle (index in the tile set) the ray starts on, which
+    /// it cannot hit again; testing it would only find the start point's rounding error.
+    skip: Option<usize>,
 }
 
 /// An opaque surface point: position, unit normal facing the viewer, unit direction to the
@@ -188,6 +193,10 @@ struct SurfaceHit {
     color: DVec3,
     phong: PhongParams,
     r: f64,
+    /// Reference hits on source triangles: the shell and shell coordinates of the point, and
+    /// the triangle, so that the shadow ray starts exactly there.
+    origin: Option<(u32, DVec3)>,
+    skip: Option<usize>,
 }
 
 struct Scratch {
@@ -400,13 +409,24 @@ impl<'a> Tracer<'a> {
             dist,
             r,
             origin,
+            skip,
         } = *q;
         stats.shadow_rays += 1;
         let eps = 1e-7 * self.scene.scale;
         if self.any_opaque(x, l, eps, dist) {
             return 0.0;
         }
-        self.intervals(x, l, dist, origin.map(|o| (o.0, o.1)), scratch);
+        self.intervals(x, l, dist, origin, scratch);
+        // The world distance the ray leaves out: `shadow_skip` leaf voxels, so that the surface
+        // the light leaves, smeared over a voxel or two, does not shadow itself.
+        let skip_t = match origin {
+            Some((sh, uvw)) if self.mode == Mode::Volume => {
+                let shell = &self.scene.shells[sh as usize];
+                let leaf = (-(self.scene.texels[shell.texel as usize].depth as f64)).exp2();
+                self.scene.shadow_skip * leaf / texture_scale(&shell.patch, uvw)
+            }
+            _ => 0.0,
+        };
         let mut depth = 0.0;
         for iv in scratch.iter() {
             let shell = &self.scene.shells[iv.shell as usize];
@@ -417,7 +437,11 @@ impl<'a> Tracer<'a> {
                 continue;
             }
             if self.mode == Mode::Reference {
-                if self.source_hit(shell.texel, a, b).is_some() {
+                let skip = match origin {
+                    Some((sh, _)) if sh == iv.shell && iv.t0 == 0.0 => skip,
+                    _ => None,
+                };
+                if self.source_hit(shell.texel, a, b, skip).is_some() {
                     return 0.0;
                 }
                 continue;
@@ -427,13 +451,13 @@ impl<'a> Tracer<'a> {
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
             let kappa = texture_scale(&shell.patch, mid);
             let lambda = self.level(r, kappa) + self.scene.shadow_lod_bias;
-            // Leave out the leaf voxel the shading point is in (its self-occlusion is the
-            // ellipsoid's).
-            let start = match origin {
-                Some((sh, _, cell)) if sh == iv.shell && iv.t0 == 0.0 => {
-                    cell.exit_fraction(a, b).min(1.0)
-                }
-                _ => 0.0,
+            // Leave out the first `skip_t` of the ray (the shading point's own surface).
+            let start = if iv.t1 <= skip_t {
+                1.0
+            } else if iv.t0 < skip_t {
+                (skip_t - iv.t0) / (iv.t1 - iv.t0)
+            } else {
+                0.0
             };
             if start >= 1.0 {
                 continue;
@@ -459,8 +483,14 @@ impl<'a> Tracer<'a> {
     }
 
     /// First hit of the texture-space segment `a -> b` with the texel's source triangles:
-    /// `(fraction, texture-space normal, albedo)`.
-    fn source_hit(&self, texel: u32, a: DVec3, b: DVec3) -> Option<(f64, DVec3, DVec3)> {
+    /// `(fraction, texture-space normal, albedo, triangle)`, never the triangle `skip`.
+    fn source_hit(
+        &self,
+        texel: u32,
+        a: DVec3,
+        b: DVec3,
+        skip: Option<usize>,
+    ) -> Option<(f64, DVec3, DVec3, usize)> {
         let set = &self.sources[texel as usize];
         let dir = b - a;
         let mut f = 0.0;
@@ -481,6 +511,8 @@ impl<'a> Tracer<'a> {
             }
             let exit = exit.max(f + 1e-12);
             let o = a - tile;
+            // The triangle to leave out is one of the start tile's.
+            let skip_here = if f == 0.0 { skip } else { None };
             let mut best: Option<(f64, usize)> = None;
             set.bvh.walk(
                 o.as_vec3(),
@@ -489,6 +521,9 @@ impl<'a> Tracer<'a> {
                 |i, limit| {
                     let t = &set.tris[i as usize];
                     let hi = best.map_or(exit, |b| b.0);
+                    if skip_here == Some(i as usize) {
+                        return Some(limit);
+                    }
                     if let Some((th, _, _)) = triangle_hit([t[0], t[1], t[2]], o, dir, f, hi) {
                         best = Some((th, i as usize));
                     }
@@ -498,7 +533,7 @@ impl<'a> Tracer<'a> {
             if let Some((th, i)) = best {
                 let t = &set.tris[i];
                 let n = (t[1] - t[0]).cross(t[2] - t[0]).normalize_or_zero();
-                return Some((th, n, t[3]));
+                return Some((th, n, t[3], i));
             }
             f = exit;
         }
@@ -519,6 +554,8 @@ impl<'a> Tracer<'a> {
             color,
             phong: p,
             r,
+            origin,
+            skip,
         } = *h;
         let mut out = self.scene.ambient * color;
         let x = x + n * (1e-6 * self.scene.scale);
@@ -533,7 +570,8 @@ impl<'a> Tracer<'a> {
                     l,
                     dist,
                     r,
-                    origin: None,
+                    origin,
+                    skip,
                 },
                 scratch,
                 stats,
@@ -578,7 +616,7 @@ impl<'a> Tracer<'a> {
             }
             let w = (b - a) / len;
             if self.mode == Mode::Reference {
-                if let Some((f, n_t, albedo)) = self.source_hit(shell.texel, a, b) {
+                if let Some((f, n_t, albedo, tri)) = self.source_hit(shell.texel, a, b, None) {
                     let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * f;
                     let x = o + d * (iv.t0 + (iv.t1 - iv.t0) * f);
                     let jt = texture_jacobian(&shell.patch, uvw);
@@ -593,6 +631,8 @@ impl<'a> Tracer<'a> {
                         color: albedo,
                         phong: texel.phong,
                         r: 0.0,
+                        origin: Some((iv.shell, uvw)),
+                        skip: Some(tri),
                     };
                     radiance += self.shade_opaque(&hit, &mut scratch.shadow, stats) * transmittance;
                     transmittance = 0.0;
@@ -642,7 +682,6 @@ impl<'a> Tracer<'a> {
                         let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
                         let t = iv.t0 + dt * fm;
                         let x = o + d * t;
-                        let cell = CellId::at(a + (b - a) * fm, texel.depth);
                         let jt = texture_jacobian(&shell.patch, uvw);
                         let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
                         let r = slope * t;
@@ -661,7 +700,8 @@ impl<'a> Tracer<'a> {
                                         l,
                                         dist,
                                         r,
-                                        origin: Some((iv.shell, uvw, cell)),
+                                        origin: Some((iv.shell, uvw)),
+                                        skip: None,
                                     };
                                     let ts = self.shadow(&ray, &mut shadow_buf, stats);
                                     if let Some(slot) = last_shadow.get_mut(li) {
@@ -721,6 +761,8 @@ impl<'a> Tracer<'a> {
                         color: m.color,
                         phong: m.phong,
                         r: slope * t,
+                        origin: None,
+                        skip: None,
                     };
                     self.shade_opaque(&hit, &mut scratch.shadow, stats)
                 }

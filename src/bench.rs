@@ -451,7 +451,9 @@ pub fn render(dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
 }
 
 /// Fidelity against `--reference` (256 spp) and aliasing (1 versus 64 spp) on far and middle
-/// views of the lawn and bush fields, at 222 x 222.
+/// views of the lawn and bush fields, at 222 x 222; beside them, the volume at 16 spp (fine
+/// levels) against the reference, and the reference against itself blurred by a Gaussian of 0.5
+/// and 0.7 pixel (what a prefilter of that width alone costs).
 pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
     prepare(dir)?;
     let soil = [0.2, 0.15, 0.08];
@@ -483,6 +485,7 @@ pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
         crate::format::write_atomic(&scene, format!("{SKY}{cam}{SUN}{texel}").as_bytes())?;
         let img = |tag: &str| dir.join(format!("{name}-{tag}.exr"));
         let vol1 = render_process(&scene, &img("vtex1"), &[])?;
+        render_process(&scene, &img("vtex16"), &["--spp", "16"])?;
         render_process(&scene, &img("vtex64"), &["--spp", "64"])?;
         render_process(&scene, &img("ref256"), &["--reference", "--spp", "256"])?;
         render_process(&scene, &img("ref1"), &["--reference", "--spp", "1"])?;
@@ -491,6 +494,16 @@ pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
         let fidelity = crate::render::image::compare(&read("vtex1")?, &read("ref256")?)?;
         let alias_vtex = crate::render::image::compare(&read("vtex1")?, &read("vtex64")?)?;
         let alias_ref = crate::render::image::compare(&read("ref1")?, &read("ref64")?)?;
+        let fine = crate::render::image::compare(&read("vtex16")?, &read("ref256")?)?;
+        // What a prefilter alone costs: the reference against itself blurred.
+        let truth = read("ref256")?;
+        let blurred = |sigma: f64| {
+            crate::render::image::compare(
+                &crate::render::image::gaussian_blur(&truth, sigma),
+                &truth,
+            )
+            .map(|c| c.rmse)
+        };
         out.push(BenchResult::new(
             format!("fidelity {name}"),
             json!({
@@ -499,6 +512,9 @@ pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
                 "mae_vs_reference": fidelity.mae,
                 "rmse_vtex_1_vs_64spp": alias_vtex.rmse,
                 "rmse_reference_1_vs_64spp": alias_ref.rmse,
+                "rmse_vtex_16spp_vs_reference": fine.rmse,
+                "rmse_reference_blurred_0.5px": blurred(0.5)?,
+                "rmse_reference_blurred_0.7px": blurred(0.7)?,
                 "vtex_1spp_seconds": vol1["render_seconds"],
             }),
         ));

@@ -263,6 +263,46 @@ pub fn compare(a: &Image, b: &Image) -> Result<Comparison> {
     })
 }
 
+/// The image convolved with a normalised Gaussian of standard deviation `sigma` pixels
+/// (separable, truncated at 3 sigma, edges clamped). Used to measure what a prefilter of that
+/// width alone costs against a sharp image.
+pub fn gaussian_blur(img: &Image, sigma: f64) -> Image {
+    let r = (3.0 * sigma).ceil().max(0.0) as i64;
+    let kernel: Vec<f64> = (-r..=r)
+        .map(|i| (-((i * i) as f64) / (2.0 * sigma * sigma).max(1e-300)).exp())
+        .collect();
+    let total: f64 = kernel.iter().sum();
+    let (w, h) = (img.width as i64, img.height as i64);
+    let pass = |src: &[[f32; 3]], horizontal: bool| -> Vec<[f32; 3]> {
+        let mut out = vec![[0.0f32; 3]; src.len()];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = [0.0f64; 3];
+                for (j, k) in kernel.iter().enumerate() {
+                    let o = j as i64 - r;
+                    let (xx, yy) = if horizontal {
+                        ((x + o).clamp(0, w - 1), y)
+                    } else {
+                        (x, (y + o).clamp(0, h - 1))
+                    };
+                    let p = src[(yy * w + xx) as usize];
+                    for c in 0..3 {
+                        acc[c] += p[c] as f64 * k / total;
+                    }
+                }
+                out[(y * w + x) as usize] = acc.map(|v| v as f32);
+            }
+        }
+        out
+    };
+    let rows = pass(&img.pixels, true);
+    Image {
+        width: img.width,
+        height: img.height,
+        pixels: pass(&rows, false),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -303,6 +343,40 @@ mod tests {
             encode_exr(&img).expect("exr"),
             encode_exr(&img).expect("exr")
         );
+    }
+
+    #[test]
+    fn gaussian_blur_keeps_constants_and_linear_ramps_and_spreads_a_point() {
+        // A normalised symmetric kernel leaves constants and (away from edges) linear ramps
+        // unchanged; a single bright pixel spreads into the sampled Gaussian: unit sum, and
+        // along x the variance of the Gaussian sampled at the integers of [-3 sigma, 3 sigma].
+        let ramp = gradient(40, 30, 1.0);
+        let b = gaussian_blur(&ramp, 1.5);
+        for y in 0..30 {
+            for x in 5..35 {
+                let i = (y * 40 + x) as usize;
+                assert!((b.pixels[i][0] - ramp.pixels[i][0]).abs() < 1e-5);
+                assert!((b.pixels[i][1] - 0.5).abs() < 1e-6);
+            }
+        }
+        let mut dot = Image {
+            width: 41,
+            height: 41,
+            pixels: vec![[0.0; 3]; 41 * 41],
+        };
+        dot.pixels[20 * 41 + 20] = [1.0; 3];
+        let b = gaussian_blur(&dot, 2.0);
+        let (mut sum, mut var) = (0.0f64, 0.0f64);
+        for (i, p) in b.pixels.iter().enumerate() {
+            let dx = (i % 41) as f64 - 20.0;
+            sum += p[0] as f64;
+            var += p[0] as f64 * dx * dx;
+        }
+        assert!((sum - 1.0).abs() < 1e-5, "{sum}");
+        let k = |i: f64| (-i * i / 8.0).exp();
+        let want = (-6..=6).map(|i| k(i as f64) * (i * i) as f64).sum::<f64>()
+            / (-6..=6).map(|i| k(i as f64)).sum::<f64>();
+        assert!((var - want).abs() < 1e-4, "{var} vs {want}");
     }
 
     #[test]

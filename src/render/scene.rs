@@ -192,6 +192,7 @@ pub struct Scene {
     pub background: DVec3,
     pub ambient: DVec3,
     pub tau: f64,
+    /// Added to the octree level of view rays (default 0.5, formats/scene.md).
     pub lod_bias: f64,
     /// Whether lights are shadowed (default true; false gives a fast preview).
     pub shadows: bool,
@@ -470,7 +471,7 @@ pub fn load(path: &Path) -> Result<Scene> {
     let background = v3(desc.background.unwrap_or([0.0; 3]));
     let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
     let tau = desc.tau.unwrap_or(1.0);
-    let lod_bias = desc.lod_bias.unwrap_or(0.0);
+    let lod_bias = desc.lod_bias.unwrap_or(0.5);
     let shadow_lod_bias = desc.shadow_lod_bias.unwrap_or(0.0);
     let shadow_skip = desc.shadow_skip.unwrap_or(2.0);
     check_finite(

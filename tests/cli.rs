@@ -731,8 +731,10 @@ mod render {
         std::fs::write(d.join("unknown.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\nzoom = 3\n").unwrap();
         std::fs::write(d.join("missing.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n[[texel]]\npatches = \"nope.vpatch\"\n").unwrap();
         std::fs::write(d.join("light.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n[[light]]\nkind = \"spot\"\n").unwrap();
+        std::fs::write(d.join("skip.toml"), "shadow_skip = -1.0\n[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n").unwrap();
         let cases: &[(&[&str], &str)] = &[
             (&["render", "syntax.toml", "-o", "o.png"], "syntax.toml:"),
+            (&["render", "skip.toml", "-o", "o.png"], "shadow_skip -1"),
             (&["render", "unknown.toml", "-o", "o.png"], "zoom"),
             (&["render", "missing.toml", "-o", "o.png"], "nope.vpatch"),
             (&["render", "light.toml", "-o", "o.png"], "spot"),

@@ -59,8 +59,20 @@ enum Command {
     )]
     Render(RenderArgs),
     /// Compare two images (PNG or EXR): RMSE, PSNR and MAE on linear values, mean FLIP.
-    #[command(after_help = "Example:\n  vtex compare lawn.png truth.exr --json")]
-    Compare { a: PathBuf, b: PathBuf },
+    #[command(
+        after_help = "Example:\n  vtex compare lawn.png truth.exr --json --diff lawn-diff.png"
+    )]
+    Compare {
+        a: PathBuf,
+        b: PathBuf,
+        /// Also write a difference map (.png or .exr): the mean of A - B over channels times
+        /// --diff-scale, red where A is brighter, blue where B is.
+        #[arg(long)]
+        diff: Option<PathBuf>,
+        /// Gain of the difference map.
+        #[arg(long, default_value_t = 4.0)]
+        diff_scale: f64,
+    },
     /// Statistics of a .vleaf, .vtex or .vpatch file: one summary line, and for texels a
     /// per-level table with -l.
     /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
@@ -633,11 +645,32 @@ fn render(args: &RenderArgs, common: &Common) -> Result<()> {
     Ok(())
 }
 
-fn compare(a: &std::path::Path, b: &std::path::Path, common: &Common) -> Result<()> {
+fn compare(
+    a: &std::path::Path,
+    b: &std::path::Path,
+    diff: Option<&std::path::Path>,
+    diff_scale: f64,
+    common: &Common,
+) -> Result<()> {
+    if let Some(d) = diff {
+        vtex::render::image::check_output(d)?;
+        if !(diff_scale.is_finite() && diff_scale > 0.0) {
+            return Err(Error::usage(format!(
+                "--diff-scale {diff_scale}: expected a positive number"
+            )));
+        }
+    }
     let ia = vtex::render::image::read(a)?;
     let ib = vtex::render::image::read(b)?;
     let c = vtex::render::image::compare(&ia, &ib)?;
-    let value = serde_json::to_value(c).map_err(|e| Error::failure(format!("json: {e}")))?;
+    if let Some(d) = diff {
+        let map = vtex::render::image::difference_image(&ia, &ib, diff_scale)?;
+        vtex::render::image::write(d, &map)?;
+    }
+    let mut value = serde_json::to_value(c).map_err(|e| Error::failure(format!("json: {e}")))?;
+    if let Some(d) = diff {
+        value["diff"] = json!(d.display().to_string());
+    }
     print_json_or(common, value, || {
         format!(
             "rmse {:.6}  psnr {:.2} dB  mae {:.6}  flip {:.4}  mean {:.4?} vs {:.4?}  ({}x{})",
@@ -670,7 +703,12 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bake(args) => bake(&args, &common),
         Command::Map(args) => map(&args, &common),
         Command::Render(args) => render(&args, &common),
-        Command::Compare { a, b } => compare(&a, &b, &common),
+        Command::Compare {
+            a,
+            b,
+            diff,
+            diff_scale,
+        } => compare(&a, &b, diff.as_deref(), diff_scale, &common),
         Command::Inspect { file, levels } => inspect(&file, levels, &common),
         Command::Samples { output } => {
             let written = vtex::samples::write_all(&output)?;

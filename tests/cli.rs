@@ -722,6 +722,59 @@ mod render {
     }
 
     #[test]
+    fn compare_writes_a_signed_difference_map() {
+        // A is brighter by 0.1 on the left half, darker by 0.05 on the right: at gain 2 the map
+        // is 0.2 red on the left and 0.1 blue on the right (EXR keeps the values exactly).
+        use vtex::render::{image, trace::Image};
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let (w, h) = (10u32, 6u32);
+        let b = Image {
+            width: w,
+            height: h,
+            pixels: (0..w * h)
+                .map(|i| [0.3, 0.4 + (i % 7) as f32 * 0.01, 0.5])
+                .collect(),
+        };
+        let mut a = b.clone();
+        for (i, p) in a.pixels.iter_mut().enumerate() {
+            let delta = if (i as u32 % w) < w / 2 { 0.1 } else { -0.05 };
+            p.iter_mut().for_each(|c| *c += delta);
+        }
+        image::write(&d.join("a.exr"), &a).unwrap();
+        image::write(&d.join("b.exr"), &b).unwrap();
+        let out = vtex(
+            d,
+            &[
+                "--json",
+                "compare",
+                "a.exr",
+                "b.exr",
+                "--diff",
+                "d.exr",
+                "--diff-scale",
+                "2",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert_eq!(json(&out)["diff"], "d.exr");
+        let map = image::read(&d.join("d.exr")).unwrap();
+        for (i, p) in map.pixels.iter().enumerate() {
+            let want = if (i as u32 % w) < w / 2 {
+                [0.2, 0.0, 0.0]
+            } else {
+                [0.0, 0.0, 0.1]
+            };
+            for k in 0..3 {
+                assert!((p[k] - want[k]).abs() < 1e-5, "pixel {i}: {p:?}");
+            }
+        }
+        let bad = vtex(d, &["compare", "a.exr", "b.exr", "--diff", "d.tiff"]);
+        assert_eq!(bad.status.code(), Some(2));
+        assert!(!d.join("d.tiff").exists());
+    }
+
+    #[test]
     fn bad_scenes_are_refused_with_a_place() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();

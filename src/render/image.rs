@@ -263,6 +263,35 @@ pub fn compare(a: &Image, b: &Image) -> Result<Comparison> {
     })
 }
 
+/// A signed difference map: per pixel the mean over channels of `a - b` times `scale`, red
+/// where `a` is brighter, blue where `b` is (linear values, clamped to 1 when written).
+pub fn difference_image(a: &Image, b: &Image, scale: f64) -> Result<Image> {
+    if a.width != b.width || a.height != b.height {
+        return Err(Error::usage(format!(
+            "images differ in size: {}x{} and {}x{}",
+            a.width, a.height, b.width, b.height
+        )));
+    }
+    let pixels = a
+        .pixels
+        .iter()
+        .zip(&b.pixels)
+        .map(|(p, q)| {
+            let d = (0..3).map(|k| (p[k] - q[k]) as f64).sum::<f64>() / 3.0 * scale;
+            if d >= 0.0 {
+                [d as f32, 0.0, 0.0]
+            } else {
+                [0.0, 0.0, -d as f32]
+            }
+        })
+        .collect();
+    Ok(Image {
+        width: a.width,
+        height: a.height,
+        pixels,
+    })
+}
+
 /// The image convolved with a normalised Gaussian of standard deviation `sigma` pixels
 /// (separable, truncated at 3 sigma, edges clamped). Used to measure what a prefilter of that
 /// width alone costs against a sharp image.

@@ -8,13 +8,15 @@
 //! length: optical depth is that of the deformed sample geometry, whatever the mapping's scale
 //! (it equals `tau rho' sigma dL` in world lengths with `rho' = rho dL_t / dL`). Local light is
 //! light x shadow transmittance x ellipsoid reflectance x albedo; the shadow ray starts at the
-//! shading point but leaves out its first `shadow_skip` leaf voxels (default 2): the surface the
-//! light leaves is smeared over a voxel or two, and its own occlusion is the ellipsoid's
-//! self-shadowing (paper §3.2). Beyond that it walks at the level of the shading point's cone.
-//! Measured against `--reference` (bench fidelity): a distance, not the exit of the cell the
-//! point is in (whose distance jumps from cell to cell and hatches lit blades and their shadows);
-//! in leaf voxels, not in voxels of the shading level (those skip the occlusion between separate
-//! leaves in a coarse cell: bush 60% worse).
+//! shading point but leaves out its first `shadow_skip` leaf voxels (default 2) times the slab
+//! factor (1 / |n . l| for a flat primitive, up to 4): the surface the light leaves is smeared
+//! over a voxel or two, a grazing ray stays in that smear longer, and the surface's own occlusion
+//! is the ellipsoid's self-shadowing (paper §3.2). Beyond that it walks at the level of the
+//! shading point's cone. Measured against `--reference` (bench fidelity): a distance, not the
+//! exit of the cell the point is in (whose distance jumps from cell to cell and hatches lit
+//! blades and their shadows); in leaf voxels, not in voxels of the shading level (those skip the
+//! occlusion between separate leaves in a coarse cell: bush 60% worse); the slab factor takes the
+//! 16-spp error from 0.038 to 0.031 on the bush field's middle view.
 //!
 //! Determinism: every pixel is computed on its own, with sub-pixel positions from a hash of
 //! (pixel, sample, seed); the image does not depend on the thread count.
@@ -29,6 +31,10 @@ use crate::render::scene::{Opaque, Scene, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use glam::{DMat3, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
+
+/// The longest a shadow ray's left-out start may grow for grazing light, in `shadow_skip`s
+/// (4 and 8 measured the same on the fidelity views).
+const SLAB_MAX: f64 = 4.0;
 
 /// Transmittance under which a primary path stops.
 const T_MIN: f64 = 1e-3;
@@ -178,6 +184,8 @@ struct ShadowRay {
     dist: f64,
     r: f64,
     origin: Option<(u32, DVec3)>,
+    /// The left-out start's length in `shadow_skip` leaf voxels (`slab_factor`).
+    slab: f64,
     /// Reference mode: the source triangle (index in the tile set) the ray starts on, which
     /// it cannot hit again; testing it would only find the start point's rounding error.
     skip: Option<usize>,
@@ -410,6 +418,7 @@ impl<'a> Tracer<'a> {
             r,
             origin,
             skip,
+            slab,
         } = *q;
         stats.shadow_rays += 1;
         let eps = 1e-7 * self.scene.scale;
@@ -417,13 +426,14 @@ impl<'a> Tracer<'a> {
             return 0.0;
         }
         self.intervals(x, l, dist, origin, scratch);
-        // The world distance the ray leaves out: `shadow_skip` leaf voxels, so that the surface
-        // the light leaves, smeared over a voxel or two, does not shadow itself.
+        // The world distance the ray leaves out: `shadow_skip` leaf voxels times the slab
+        // factor, so that the surface the light leaves, smeared over a voxel or two by the
+        // voxelization, does not shadow itself.
         let skip_t = match origin {
             Some((sh, uvw)) if self.mode == Mode::Volume => {
                 let shell = &self.scene.shells[sh as usize];
                 let leaf = (-(self.scene.texels[shell.texel as usize].depth as f64)).exp2();
-                self.scene.shadow_skip * leaf / texture_scale(&shell.patch, uvw)
+                self.scene.shadow_skip * slab * leaf / texture_scale(&shell.patch, uvw)
             }
             _ => 0.0,
         };
@@ -572,6 +582,7 @@ impl<'a> Tracer<'a> {
                     r,
                     origin,
                     skip,
+                    slab: 1.0,
                 },
                 scratch,
                 stats,
@@ -660,6 +671,7 @@ impl<'a> Tracer<'a> {
                     let span = (step.f1 - step.f0) * len;
                     let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
                     let (q_inv, albedo) = blend_shape(texel, step, w);
+                    let s_tex = blend_sggx(texel, step);
                     for k in 0..parts {
                         let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;
                         let f1 = step.f0 + (step.f1 - step.f0) * (k + 1) as f64 / parts as f64;
@@ -702,6 +714,7 @@ impl<'a> Tracer<'a> {
                                         r,
                                         origin: Some((iv.shell, uvw)),
                                         skip: None,
+                                        slab: slab_factor(&s_tex, &jt, l),
                                     };
                                     let ts = self.shadow(&ray, &mut shadow_buf, stats);
                                     if let Some(slot) = last_shadow.get_mut(li) {
@@ -772,6 +785,33 @@ impl<'a> Tracer<'a> {
         }
         radiance
     }
+}
+
+/// How much longer than its thickness a shadow ray along world `l` stays inside the surface a
+/// texel point lies on: `sqrt(tr S / (l_t^T S l_t))` with `S` the SGGX matrix there and `l_t` the
+/// texture-space direction, clamped to [1, SLAB_MAX]. For a flat primitive (`S ~ n n^T`) it is
+/// `1 / |n . l_t|`, the slab's exit distance; for a round one about 1.7.
+fn slab_factor(s: &Sym3, jt: &DMat3, l: DVec3) -> f64 {
+    let lt = (jt.inverse() * l).normalize_or_zero();
+    let q = lt.dot(s.to_mat() * lt);
+    let tr = s.0[0] + s.0[1] + s.0[2];
+    if q > 0.0 && tr > 0.0 {
+        (tr / q).sqrt().clamp(1.0, SLAB_MAX)
+    } else {
+        SLAB_MAX
+    }
+}
+
+/// The SGGX matrix of a step, its levels weighted by density (for `slab_factor`).
+fn blend_sggx(texel: &RenderTexel, s: &Step) -> Sym3 {
+    let mut a = Sym3::ZERO;
+    for (n, weight) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
+        if let Some(i) = n {
+            let node = &texel.nodes[i as usize];
+            a.add_scaled(&Sym3(node.sggx.map(|x| x as f64)), weight * node.rho as f64);
+        }
+    }
+    a
 }
 
 /// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
@@ -894,4 +934,37 @@ pub fn render(
         },
         stats,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slab_factor_is_the_exit_distance_of_a_flat_primitive() {
+        // S = n n^T (a disc of normal n): 1 / |n . l| up to the cap; a sphere (S = I): sqrt(3);
+        // a shell that stretches texture space by 2 along x halves the texture-space x of l.
+        let n = DVec3::new(0.0, 0.6, 0.8);
+        let disc = Sym3::from_mat(&DMat3::from_cols(n * n.x, n * n.y, n * n.z));
+        let mut rng = Rng::new(5);
+        for _ in 0..200 {
+            let l = DVec3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+            )
+            .normalize();
+            let want = (1.0 / n.dot(l).abs()).clamp(1.0, SLAB_MAX);
+            let got = slab_factor(&disc, &DMat3::IDENTITY, l);
+            assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
+        }
+        let l = DVec3::new(0.3, -0.5, 0.8).normalize();
+        assert!((slab_factor(&Sym3::IDENTITY, &DMat3::IDENTITY, l) - 3f64.sqrt()).abs() < 1e-12);
+        let stretch = DMat3::from_diagonal(DVec3::new(2.0, 1.0, 1.0));
+        let x_disc = Sym3::from_mat(&DMat3::from_diagonal(DVec3::X));
+        let l = DVec3::new(1.0, 1.0, 0.0).normalize();
+        // l_t = normalize(0.5, 1, 0): |n . l_t| = 0.5 / sqrt(1.25).
+        let want = 1.25f64.sqrt() / 0.5;
+        assert!((slab_factor(&x_disc, &stretch, l) - want).abs() < 1e-12);
+    }
 }

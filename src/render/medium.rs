@@ -14,11 +14,19 @@ use crate::voxelize::SourceTriangle;
 use glam::DVec3;
 use std::f64::consts::PI;
 
-/// One octree node, ready for the walk.
+/// Where an octree node's children are: the descent reads only these, so they are kept apart
+/// from the nodes' contents (8 bytes a node: the walk's cache misses are on these).
 #[derive(Debug, Clone, Copy)]
-pub struct RNode {
+pub struct Topo {
     pub first_child: u32,
     pub mask: u8,
+}
+
+/// One octree node's contents, ready for the walk (one cache line: `rho` and `sggx`, all that
+/// extinction reads, share it).
+#[derive(Debug, Clone, Copy)]
+#[repr(C, align(64))]
+pub struct RNode {
     pub rho: f32,
     /// The normalised SGGX matrix `S` (upper triangle `xx yy zz xy xz yz`): `sigma(w) = pi sqrt(w^T S w)`.
     pub sggx: [f32; 6],
@@ -47,6 +55,7 @@ impl RNode {
 /// A texel loaded for rendering.
 #[derive(Debug, Clone)]
 pub struct RenderTexel {
+    pub topo: Vec<Topo>,
     pub nodes: Vec<RNode>,
     /// `log2 N`: the leaf level.
     pub depth: u32,
@@ -77,8 +86,6 @@ impl RenderTexel {
             .map(|(i, v)| {
                 let e = v.ellipsoid.to_ellipsoid();
                 RNode {
-                    first_child: t.first_child[i],
-                    mask: t.masks[i],
                     // The density that reproduces the leaves' mean transmittance.
                     rho: v.rho * t.occlusion.get(i).copied().unwrap_or(1.0),
                     sggx: e.sggx().0.map(|x| x as f32),
@@ -87,7 +94,11 @@ impl RenderTexel {
                 }
             })
             .collect();
+        let topo = (t.first_child.iter().zip(&t.masks))
+            .map(|(&first_child, &mask)| Topo { first_child, mask })
+            .collect();
         RenderTexel {
+            topo,
             nodes,
             depth: t.resolution.trailing_zeros(),
             phong: PhongParams {
@@ -153,7 +164,7 @@ impl RenderTexel {
             // Descend to the fine level (or a terminal node, or an empty octant).
             let mut empty = false;
             while m < lc {
-                let n = &self.nodes[path[m as usize] as usize];
+                let n = &self.topo[path[m as usize] as usize];
                 if n.mask == 0 {
                     break;
                 }

@@ -671,7 +671,8 @@ impl<'a> Tracer<'a> {
                     let span = (step.f1 - step.f0) * len;
                     let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
                     let (q_inv, albedo) = blend_shape(texel, step, w);
-                    let s_tex = blend_sggx(texel, step);
+                    // The step's SGGX matrix, for the slab factor of its first shadow ray.
+                    let mut s_tex: Option<Sym3> = None;
                     for k in 0..parts {
                         let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;
                         let f1 = step.f0 + (step.f1 - step.f0) * (k + 1) as f64 / parts as f64;
@@ -714,7 +715,11 @@ impl<'a> Tracer<'a> {
                                         r,
                                         origin: Some((iv.shell, uvw)),
                                         skip: None,
-                                        slab: slab_factor(&s_tex, &jt, l),
+                                        slab: slab_factor(
+                                            s_tex.get_or_insert_with(|| blend_sggx(texel, step)),
+                                            &jt,
+                                            l,
+                                        ),
                                     };
                                     let ts = self.shadow(&ray, &mut shadow_buf, stats);
                                     if let Some(slot) = last_shadow.get_mut(li) {

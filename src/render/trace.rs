@@ -39,8 +39,9 @@ const SLAB_MAX: f64 = 4.0;
 /// Transmittance under which a primary path stops.
 const T_MIN: f64 = 1e-3;
 /// A shading part whose weight `T alpha` is below this reuses the last shadow transmittance
-/// computed along the same primary ray (per light) instead of tracing a new shadow ray.
-const SHADOW_REUSE_BELOW: f64 = 0.002;
+/// computed along the same primary ray (per light) instead of tracing a new shadow ray (0.01
+/// rather than 0.002: 27% fewer shadow rays on figure 4 for an image change of RMSE 0.0011).
+const SHADOW_REUSE_BELOW: f64 = 0.01;
 /// Lights whose shadows can be reused that way (further lights always trace).
 const REUSE_LIGHTS: usize = 8;
 /// Optical depth over which a shadow ray counts as blocked (transmittance under 0.7%: on the

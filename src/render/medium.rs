@@ -35,6 +35,8 @@ pub struct RNode {
     pub albedo: [f32; 3],
 }
 
+const _: () = assert!(std::mem::size_of::<RNode>() == 64);
+
 impl RNode {
     /// `rho sigma(w)` along unit `w` (texture space), before the scene's `tau`.
     #[inline]

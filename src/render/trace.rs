@@ -673,7 +673,7 @@ impl<'a> Tracer<'a> {
                     let span = (step.f1 - step.f0) * len;
                     let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
                     let (q_inv, albedo) = blend_shape(texel, step, w);
-                    // The step's SGGX matrix, for the slab factor of its first shadow ray.
+                    // The step's SGGX matrix, for its shadow rays' slab factor (only if it has any).
                     let mut s_tex: Option<Sym3> = None;
                     for k in 0..parts {
                         let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;

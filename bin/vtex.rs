@@ -6,8 +6,10 @@ use serde_json::json;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Instant;
 use vtex::progress::Progress;
+use vtex::steps::{
+    self, CompareParams, FilterParams, MapParams, Outcome, RenderParams, VoxelParams,
+};
 use vtex::{Error, Result};
 
 const AFTER_HELP: &str = "\
@@ -69,9 +71,8 @@ enum Command {
         /// --diff-scale, red where A is brighter, blue where B is.
         #[arg(long)]
         diff: Option<PathBuf>,
-        /// Gain of the difference map.
-        #[arg(long, default_value_t = 4.0)]
-        diff_scale: f64,
+        #[command(flatten)]
+        params: CompareParams,
     },
     /// Statistics of a .vleaf, .vtex or .vpatch file: one summary line, and for texels a
     /// per-level table with -l.
@@ -124,34 +125,11 @@ enum BenchWhat {
 struct VoxelizeArgs {
     /// Input mesh: .obj, .gltf or .glb.
     input: PathBuf,
-    /// Output leaves file.
+    /// Output leaves file (.vleaf).
     #[arg(short, long)]
     output: PathBuf,
     #[command(flatten)]
-    voxel: VoxelFlags,
-}
-
-#[derive(Args)]
-struct VoxelFlags {
-    /// Leaf resolution N (a power of two, 1 to 1024).
-    #[arg(short, long, default_value_t = 64)]
-    resolution: u32,
-    /// Box mapped to the reference volume, `x0,y0,z0,x1,y1,z1` (default: the mesh's bounds).
-    #[arg(long, allow_hyphen_values = true)]
-    bounds: Option<String>,
-    /// Fill the inside of closed meshes.
-    #[arg(long)]
-    solid: bool,
-    /// Make the texel tile in u and v: geometry crossing a side wraps to the other.
-    #[arg(long)]
-    cyclic: bool,
-    /// Density from clipped area: `coverage` (an opaque surface blocks 99% across its voxel) or
-    /// `area` (microflake extinction).
-    #[arg(long, value_enum, default_value_t = DensityArg::Coverage)]
-    density: DensityArg,
-    /// Refuse a texel that needs more voxels than this.
-    #[arg(long, default_value_t = vtex::voxelize::DEFAULT_MAX_VOXELS)]
-    max_voxels: u64,
+    voxel: VoxelParams,
 }
 
 #[derive(Args)]
@@ -162,30 +140,7 @@ struct FilterArgs {
     #[arg(short, long)]
     output: PathBuf,
     #[command(flatten)]
-    filter: FilterFlags,
-}
-
-#[derive(Args)]
-struct FilterFlags {
-    /// How a parent's ellipsoid is made from its children's (see formats/vtex.md for the
-    /// measured errors): `sggx-reproject` (default, the most accurate), `sggx`, `neyret` (the
-    /// paper's).
-    #[arg(long, value_enum, default_value_t = RuleArg::SggxReproject)]
-    rule: RuleArg,
-    /// Merge a subtree into one node when every leaf below stays within this bound: density
-    /// within a relative T, albedo within T, apparent surface within T in every direction.
-    /// 0 (default) merges only identical subtrees.
-    #[arg(long, default_value_t = 0.0)]
-    tolerance: f64,
-    /// Diffuse Phong coefficient stored in the texel.
-    #[arg(long, default_value_t = 1.0)]
-    kd: f32,
-    /// Specular Phong coefficient stored in the texel.
-    #[arg(long, default_value_t = 0.0)]
-    ks: f32,
-    /// Phong exponent stored in the texel.
-    #[arg(long, default_value_t = 20.0)]
-    shininess: f32,
+    filter: FilterParams,
 }
 
 #[derive(Args)]
@@ -196,9 +151,9 @@ struct BakeArgs {
     #[arg(short, long)]
     output: PathBuf,
     #[command(flatten)]
-    voxel: VoxelFlags,
+    voxel: VoxelParams,
     #[command(flatten)]
-    filter: FilterFlags,
+    filter: FilterParams,
 }
 
 #[derive(Args)]
@@ -208,30 +163,11 @@ struct MapArgs {
     /// The texel the shells carry (.vtex); stored by path and content hash.
     #[arg(long)]
     texel: PathBuf,
-    /// Shell height, in the base mesh's units.
-    #[arg(long)]
-    height: f64,
-    /// Output patch set.
+    /// Output patch set (.vpatch).
     #[arg(short, long)]
     output: PathBuf,
-    /// Texel repeats `U,V`: per unit of UV where the mesh has texture coordinates, else per patch.
-    #[arg(long, default_value = "1,1")]
-    tiles: String,
-    /// Perturb each vertex's normals by a random vector of this length (seeded).
-    #[arg(long, default_value_t = 0.0)]
-    jitter: f64,
-    /// Bend the normals toward `X,Y,Z` (combed hair): N' = normalize(N + comb).
-    #[arg(long, allow_hyphen_values = true)]
-    comb: Option<String>,
-    /// Vary the height per vertex by up to this fraction (seeded), in [0, 1).
-    #[arg(long, default_value_t = 0.0)]
-    height_var: f64,
-    /// Seed for --jitter and --height-var.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Crease angle in degrees for computed normals: sharper edges stay hard.
-    #[arg(long, default_value_t = 60.0)]
-    crease: f64,
+    #[command(flatten)]
+    map: MapParams,
 }
 
 #[derive(Args)]
@@ -241,32 +177,11 @@ struct RenderArgs {
     /// Output image: .png (8-bit sRGB) or .exr (linear float).
     #[arg(short, long)]
     output: PathBuf,
-    /// Override the camera's width.
+    /// Also write, in Makefile syntax (as `cc -MD`), every file the render read.
     #[arg(long)]
-    width: Option<u32>,
-    /// Override the camera's height.
-    #[arg(long)]
-    height: Option<u32>,
-    /// Override samples per pixel.
-    #[arg(long)]
-    spp: Option<u32>,
-    /// Render the texels' source triangles through the same mapping (the ground truth) instead
-    /// of the volume; use many samples per pixel.
-    #[arg(long)]
-    reference: bool,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum RuleArg {
-    SggxReproject,
-    Sggx,
-    Neyret,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum DensityArg {
-    Coverage,
-    Area,
+    depfile: Option<PathBuf>,
+    #[command(flatten)]
+    render: RenderParams,
 }
 
 /// A progress bar on stderr, drawn only when stderr is a terminal.
@@ -325,87 +240,6 @@ fn warn(common: &Common, warnings: &[String]) {
     }
 }
 
-fn parse_floats<const K: usize>(flag: &str, text: &str) -> Result<[f64; K]> {
-    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
-    if parts.len() != K {
-        return Err(Error::usage(format!(
-            "--{flag} {text:?}: expected {K} comma-separated numbers, got {}",
-            parts.len()
-        )));
-    }
-    let mut out = [0.0; K];
-    for (o, p) in out.iter_mut().zip(&parts) {
-        *o = p
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite())
-            .ok_or_else(|| Error::usage(format!("--{flag}: {p:?} is not a finite number")))?;
-    }
-    Ok(out)
-}
-
-/// Validate the voxelization flags (before any file is read) and build the options.
-fn voxelize_options(f: &VoxelFlags) -> Result<vtex::voxelize::VoxelizeOptions> {
-    vtex::voxelize::check_resolution(f.resolution)?;
-    let bounds = match &f.bounds {
-        Some(b) => {
-            let v = parse_floats::<6>("bounds", b)?;
-            let lo = glam::DVec3::new(v[0], v[1], v[2]);
-            let hi = glam::DVec3::new(v[3], v[4], v[5]);
-            vtex::voxelize::check_bounds(lo, hi)?;
-            Some((lo, hi))
-        }
-        None => None,
-    };
-    Ok(vtex::voxelize::VoxelizeOptions {
-        resolution: f.resolution,
-        bounds,
-        solid: f.solid,
-        cyclic: f.cyclic,
-        density: match f.density {
-            DensityArg::Coverage => vtex::voxelize::DensityMode::Coverage,
-            DensityArg::Area => vtex::voxelize::DensityMode::Area,
-        },
-        max_voxels: f.max_voxels,
-    })
-}
-
-/// Validate the filter flags and build the options and shading defaults.
-fn filter_options(
-    f: &FilterFlags,
-) -> Result<(vtex::octree::BuildOptions, vtex::format::vtex::Phong)> {
-    use vtex::octree::FilterRule;
-    if !(f.tolerance >= 0.0 && f.tolerance.is_finite()) {
-        return Err(Error::usage(format!(
-            "--tolerance {}: expected a finite number >= 0",
-            f.tolerance
-        )));
-    }
-    for (name, v) in [("kd", f.kd), ("ks", f.ks), ("shininess", f.shininess)] {
-        if !(v >= 0.0 && v.is_finite()) {
-            return Err(Error::usage(format!(
-                "--{name} {v}: expected a finite number >= 0"
-            )));
-        }
-    }
-    let rule = match f.rule {
-        RuleArg::SggxReproject => FilterRule::SggxReproject,
-        RuleArg::Sggx => FilterRule::Sggx,
-        RuleArg::Neyret => FilterRule::Neyret,
-    };
-    Ok((
-        vtex::octree::BuildOptions {
-            rule,
-            tolerance: f.tolerance,
-        },
-        vtex::format::vtex::Phong {
-            kd: f.kd,
-            ks: f.ks,
-            shininess: f.shininess,
-        },
-    ))
-}
-
 fn print_json_or(common: &Common, value: serde_json::Value, line: impl FnOnce() -> String) {
     if common.json {
         emit(&value.to_string());
@@ -414,269 +248,22 @@ fn print_json_or(common: &Common, value: serde_json::Value, line: impl FnOnce() 
     }
 }
 
-fn voxelize(args: &VoxelizeArgs, common: &Common) -> Result<()> {
-    let start = Instant::now();
-    let options = voxelize_options(&args.voxel)?;
-    let mesh = vtex::mesh::load(&args.input)?;
-    warn(common, &mesh.warnings);
-    let (leaves, stats) = vtex::voxelize::voxelize(&mesh, &options, &Bar::new(common))?;
-    warn(common, &stats.warnings);
-    let bytes = vtex::format::leaves::encode(&leaves)?;
-    vtex::format::write_atomic(&args.output, &bytes)?;
-    let seconds = start.elapsed().as_secs_f64();
-    let value = json!({
-        "input": args.input.display().to_string(),
-        "output": args.output.display().to_string(),
-        "triangles": stats.triangles,
-        "voxels": stats.voxels,
-        "solid_voxels": stats.solid_voxels,
-        "pieces": stats.pieces,
-        "area": stats.area,
-        "resolution": options.resolution,
-        "bounds": [leaves.bounds.0.to_array(), leaves.bounds.1.to_array()],
-        "file_bytes": bytes.len(),
-        "seconds": seconds,
-    });
-    print_json_or(common, value, || {
-        format!(
-            "{}: {} triangles -> {} voxels at {}^3 (area {:.6}), {} bytes in {:.3} s",
-            args.output.display(),
-            stats.triangles,
-            stats.voxels,
-            options.resolution,
-            stats.area,
-            bytes.len(),
-            seconds
-        )
-    });
-    Ok(())
-}
-
-/// Filter leaves into a texel, write it, and report.
-fn filter_and_write(
-    leaves: &vtex::voxelize::Leaves,
-    flags: &FilterFlags,
-    output: &std::path::Path,
-    common: &Common,
-    start: Instant,
-    extra: serde_json::Value,
-) -> Result<()> {
-    let (options, phong) = filter_options(flags)?;
-    let octree = vtex::octree::build(leaves, &options)?;
-    let texel = vtex::format::vtex::Texel { octree, phong };
-    let bytes = vtex::format::vtex::encode(&texel)?;
-    vtex::format::write_atomic(output, &bytes)?;
-    let t = &texel.octree;
-    let seconds = start.elapsed().as_secs_f64();
-    let mut value = json!({
-        "output": output.display().to_string(),
-        "resolution": t.resolution,
-        "levels": t.levels(),
-        "leaves": t.leaf_count,
-        "stored_nodes": t.stored_nodes(),
-        "compression": t.compression(),
-        "rule": t.rule.name(),
-        "tolerance": t.tolerance,
-        "file_bytes": bytes.len(),
-        "bytes_per_node": bytes.len() as f64 / t.stored_nodes() as f64,
-        "seconds": seconds,
-    });
-    if let (Some(v), Some(e)) = (value.as_object_mut(), extra.as_object()) {
-        for (k, x) in e {
-            v.insert(k.clone(), x.clone());
-        }
-    }
-    print_json_or(common, value, || {
-        format!(
-            "{}: {}^3, {} levels, {} leaves -> {} stored nodes (compression {:.2}%), {} bytes in {:.3} s",
-            output.display(),
-            t.resolution,
-            t.levels(),
-            t.leaf_count,
-            t.stored_nodes(),
-            100.0 * t.compression(),
-            bytes.len(),
-            seconds
-        )
-    });
-    Ok(())
-}
-
-fn filter(args: &FilterArgs, common: &Common) -> Result<()> {
-    let start = Instant::now();
-    filter_options(&args.filter)?;
-    let bytes = vtex::format::read_file(&args.input)?;
-    let leaves = vtex::format::leaves::decode(&args.input, &bytes)?;
-    let extra = json!({ "input": args.input.display().to_string() });
-    filter_and_write(&leaves, &args.filter, &args.output, common, start, extra)
-}
-
-fn bake(args: &BakeArgs, common: &Common) -> Result<()> {
-    let start = Instant::now();
-    let options = voxelize_options(&args.voxel)?;
-    filter_options(&args.filter)?;
-    let mesh = vtex::mesh::load(&args.input)?;
-    warn(common, &mesh.warnings);
-    let (leaves, stats) = vtex::voxelize::voxelize(&mesh, &options, &Bar::new(common))?;
-    warn(common, &stats.warnings);
-    let extra = json!({
-        "input": args.input.display().to_string(),
-        "triangles": stats.triangles,
-        "voxels": stats.voxels,
-        "area": stats.area,
-    });
-    filter_and_write(&leaves, &args.filter, &args.output, common, start, extra)
-}
-
-fn map(args: &MapArgs, common: &Common) -> Result<()> {
-    let start = Instant::now();
-    let tiles = parse_floats::<2>("tiles", &args.tiles)?;
-    let comb = match &args.comb {
-        Some(c) => Some(glam::DVec3::from_array(parse_floats::<3>("comb", c)?)),
-        None => None,
-    };
-    let options = vtex::map::MapOptions {
-        height: args.height,
-        tiles: glam::DVec2::from_array(tiles),
-        jitter: args.jitter,
-        comb,
-        height_var: args.height_var,
-        seed: args.seed,
-        crease_degrees: args.crease,
-    };
-    options.check()?;
-    let texel = vtex::format::vpatch::texel_ref(&args.texel, &args.output)?;
-    let mesh = vtex::mesh::load(&args.input)?;
-    warn(common, &mesh.warnings);
-    let (patches, stats) = vtex::map::build_patches(&mesh, &options)?;
-    warn(common, &stats.warnings);
-    let set = vtex::format::vpatch::PatchSet {
-        patches,
-        options,
-        texel,
-    };
-    let bytes = vtex::format::vpatch::encode(&set)?;
-    vtex::format::write_atomic(&args.output, &bytes)?;
-    let seconds = start.elapsed().as_secs_f64();
-    let hash: String = set.texel.hash.iter().map(|b| format!("{b:02x}")).collect();
-    let value = json!({
-        "input": args.input.display().to_string(),
-        "output": args.output.display().to_string(),
-        "texel": set.texel.path,
-        "texel_blake3": hash,
-        "patches": stats.patches,
-        "input_faces": stats.input_faces,
-        "quads": stats.quads,
-        "split_faces": stats.split_faces,
-        "welded_vertices": stats.welded_vertices,
-        "folded": stats.folded,
-        "degenerate": stats.degenerate,
-        "uses_uvs": set.patches.uses_uvs,
-        "file_bytes": bytes.len(),
-        "seconds": seconds,
-    });
-    print_json_or(common, value, || {
-        format!(
-            "{}: {} faces -> {} patches ({} folded, {} degenerate), {} bytes in {:.3} s",
-            args.output.display(),
-            stats.input_faces,
-            stats.patches,
-            stats.folded,
-            stats.degenerate,
-            bytes.len(),
-            seconds
-        )
-    });
-    Ok(())
+/// Print a step's warnings and its JSON object or summary line.
+fn report(common: &Common, o: &Outcome) {
+    warn(common, &o.warnings);
+    print_json_or(common, o.json.clone(), || o.line.clone());
 }
 
 fn render(args: &RenderArgs, common: &Common) -> Result<()> {
-    let start = Instant::now();
-    vtex::render::image::check_output(&args.output)?;
-    let scene = vtex::render::scene::load(&args.scene)?;
-    let load_seconds = start.elapsed().as_secs_f64();
-    let options = vtex::render::trace::RenderOptions {
-        width: args.width,
-        height: args.height,
-        spp: args.spp,
-        mode: if args.reference {
-            vtex::render::trace::Mode::Reference
-        } else {
-            vtex::render::trace::Mode::Volume
-        },
-    };
-    let t0 = Instant::now();
-    let (image, stats) = vtex::render::trace::render(&scene, &options, &Bar::new(common))?;
-    let render_seconds = t0.elapsed().as_secs_f64();
-    let bytes = vtex::render::image::write(&args.output, &image)?;
-    let seconds = start.elapsed().as_secs_f64();
-    let spp = options.spp.unwrap_or(scene.spp);
-    let value = json!({
-        "scene": args.scene.display().to_string(),
-        "output": args.output.display().to_string(),
-        "mode": if args.reference { "reference" } else { "volume" },
-        "width": image.width,
-        "height": image.height,
-        "spp": spp,
-        "seconds": seconds,
-        "load_seconds": load_seconds,
-        "render_seconds": render_seconds,
-        "primary_rays": stats.primary_rays,
-        "shadow_rays": stats.shadow_rays,
-        "voxel_steps": stats.voxel_steps,
-        "shells": scene.shells.len(),
-        "triangles": scene.triangles.len(),
-        "file_bytes": bytes,
-        "peak_rss_bytes": vtex::bench::peak_rss_bytes(),
-    });
-    print_json_or(common, value, || {
-        format!(
-            "{}: {}x{} at {} spp, {} primary and {} shadow rays, {} voxel steps, {:.3} s",
-            args.output.display(),
-            image.width,
-            image.height,
-            spp,
-            stats.primary_rays,
-            stats.shadow_rays,
-            stats.voxel_steps,
-            seconds
-        )
-    });
-    Ok(())
-}
-
-fn compare(
-    a: &std::path::Path,
-    b: &std::path::Path,
-    diff: Option<&std::path::Path>,
-    diff_scale: f64,
-    common: &Common,
-) -> Result<()> {
-    if let Some(d) = diff {
-        vtex::render::image::check_output(d)?;
-        if !(diff_scale.is_finite() && diff_scale > 0.0) {
-            return Err(Error::usage(format!(
-                "--diff-scale {diff_scale}: expected a positive number"
-            )));
-        }
+    if let Some(d) = &args.depfile {
+        vtex::io::check_output(d, "--depfile", &["d", "dep"], &[&args.scene, &args.output])?;
     }
-    let ia = vtex::render::image::read(a)?;
-    let ib = vtex::render::image::read(b)?;
-    let c = vtex::render::image::compare(&ia, &ib)?;
-    if let Some(d) = diff {
-        let map = vtex::render::image::difference_image(&ia, &ib, diff_scale)?;
-        vtex::render::image::write(d, &map)?;
+    let source = vtex::render::scene::Source::file(&args.scene);
+    let o = steps::render(&source, &args.output, &args.render, &Bar::new(common))?;
+    if let Some(d) = &args.depfile {
+        vtex::io::write_atomic(d, steps::depfile(&args.output, &o.reads).as_bytes())?;
     }
-    let mut value = serde_json::to_value(c).map_err(|e| Error::failure(format!("json: {e}")))?;
-    if let Some(d) = diff {
-        value["diff"] = json!(d.display().to_string());
-    }
-    print_json_or(common, value, || {
-        format!(
-            "rmse {:.6}  psnr {:.2} dB  mae {:.6}  flip {:.4}  mean {:.4?} vs {:.4?}  ({}x{})",
-            c.rmse, c.psnr, c.mae, c.flip, c.mean_a, c.mean_b, c.width, c.height
-        )
-    });
+    report(common, &o);
     Ok(())
 }
 
@@ -698,17 +285,29 @@ fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> 
 fn run(cli: Cli) -> Result<()> {
     let common = cli.common.clone();
     match cli.command {
-        Command::Voxelize(args) => voxelize(&args, &common),
-        Command::Filter(args) => filter(&args, &common),
-        Command::Bake(args) => bake(&args, &common),
-        Command::Map(args) => map(&args, &common),
+        Command::Voxelize(a) => {
+            let o = steps::voxelize(&a.input, &a.output, &a.voxel, &Bar::new(&common))?;
+            report(&common, &o);
+            Ok(())
+        }
+        Command::Filter(a) => {
+            report(&common, &steps::filter(&a.input, &a.output, &a.filter)?);
+            Ok(())
+        }
+        Command::Bake(a) => {
+            let o = steps::bake(&a.input, &a.output, &a.voxel, &a.filter, &Bar::new(&common))?;
+            report(&common, &o);
+            Ok(())
+        }
+        Command::Map(a) => {
+            report(&common, &steps::map(&a.input, &a.texel, &a.output, &a.map)?);
+            Ok(())
+        }
         Command::Render(args) => render(&args, &common),
-        Command::Compare {
-            a,
-            b,
-            diff,
-            diff_scale,
-        } => compare(&a, &b, diff.as_deref(), diff_scale, &common),
+        Command::Compare { a, b, diff, params } => {
+            report(&common, &steps::compare(&a, &b, diff.as_deref(), &params)?);
+            Ok(())
+        }
         Command::Inspect { file, levels } => inspect(&file, levels, &common),
         Command::Samples { output } => {
             let written = vtex::samples::write_all(&output)?;
@@ -749,8 +348,47 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
+/// Parse the command line; a usage error is one line `vtex: error: ...`, exit code 2 (help and
+/// `--version` print as clap formats them, exit code 0).
+fn parse() -> std::result::Result<Cli, ExitCode> {
+    use clap::error::ErrorKind;
+    match Cli::try_parse() {
+        Ok(cli) => Ok(cli),
+        Err(e)
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) =>
+        {
+            let _ = e.print();
+            Err(ExitCode::from(
+                if e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand {
+                    2
+                } else {
+                    0
+                },
+            ))
+        }
+        Err(e) => {
+            let text = e.to_string();
+            let first = text.lines().next().unwrap_or("bad usage");
+            let first = first.strip_prefix("error: ").unwrap_or(first);
+            eprintln!(
+                "vtex: error: {} (see vtex --help)",
+                vtex::io::shown_str(first)
+            );
+            Err(ExitCode::from(2))
+        }
+    }
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match parse() {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
     // A panic is a bug in vtex, never an answer to bad input: report it on one line, exit 1.
     std::panic::set_hook(Box::new(|info| {
         let what = info

@@ -350,7 +350,7 @@ fn prepare(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
         .map_err(|e| crate::Error::failure(format!("{}: {e}", dir.display())))?;
     let write =
-        |name: &str, text: String| crate::format::write_atomic(&dir.join(name), text.as_bytes());
+        |name: &str, text: String| crate::io::write_atomic(&dir.join(name), text.as_bytes());
     write("unit.obj", terrain_obj(1, 1, 1.0, 1.0, 0.0))?;
     write("terrain1404.obj", terrain_obj(52, 27, 5.2, 2.7, 0.15))?;
     write("strip.obj", terrain_obj(1, 1, 5.0, 50.0, 0.0))?;
@@ -374,7 +374,7 @@ fn prepare(dir: &Path) -> Result<()> {
             octree,
             phong: Default::default(),
         })?;
-        crate::format::write_atomic(&dir.join(name), &bytes)?;
+        crate::io::write_atomic(&dir.join(name), &bytes)?;
     }
     Ok(())
 }
@@ -413,7 +413,7 @@ pub fn render(dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
     let mut times = std::collections::BTreeMap::new();
     for (name, text) in bench_scenes(444) {
         let scene = dir.join(format!("{name}.toml"));
-        crate::format::write_atomic(&scene, text.as_bytes())?;
+        crate::io::write_atomic(&scene, text.as_bytes())?;
         let mut best: Option<Value> = None;
         for _ in 0..repeat.max(1) {
             let v = render_process(&scene, &dir.join(format!("{name}.png")), &[])?;
@@ -482,7 +482,7 @@ pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
     let mut out = Vec::new();
     for (name, cam, texel) in views {
         let scene = dir.join(format!("{name}.toml"));
-        crate::format::write_atomic(&scene, format!("{SKY}{cam}{SUN}{texel}").as_bytes())?;
+        crate::io::write_atomic(&scene, format!("{SKY}{cam}{SUN}{texel}").as_bytes())?;
         let img = |tag: &str| dir.join(format!("{name}-{tag}.exr"));
         let vol1 = render_process(&scene, &img("vtex1"), &[])?;
         render_process(&scene, &img("vtex16"), &["--spp", "16"])?;

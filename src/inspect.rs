@@ -72,13 +72,16 @@ pub struct PatchReport {
     /// The texel's path as stored (relative to the patch set's folder) and its BLAKE3 hash.
     pub texel: String,
     pub texel_blake3: String,
+    /// `ok` (present, unchanged, a sound texel), `missing`, `changed` (its bytes differ from the
+    /// hash recorded when it was mapped) or `corrupt` (same hash but unreadable: never expected).
+    pub texel_status: &'static str,
     pub file_bytes: u64,
 }
 
 impl PatchReport {
     pub fn summary(&self) -> String {
         format!(
-            "{}: patches, {} patches from {} faces ({} folded, {} degenerate), height {}, tiles {}x{}{}, texel {} (blake3 {}), {} bytes",
+            "{}: patches, {} patches from {} faces ({} folded, {} degenerate), height {}, tiles {}x{}{}, texel {} (blake3 {}, {}), {} bytes",
             self.file,
             self.patches,
             self.input_faces,
@@ -94,6 +97,7 @@ impl PatchReport {
             },
             self.texel,
             &self.texel_blake3[..16],
+            self.texel_status,
             self.file_bytes
         )
     }
@@ -126,7 +130,7 @@ impl Inspected {
 
 /// Inspect a `.vleaf`, `.vtex` or `.vpatch` file, chosen by its magic.
 pub fn inspect(path: &Path) -> Result<Inspected> {
-    let bytes = crate::format::read_file(path)?;
+    let bytes = crate::io::read_input(path)?;
     if bytes.starts_with(&vpatch::MAGIC) {
         let set = vpatch::decode(path, &bytes)?;
         let count = |flag: u8| set.patches.flags.iter().filter(|&&f| f & flag != 0).count() as u64;
@@ -143,10 +147,22 @@ pub fn inspect(path: &Path) -> Result<Inspected> {
             uses_uvs: set.patches.uses_uvs,
             texel: set.texel.path.clone(),
             texel_blake3: set.texel.hash.iter().map(|b| format!("{b:02x}")).collect(),
+            texel_status: texel_status(path, &set.texel),
             file_bytes: bytes.len() as u64,
         }));
     }
     texel_report(path, &bytes).map(Inspected::Texel)
+}
+
+/// Whether a patch set's texel is still there and still the file it was mapped with.
+fn texel_status(patches: &Path, texel: &vpatch::TexelRef) -> &'static str {
+    let file = crate::io::parent_dir(patches).join(&texel.path);
+    match crate::io::read_input(&file) {
+        Err(_) => "missing",
+        Ok(b) if *blake3::hash(&b).as_bytes() != texel.hash => "changed",
+        Ok(b) if vtex::decode(&file, &b).is_err() => "corrupt",
+        Ok(_) => "ok",
+    }
 }
 
 fn mean(values: impl Iterator<Item = f64>) -> f64 {

@@ -9,6 +9,7 @@ pub mod ellipsoid;
 pub mod error;
 pub mod format;
 pub mod inspect;
+pub mod io;
 pub mod map;
 pub mod math;
 pub mod mesh;
@@ -16,6 +17,7 @@ pub mod octree;
 pub mod progress;
 pub mod render;
 pub mod samples;
+pub mod steps;
 pub mod voxelize;
 
 pub use error::{Error, Result};

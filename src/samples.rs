@@ -517,7 +517,7 @@ pub fn write_all(dir: &Path) -> Result<Vec<PathBuf>> {
                 crate::Error::failure(format!("{}: cannot create folder: {e}", parent.display()))
             })?;
         }
-        crate::format::write_atomic(&path, text.as_bytes())?;
+        crate::io::write_atomic(&path, text.as_bytes())?;
         out.push(path);
     }
     Ok(out)

@@ -9,9 +9,16 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn asset(name: &str) -> Option<PathBuf> {
+/// A shared third-party asset; a missing one fails the test (the assets come from the
+/// `shared/assets` folder beside the checkout, see the README's set-up).
+fn asset(name: &str) -> PathBuf {
     let p = root().join("../shared/assets").join(name);
-    p.exists().then_some(p)
+    assert!(
+        p.is_file(),
+        "missing test asset {}: the tests need the shared/assets folder beside the checkout (../shared/assets)",
+        p.display()
+    );
+    p
 }
 
 fn fixture(rel: &str) -> PathBuf {
@@ -129,7 +136,7 @@ mod voxelize {
             "OrientationTest.gltf",
             "Box.gltf",
         ] {
-            let Some(p) = asset(name) else { continue };
+            let p = asset(name);
             let v = json(&vtex(
                 dir.path(),
                 &[
@@ -149,7 +156,7 @@ mod voxelize {
     /// Regression: faces lying on the far side of the box (the cube's own bounds) were dropped.
     #[test]
     fn closed_box_keeps_faces_on_its_bounds() {
-        let Some(p) = asset("Box.gltf") else { return };
+        let p = asset("Box.gltf");
         let dir = tempfile::tempdir().expect("tempdir");
         let v = json(&vtex(
             dir.path(),
@@ -194,17 +201,19 @@ mod voxelize {
         write("binary.obj", b"\xff\xfe\x00\x01\n");
         write("short.glb", b"glTF\x02\x00");
         write("mesh.stl", b"solid\n");
-        if let Some(glb) = asset("GlassVaseFlowers.glb") {
-            let bytes = std::fs::read(glb).unwrap();
+        {
+            let bytes = std::fs::read(asset("GlassVaseFlowers.glb")).unwrap();
             write("truncated.glb", &bytes[..100_000]);
             let mut flipped = bytes.clone();
             flipped[20] ^= 0xff; // inside the JSON chunk
             write("flipped.glb", &flipped);
         }
-        if let Some(gltf) = asset("OrientationTest.gltf") {
-            std::fs::copy(gltf, d.join("OrientationTest.gltf")).unwrap();
-            write("OrientationTest.bin", &[0u8; 1000]);
-        }
+        std::fs::copy(
+            asset("OrientationTest.gltf"),
+            d.join("OrientationTest.gltf"),
+        )
+        .unwrap();
+        write("OrientationTest.bin", &[0u8; 1000]);
         let cases: &[(&[&str], &str)] = &[
             (&["voxelize", "parse.obj", "-o", "o.vleaf"], "parse.obj:3"),
             (&["voxelize", "index.obj", "-o", "o.vleaf"], "index.obj:4"),
@@ -469,10 +478,8 @@ mod map {
             ("OrientationTest.gltf", Some(524)),
             ("Box.gltf", Some(12)),
         ] {
-            if let Some(p) = asset(name) {
-                // Triangle meshes give 3 patches per triangle; spot is all quads (2928).
-                cases.push((p, Some(tris.map(|t| 3 * t).unwrap_or(2928))));
-            }
+            // Triangle meshes give 3 patches per triangle; spot is all quads (2928).
+            cases.push((asset(name), Some(tris.map(|t| 3 * t).unwrap_or(2928))));
         }
         for (mesh, want) in cases {
             let v = json(&vtex(
@@ -792,7 +799,10 @@ mod render {
             (&["render", "missing.toml", "-o", "o.png"], "nope.vpatch"),
             (&["render", "light.toml", "-o", "o.png"], "spot"),
             (&["render", "absent.toml", "-o", "o.png"], "absent.toml"),
-            (&["render", g, "-o", "o.tiff"], "unknown image extension"),
+            (
+                &["render", g, "-o", "o.tiff"],
+                "output must end in .png or .exr (got .tiff)",
+            ),
             (&["render", g, "-o", "o.png", "--spp", "0"], "spp"),
         ];
         for (args, needle) in cases {
@@ -805,5 +815,355 @@ mod render {
             );
         }
         assert!(!d.join("o.png").exists());
+    }
+}
+
+/// Run vtex under a 2 GiB address-space cap: a memory bomb fails instead of taking the machine.
+fn vtex_capped(dir: &Path, args: &[&str]) -> Output {
+    Command::new("sh")
+        .current_dir(dir)
+        .arg("-c")
+        .arg("ulimit -v 2097152; exec \"$0\" \"$@\"")
+        .arg(env!("CARGO_BIN_EXE_vtex"))
+        .args(args)
+        .output()
+        .expect("vtex runs")
+}
+
+/// Exit code 2, one line starting `vtex: error: ` and containing `needle`.
+fn assert_refused(out: &Output, needle: &str) {
+    let err = stderr(out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "one line: {err}");
+    assert!(err.starts_with("vtex: error: "), "{err}");
+    assert!(err.contains(needle), "{err:?} should contain {needle:?}");
+}
+
+mod hardening {
+    use super::*;
+
+    fn lawn_texel(d: &Path) -> PathBuf {
+        let lawn = fixture("samples/lawn.obj");
+        let out = vtex(
+            d,
+            &[
+                "bake",
+                lawn.to_str().unwrap(),
+                "-r",
+                "16",
+                "--cyclic",
+                "-o",
+                "t.vtex",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        d.join("t.vtex")
+    }
+
+    #[test]
+    fn an_output_naming_an_input_is_refused_and_the_input_kept() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        std::fs::copy(fixture("samples/lawn.obj"), d.join("same.obj")).expect("copy");
+        std::fs::copy(fixture("bases/hill.obj"), d.join("hill.obj")).expect("copy");
+        let obj = std::fs::read(d.join("same.obj")).expect("read");
+        std::os::unix::fs::symlink(d.join("same.obj"), d.join("alias.vleaf")).expect("link");
+        lawn_texel(d);
+        let vtex_bytes = std::fs::read(d.join("t.vtex")).expect("read");
+        let out = vtex(d, &["voxelize", "same.obj", "-r", "16", "-o", "t.vleaf"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let leaves = std::fs::read(d.join("t.vleaf")).expect("read");
+        // Images to compare.
+        let scene = d.join("s.toml");
+        std::fs::write(&scene, "[camera]\neye = [0.0, -3.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nwidth = 8\nheight = 8\n[[mesh]]\npath = \"hill.obj\"\n[[light]]\nkind = \"directional\"\ndirection = [0.0, 0.0, -1.0]\n").expect("write");
+        for name in ["a.png", "b.png"] {
+            let out = vtex(d, &["render", "s.toml", "-o", name]);
+            assert!(out.status.success(), "{}", stderr(&out));
+        }
+        let png = std::fs::read(d.join("a.png")).expect("read");
+        let cases: &[(&[&str], &str)] = &[
+            (
+                &["voxelize", "same.obj", "-o", "same.obj"],
+                "must end in .vleaf",
+            ),
+            (
+                &["voxelize", "same.obj", "-o", "alias.vleaf"],
+                "refusing to overwrite an input",
+            ),
+            (
+                &["voxelize", "./same.obj", "-o", "./alias.vleaf"],
+                "refusing to overwrite an input",
+            ),
+            (&["filter", "t.vleaf", "-o", "t.vleaf"], "must end in .vtex"),
+            (&["bake", "same.obj", "-o", "same.obj"], "must end in .vtex"),
+            (
+                &[
+                    "map", "hill.obj", "--texel", "t.vtex", "--height", "0.1", "-o", "t.vtex",
+                ],
+                "must end in .vpatch",
+            ),
+            (
+                &["compare", "a.png", "b.png", "--diff", "./a.png"],
+                "refusing to overwrite an input",
+            ),
+            (
+                &["compare", "a.png", "b.png", "--diff", "b.png"],
+                "refusing to overwrite an input",
+            ),
+            (
+                &["render", "s.toml", "-o", "s.toml"],
+                "must end in .png or .exr",
+            ),
+        ];
+        for (args, needle) in cases {
+            assert_refused(&vtex(d, args), needle);
+        }
+        assert_eq!(std::fs::read(d.join("same.obj")).expect("read"), obj);
+        assert_eq!(std::fs::read(d.join("t.vtex")).expect("read"), vtex_bytes);
+        assert_eq!(std::fs::read(d.join("t.vleaf")).expect("read"), leaves);
+        assert_eq!(std::fs::read(d.join("a.png")).expect("read"), png);
+    }
+
+    #[test]
+    fn outputs_are_checked_before_any_work() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        std::fs::create_dir(d.join("folder.vleaf")).expect("mkdir");
+        let lawn = fixture("samples/lawn.obj");
+        let lawn = lawn.to_str().unwrap();
+        let scene = fixture("scenes/lawn.toml");
+        let scene = scene.to_str().unwrap();
+        let cases: &[(&[&str], &str)] = &[
+            // A reference render at 256 spp would take minutes: refused at once.
+            (
+                &[
+                    "render",
+                    scene,
+                    "--reference",
+                    "--spp",
+                    "256",
+                    "-o",
+                    "nodir/x.exr",
+                ],
+                "folder nodir does not exist",
+            ),
+            (&["voxelize", lawn, "-o", "folder.vleaf"], "is a folder"),
+            (&["voxelize", lawn, "-o", "nodir/x.vleaf"], "does not exist"),
+            (&["bake", lawn, "-o", "x.vleaf"], "must end in .vtex"),
+            (
+                &["render", scene, "-o", "x.png", "--depfile", "nodir/x.d"],
+                "does not exist",
+            ),
+        ];
+        for (args, needle) in cases {
+            let t = std::time::Instant::now();
+            assert_refused(&vtex(d, args), needle);
+            // Not a timing assertion: a guard that the work (minutes) did not start.
+            assert!(
+                t.elapsed().as_secs() < 30,
+                "{args:?} did work before refusing"
+            );
+        }
+        let left: Vec<_> = std::fs::read_dir(d)
+            .expect("dir")
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
+        assert_eq!(left.len(), 1, "nothing written: {left:?}");
+    }
+
+    #[test]
+    fn a_corrupt_texel_is_refused_by_map_and_inspect_reports_its_state() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let texel = lawn_texel(d);
+        let hill = fixture("bases/hill.obj");
+        let hill = hill.to_str().unwrap();
+        let mut bytes = std::fs::read(&texel).expect("read");
+        let mut bad = bytes.clone();
+        let at = bad.len() - 10;
+        bad[at] ^= 0x40;
+        std::fs::write(d.join("bad.vtex"), &bad).expect("write");
+        assert_refused(
+            &vtex(
+                d,
+                &[
+                    "map", hill, "--texel", "bad.vtex", "--height", "0.1", "-o", "h.vpatch",
+                ],
+            ),
+            "checksum mismatch",
+        );
+        assert!(!d.join("h.vpatch").exists());
+        let out = vtex(
+            d,
+            &[
+                "map", hill, "--texel", "t.vtex", "--height", "0.1", "-o", "h.vpatch",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let status =
+            |d: &Path| json(&vtex(d, &["inspect", "h.vpatch", "--json"]))["texel_status"].clone();
+        assert_eq!(status(d), "ok");
+        bytes.push(0);
+        std::fs::write(&texel, &bytes).expect("write");
+        assert_eq!(status(d), "changed");
+        std::fs::remove_file(&texel).expect("rm");
+        assert_eq!(status(d), "missing");
+        // Rendering names the patch set whose texel is gone.
+        std::fs::write(d.join("s.toml"), "[camera]\neye = [0.0, -3.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[texel]]\npatches = \"h.vpatch\"\n").expect("write");
+        assert_refused(
+            &vtex(d, &["render", "s.toml", "-o", "x.png"]),
+            "h.vpatch:section TEXL: its texel",
+        );
+    }
+
+    #[test]
+    fn devices_and_pipes_are_not_read() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        std::os::unix::fs::symlink("/dev/zero", d.join("zero.obj")).expect("link");
+        std::os::unix::fs::symlink("/dev/zero", d.join("zero.toml")).expect("link");
+        let fifo = d.join("pipe.obj");
+        let made = Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .expect("mkfifo runs");
+        assert!(made.success());
+        assert_refused(
+            &vtex_capped(d, &["voxelize", "zero.obj", "-o", "x.vleaf"]),
+            "not a regular file",
+        );
+        assert_refused(
+            &vtex_capped(d, &["voxelize", "pipe.obj", "-o", "x.vleaf"]),
+            "not a regular file",
+        );
+        assert_refused(
+            &vtex_capped(d, &["render", "zero.toml", "-o", "x.png"]),
+            "not a regular file",
+        );
+        // An OBJ whose material library is a device: a warning, the default colours, no hang.
+        std::fs::write(
+            d.join("m.obj"),
+            "mtllib zero.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+        )
+        .expect("write");
+        std::os::unix::fs::symlink("/dev/zero", d.join("zero.mtl")).expect("link");
+        let out = vtex_capped(d, &["voxelize", "m.obj", "-r", "4", "-o", "m.vleaf"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(
+            stderr(&out).contains("not a regular file"),
+            "{}",
+            stderr(&out)
+        );
+    }
+
+    /// A glTF with one triangle in a base64 buffer and the given nodes and buffer URI.
+    fn gltf(nodes: &str, scene_nodes: &str, uri: &str, position: u32) -> String {
+        format!(
+            r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":{scene_nodes}}}],"nodes":{nodes},
+"meshes":[{{"primitives":[{{"attributes":{{"POSITION":{position}}}}}]}}],
+"buffers":[{{"byteLength":36,"uri":"{uri}"}}],
+"bufferViews":[{{"buffer":0,"byteLength":36}}],
+"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}}]}}"#
+        )
+    }
+
+    const TRIANGLE: &str =
+        "data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA";
+
+    #[test]
+    fn hostile_gltf_files_are_refused_without_panics_or_bombs() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        std::fs::write(
+            d.join("ok.gltf"),
+            gltf(r#"[{"mesh":0}]"#, "[0]", TRIANGLE, 0),
+        )
+        .expect("write");
+        let out = vtex_capped(d, &["voxelize", "ok.gltf", "-r", "4", "-o", "ok.vleaf"]);
+        assert!(
+            out.status.success(),
+            "the control file loads: {}",
+            stderr(&out)
+        );
+        // 41 levels, each listing its child twice: 2^40 placed triangles.
+        let mut nodes: Vec<String> = (0..40)
+            .map(|k| format!(r#"{{"children":[{},{}]}}"#, k + 1, k + 1))
+            .collect();
+        nodes.push(r#"{"mesh":0}"#.into());
+        let bomb = format!("[{}]", nodes.join(","));
+        std::fs::write(d.join("bomb.gltf"), gltf(&bomb, "[0]", TRIANGLE, 0)).expect("write");
+        std::fs::write(
+            d.join("index.gltf"),
+            gltf(r#"[{"mesh":0}]"#, "[0]", TRIANGLE, 7),
+        )
+        .expect("write");
+        std::fs::write(
+            d.join("percent.gltf"),
+            gltf(r#"[{"mesh":0}]"#, "[0]", "a%zzb.bin", 0),
+        )
+        .expect("write");
+        std::fs::write(
+            d.join("absolute.gltf"),
+            gltf(r#"[{"mesh":0}]"#, "[0]", "/etc/passwd", 0),
+        )
+        .expect("write");
+        std::fs::write(
+            d.join("escape.gltf"),
+            gltf(r#"[{"mesh":0}]"#, "[0]", "../x.bin", 0),
+        )
+        .expect("write");
+        std::fs::write(
+            d.join("device.gltf"),
+            gltf(r#"[{"mesh":0}]"#, "[0]", "zero.bin", 0),
+        )
+        .expect("write");
+        std::os::unix::fs::symlink("/dev/zero", d.join("zero.bin")).expect("link");
+        std::fs::write(
+            d.join("missing.gltf"),
+            gltf(r#"[{"mesh":0}]"#, "[0]", "gone.bin", 0),
+        )
+        .expect("write");
+        let cases: &[(&str, &str)] = &[
+            ("bomb.gltf", "more than the limits"),
+            (
+                "index.gltf",
+                "mesh 0 primitive 0: POSITION accessor 7 does not exist",
+            ),
+            ("percent.gltf", "invalid percent-encoding"),
+            ("absolute.gltf", "absolute path"),
+            ("escape.gltf", "leaves the asset's folder"),
+            ("device.gltf", "not a regular file"),
+            ("missing.gltf", "gone.bin: no such file"),
+        ];
+        for (file, needle) in cases {
+            let t = std::time::Instant::now();
+            assert_refused(
+                &vtex_capped(d, &["voxelize", file, "-o", "x.vleaf"]),
+                needle,
+            );
+            assert!(
+                t.elapsed().as_secs() < 30,
+                "{file}: refused only after a long time"
+            );
+        }
+        assert!(!d.join("x.vleaf").exists());
+    }
+
+    #[test]
+    fn usage_errors_are_one_line() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        assert_refused(&vtex(d, &["voxelize"]), "required");
+        assert_refused(&vtex(d, &["frobnicate"]), "frobnicate");
+        assert_refused(
+            &vtex(
+                d,
+                &["voxelize", "x.obj", "-o", "x.vleaf", "--bounds", "1,2"],
+            ),
+            "expected 6 comma-separated numbers, got 2",
+        );
+        let help = vtex(d, &["--help"]);
+        assert_eq!(help.status.code(), Some(0));
     }
 }

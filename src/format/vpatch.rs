@@ -237,11 +237,12 @@ pub fn relative_path(target: &Path, from_dir: &Path) -> String {
     out.display().to_string()
 }
 
-/// The reference to a texel file for a patch set written at `output`: the texel is read and its
-/// header checked, so a patch set never names a file that is not a texel.
+/// The reference to a texel file for a patch set written at `output`: the texel is read and
+/// decoded whole (every checksum and field checked), so a patch set never names a file that is
+/// not a sound texel.
 pub fn texel_ref(texel: &Path, output: &Path) -> Result<TexelRef> {
-    let bytes = super::read_file(texel)?;
-    super::vtex::open(texel, &bytes)?;
+    let bytes = crate::io::read_input(texel)?;
+    super::vtex::decode(texel, &bytes)?;
     let out_dir = match output.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),

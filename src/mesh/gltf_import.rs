@@ -11,16 +11,29 @@ use super::{Corner, Material, Mesh, NONE};
 use crate::error::{Error, Result};
 use glam::{DMat3, DMat4, Vec2};
 use gltf::mesh::Mode;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-pub(super) fn load(path: &Path) -> Result<Mesh> {
-    let bytes = std::fs::read(path).map_err(|e| Error::input(path, None, e))?;
+/// At most this many triangles and node instances may be placed from one glTF file: a file
+/// that lists the same child many times over expands exponentially, so the count is taken over
+/// the node graph (memoised per node) before anything is placed.
+pub const MAX_PLACED_TRIANGLES: u64 = 50_000_000;
+pub const MAX_PLACED_NODES: u64 = 10_000_000;
+
+pub(super) fn load(path: &Path, files: &mut Vec<PathBuf>) -> Result<Mesh> {
+    let bytes = crate::io::read_input(path)?;
     check_glb_header(path, &bytes)?;
-    let gltf = gltf::Gltf::from_slice(&bytes)
+    // Parse without the crate's validation: its validation indexes the accessor list with the
+    // POSITION index unchecked (a panic on a bad file), so that index is checked here first.
+    let raw = gltf::Gltf::from_slice_without_validation(&bytes)
         .map_err(|e| Error::input(path, None, format!("not a valid glTF file: {e}")))?;
+    let blob = raw.blob;
+    let json = raw.document.into_json();
+    check_indices(path, &json)?;
+    let document = gltf::Document::from_json(json)
+        .map_err(|e| Error::input(path, None, format!("not a valid glTF file: {e}")))?;
+    let gltf = gltf::Gltf { document, blob };
     let base = path.parent().unwrap_or(Path::new("."));
-    let buffers = gltf::import_buffers(&gltf.document, Some(base), gltf.blob.clone())
-        .map_err(|e| Error::input(path, None, format!("cannot load buffers: {e}")))?;
+    let buffers = load_buffers(path, base, &gltf, files)?;
 
     let mut mesh = Mesh::new();
     for m in gltf.document.materials() {
@@ -44,6 +57,7 @@ pub(super) fn load(path: &Path) -> Result<Mesh> {
             doc.nodes().filter(|n| !is_child[n.index()]).collect()
         }
     };
+    check_expansion(path, doc, &roots)?;
     // Depth-first walk with an explicit stack; the depth guard refuses cyclic hierarchies.
     let mut stack: Vec<(gltf::Node, DMat4, usize)> = roots
         .into_iter()
@@ -106,12 +120,7 @@ fn check_glb_header(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 /// Check that an accessor's elements lie inside its view and the view inside its buffer.
-fn check_accessor(
-    path: &Path,
-    place: &str,
-    a: &gltf::Accessor,
-    buffers: &[gltf::buffer::Data],
-) -> Result<()> {
+fn check_accessor(path: &Path, place: &str, a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<()> {
     let bad =
         |why: String| Error::input(path, Some(&format!("{place}, accessor {}", a.index())), why);
     if a.sparse().is_some() {
@@ -136,7 +145,7 @@ fn check_accessor(
         .and_then(|x| x.checked_add(a.offset()));
     let buffer_len = buffers
         .get(view.buffer().index())
-        .map(|b| b.0.len())
+        .map(|b| b.len())
         .unwrap_or(0);
     let view_end = view.offset().checked_add(view.length());
     match (end, view_end) {
@@ -157,7 +166,7 @@ fn add_primitive(
     place: &str,
     mesh: &mut Mesh,
     prim: &gltf::Primitive,
-    buffers: &[gltf::buffer::Data],
+    buffers: &[Vec<u8>],
     world: &DMat4,
 ) -> Result<usize> {
     let mode = prim.mode();
@@ -168,7 +177,7 @@ fn add_primitive(
         return Ok(1);
     }
     let bad = |why: &str| Error::input(path, Some(place), why);
-    let get = |b: gltf::Buffer| buffers.get(b.index()).map(|d| &d.0[..]);
+    let get = |b: gltf::Buffer| buffers.get(b.index()).map(|d| &d[..]);
     let reader = prim.reader(get);
 
     let pos_acc = prim
@@ -278,4 +287,242 @@ fn add_primitive(
         _ => {}
     }
     Ok(0)
+}
+
+/// Indices the gltf crate's own validation reads unchecked: every primitive attribute's accessor.
+fn check_indices(path: &Path, json: &gltf::json::Root) -> Result<()> {
+    let accessors = json.accessors.len();
+    for (m, mesh) in json.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            for (semantic, index) in &prim.attributes {
+                if index.value() >= accessors {
+                    let name = match semantic {
+                        gltf::json::validation::Checked::Valid(s) => s.to_string(),
+                        gltf::json::validation::Checked::Invalid => "an attribute".to_string(),
+                    };
+                    return Err(Error::input(
+                        path,
+                        Some(&format!("mesh {m} primitive {p}")),
+                        format!(
+                            "{} accessor {} does not exist (the file has {accessors})",
+                            crate::io::shown_str(&name),
+                            index.value()
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Refuse a node graph that would place more than `MAX_PLACED_NODES` nodes or
+/// `MAX_PLACED_TRIANGLES` triangles, counted per node once (memoised), so a file that repeats
+/// a child at every level is refused in time linear in its size; a cycle is refused too.
+fn check_expansion(path: &Path, doc: &gltf::Document, roots: &[gltf::Node]) -> Result<()> {
+    #[derive(Clone, Copy)]
+    enum Count {
+        Unseen,
+        Open,
+        Done(u64, u64),
+    }
+    let tris_of = |node: &gltf::Node| -> u64 {
+        node.mesh().map_or(0, |m| {
+            m.primitives()
+                .map(|p| {
+                    let n = p
+                        .indices()
+                        .map(|a| a.count())
+                        .or_else(|| p.get(&gltf::Semantic::Positions).map(|a| a.count()))
+                        .unwrap_or(0) as u64;
+                    n / 3 + n.saturating_sub(2) * u64::from(p.mode() != Mode::Triangles)
+                })
+                .sum()
+        })
+    };
+    let mut memo = vec![Count::Unseen; doc.nodes().len()];
+    // Post-order over an explicit stack: (node, children pushed?).
+    let mut total = (0u64, 0u64);
+    for root in roots {
+        let mut stack = vec![(root.clone(), false)];
+        while let Some((node, expanded)) = stack.pop() {
+            let i = node.index();
+            match (memo[i], expanded) {
+                (Count::Done(..), _) => continue,
+                (Count::Open, false) => {
+                    return Err(Error::input(
+                        path,
+                        Some(&format!("node {i}")),
+                        "the node hierarchy has a cycle",
+                    ));
+                }
+                (Count::Unseen, _) => {
+                    memo[i] = Count::Open;
+                    stack.push((node.clone(), true));
+                    for c in node.children() {
+                        stack.push((c, false));
+                    }
+                }
+                (Count::Open, true) => {
+                    let (mut nodes, mut tris) = (1u64, tris_of(&node));
+                    for c in node.children() {
+                        if let Count::Done(n, t) = memo[c.index()] {
+                            nodes = nodes.saturating_add(n);
+                            tris = tris.saturating_add(t);
+                        }
+                    }
+                    memo[i] = Count::Done(nodes, tris);
+                }
+            }
+        }
+        if let Count::Done(n, t) = memo[root.index()] {
+            total = (total.0.saturating_add(n), total.1.saturating_add(t));
+        }
+    }
+    if total.0 > MAX_PLACED_NODES || total.1 > MAX_PLACED_TRIANGLES {
+        return Err(Error::input(
+            path,
+            None,
+            format!(
+                "the node hierarchy places {} nodes and {} triangles: more than the limits of {MAX_PLACED_NODES} nodes and {MAX_PLACED_TRIANGLES} triangles",
+                total.0, total.1
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The bytes of every buffer, loaded here rather than by the gltf crate (whose URI decoding
+/// unwraps): the GLB binary chunk, a base64 `data:` URI, or a file that must lie inside the
+/// asset's own folder tree (no absolute path, no `..` above it) and be a regular file.
+fn load_buffers(
+    path: &Path,
+    base: &Path,
+    gltf: &gltf::Gltf,
+    files: &mut Vec<PathBuf>,
+) -> Result<Vec<Vec<u8>>> {
+    let mut out = Vec::new();
+    for b in gltf.document.buffers() {
+        let place = format!("buffer {}", b.index());
+        let bad = |why: String| Error::input(path, Some(&place), why);
+        let data = match b.source() {
+            gltf::buffer::Source::Bin => gltf
+                .blob
+                .clone()
+                .ok_or_else(|| bad("refers to the GLB binary chunk, which is missing".into()))?,
+            gltf::buffer::Source::Uri(uri) => {
+                if let Some(rest) = uri.strip_prefix("data:") {
+                    let (_, payload) = rest
+                        .split_once(";base64,")
+                        .ok_or_else(|| bad("a data: URI that is not base64".into()))?;
+                    base64::decode(payload)
+                        .map_err(|e| bad(format!("invalid base64 in its data: URI: {e}")))?
+                } else {
+                    let file = resolve_uri(path, &place, base, uri)?;
+                    let bytes = crate::io::read_input(&file)
+                        .map_err(|e| bad(format!("cannot load: {e}")))?;
+                    files.push(file);
+                    bytes
+                }
+            }
+        };
+        if data.len() < b.length() {
+            return Err(bad(format!(
+                "{} bytes; the file declares byteLength {}",
+                data.len(),
+                b.length()
+            )));
+        }
+        out.push(data);
+    }
+    Ok(out)
+}
+
+/// A relative URI (percent-decoded) as a path under `base`; absolute paths, other schemes and
+/// `..` components that climb out of `base` are refused.
+pub(super) fn resolve_uri(path: &Path, place: &str, base: &Path, uri: &str) -> Result<PathBuf> {
+    let bad = |why: String| Error::input(path, Some(place), why);
+    let decoded = percent_decode(uri).ok_or_else(|| {
+        bad(format!(
+            "URI {:?} has invalid percent-encoding",
+            crate::io::shown_str(uri)
+        ))
+    })?;
+    if decoded.contains(':') && !decoded.starts_with("./") {
+        let scheme = decoded.split(':').next().unwrap_or("");
+        if !scheme.contains('/') && scheme.len() > 1 {
+            return Err(bad(format!(
+                "URI {:?}: only relative file paths and data: URIs are read",
+                crate::io::shown_str(&decoded)
+            )));
+        }
+    }
+    let rel = Path::new(&decoded);
+    let mut depth = 0i32;
+    for c in rel.components() {
+        match c {
+            std::path::Component::Normal(_) => depth += 1,
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => {
+                depth -= 1;
+                if depth < 0 {
+                    return Err(bad(format!(
+                        "URI {:?} leaves the asset's folder",
+                        crate::io::shown_str(&decoded)
+                    )));
+                }
+            }
+            _ => {
+                return Err(bad(format!(
+                    "URI {:?} is an absolute path: only paths inside the asset's folder are read",
+                    crate::io::shown_str(&decoded)
+                )));
+            }
+        }
+    }
+    Ok(base.join(rel))
+}
+
+/// RFC 3986 percent-decoding into UTF-8; `None` for a bad escape or invalid UTF-8.
+fn percent_decode(s: &str) -> Option<String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' {
+            let hex = std::str::from_utf8(b.get(i + 1..i + 3)?).ok()?;
+            out.push(u8::from_str_radix(hex, 16).ok()?);
+            i += 3;
+        } else {
+            out.push(b[i]);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uris_stay_inside_the_asset_folder() {
+        let p = Path::new("a.gltf");
+        let base = Path::new("assets");
+        let ok = resolve_uri(p, "buffer 0", base, "sub/x%20y.bin").expect("relative");
+        assert_eq!(ok, Path::new("assets/sub/x y.bin"));
+        resolve_uri(p, "buffer 0", base, "sub/../x.bin").expect("stays inside");
+        for bad in [
+            "/etc/passwd",
+            "../x.bin",
+            "sub/../../x.bin",
+            "%zz",
+            "%e9",
+            "file:///etc/passwd",
+        ] {
+            let e = resolve_uri(p, "buffer 0", base, bad).expect_err(bad);
+            assert_eq!(e.exit_code(), 2, "{e}");
+            assert!(e.to_string().starts_with("a.gltf:buffer 0: "), "{e}");
+        }
+    }
 }

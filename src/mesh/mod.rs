@@ -50,6 +50,9 @@ pub struct Mesh {
     /// Always holds at least one material (index 0 is a neutral grey default where none is given).
     pub materials: Vec<Material>,
     pub warnings: Vec<String>,
+    /// Every file the import read, the mesh file first (material libraries, buffers): what a
+    /// build hashes and `render --depfile` lists.
+    pub files: Vec<std::path::PathBuf>,
 }
 
 impl Mesh {
@@ -228,13 +231,12 @@ impl MeshFormat {
 /// Load a mesh file (OBJ, glTF or GLB, chosen by extension) into world space.
 pub fn load(path: &Path) -> Result<Mesh> {
     let format = MeshFormat::from_path(path)?;
-    if !path.is_file() {
-        return Err(Error::input(path, None, "no such file"));
-    }
-    let mesh = match format {
-        MeshFormat::Obj => obj::load(path)?,
-        MeshFormat::Gltf | MeshFormat::Glb => gltf_import::load(path)?,
+    let mut files = vec![path.to_path_buf()];
+    let mut mesh = match format {
+        MeshFormat::Obj => obj::load(path, &mut files)?,
+        MeshFormat::Gltf | MeshFormat::Glb => gltf_import::load(path, &mut files)?,
     };
+    mesh.files = files;
     mesh.check_finite(path)?;
     if mesh.faces.is_empty() {
         return Err(Error::input(path, None, "the mesh has no faces"));
@@ -247,10 +249,17 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
 
+    /// A shared asset; missing, the test fails (the assets are `../shared/assets`).
     fn asset(name: &str) -> PathBuf {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join("../shared/assets")
-            .join(name)
+            .join(name);
+        assert!(
+            p.is_file(),
+            "missing test asset {} (the tests need ../shared/assets beside the checkout)",
+            p.display()
+        );
+        p
     }
 
     /// The triangle counts are those in `../shared/assets/LICENSES.md` ("scene tris").
@@ -266,10 +275,6 @@ mod tests {
         ];
         for (name, tris) in cases {
             let path = asset(name);
-            if !path.exists() {
-                eprintln!("skipping {name}: ../shared/assets not present");
-                continue;
-            }
             let mesh = load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
             assert_eq!(mesh.triangle_count(), tris, "{name}");
         }
@@ -278,9 +283,6 @@ mod tests {
     #[test]
     fn box_gltf_is_the_unit_cube() {
         let path = asset("Box.gltf");
-        if !path.exists() {
-            return;
-        }
         let mesh = load(&path).expect("Box.gltf loads");
         // A closed unit cube: exact area 6; bounds [-0.5, 0.5]^3 after the -90 degree X rotation.
         assert!((mesh.area() - 6.0).abs() < 1e-5);

@@ -6,9 +6,8 @@ use super::{Corner, Material, Mesh, NONE};
 use crate::error::{Error, Result};
 use glam::{Vec2, Vec3};
 use std::cell::Cell;
-use std::fs::File;
 use std::io::{BufRead, BufReader, Read};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::rc::Rc;
 
 /// A `BufRead` that counts the newlines it hands out.
@@ -42,11 +41,11 @@ impl<R: BufRead> BufRead for LineCounter<R> {
     }
 }
 
-pub(super) fn load(path: &Path) -> Result<Mesh> {
-    let file = File::open(path).map_err(|e| Error::input(path, None, e))?;
+pub(super) fn load(path: &Path, files: &mut Vec<PathBuf>) -> Result<Mesh> {
+    let bytes = crate::io::read_input(path)?;
     let lines = Rc::new(Cell::new(0usize));
     let mut reader = LineCounter {
-        inner: BufReader::new(file),
+        inner: BufReader::new(std::io::Cursor::new(bytes)),
         lines: lines.clone(),
     };
     let options = tobj::LoadOptions {
@@ -57,18 +56,28 @@ pub(super) fn load(path: &Path) -> Result<Mesh> {
     };
     let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     let mtl_warnings = std::cell::RefCell::new(Vec::new());
+    let mtl_files = std::cell::RefCell::new(Vec::new());
     let result = tobj::load_obj_buf(&mut reader, &options, |mtl: &Path| {
         let mtl_path = dir.join(mtl);
-        let r = tobj::load_mtl(&mtl_path);
-        if let Err(e) = &r {
+        // Read through the same rules as every input (a regular file, bounded), then parse.
+        let r = match crate::io::read_input(&mtl_path) {
+            Ok(bytes) => {
+                mtl_files.borrow_mut().push(mtl_path.clone());
+                tobj::load_mtl_buf(&mut BufReader::new(std::io::Cursor::new(bytes)))
+                    .map_err(|e| e.to_string())
+            }
+            Err(e) => Err(e.to_string()),
+        };
+        r.map_err(|e| {
             mtl_warnings.borrow_mut().push(format!(
                 "{}: material library {}: {e}; using default colours",
-                path.display(),
-                mtl_path.display()
+                crate::io::shown(path),
+                crate::io::shown(&mtl_path)
             ));
-        }
-        r
+            tobj::LoadError::OpenFileFailed
+        })
     });
+    files.extend(mtl_files.into_inner());
     let (models, materials) = match result {
         Ok(r) => r,
         Err(tobj::LoadError::ReadError) => {

@@ -22,6 +22,12 @@ pub struct Bvh {
 
 const BINS: usize = 12;
 const LEAF_SIZE: usize = 4;
+/// Below this depth the tree splits by SAH; from it on by the median, which halves the count:
+/// so no tree is deeper than `SAH_DEPTH + 32` (u32 primitive counts), and the traversal's
+/// stack (one entry per level plus one) can never overflow `STACK`.
+const SAH_DEPTH: usize = 24;
+const STACK: usize = 64;
+const _: () = assert!(SAH_DEPTH + 32 + 2 <= STACK);
 
 fn area(lo: Vec3, hi: Vec3) -> f32 {
     let e = (hi - lo).max(Vec3::ZERO);
@@ -39,7 +45,7 @@ impl Bvh {
             return bvh;
         }
         let centres: Vec<Vec3> = boxes.iter().map(|(a, b)| (*a + *b) * 0.5).collect();
-        bvh.split(boxes, &centres, 0, boxes.len());
+        bvh.split(boxes, &centres, 0, boxes.len(), 0);
         bvh
     }
 
@@ -49,6 +55,7 @@ impl Bvh {
         centres: &[Vec3],
         start: usize,
         end: usize,
+        depth: usize,
     ) -> usize {
         let node = self.nodes.len();
         let (mut lo, mut hi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
@@ -125,7 +132,7 @@ impl Bvh {
         if best.0 >= area(lo, hi) * n as f32 && n <= 16 {
             return node;
         }
-        let mid = if best.0.is_finite() {
+        let mid = if best.0.is_finite() && depth < SAH_DEPTH {
             // Partition stably by bin, so the tree does not depend on anything but the input.
             let (left, right): (Vec<u32>, Vec<u32>) = self.indices[start..end]
                 .iter()
@@ -135,7 +142,8 @@ impl Bvh {
             self.indices[m..end].copy_from_slice(&right);
             m
         } else {
-            // All centroids in one bin: split in the middle of a sort.
+            // All centroids in one bin, or deep enough that the depth bound needs halving:
+            // split in the middle of a sort.
             self.indices[start..end].sort_by(|&a, &b| {
                 centres[a as usize][axis]
                     .total_cmp(&centres[b as usize][axis])
@@ -143,8 +151,8 @@ impl Bvh {
             });
             start + n / 2
         };
-        self.split(boxes, centres, start, mid);
-        let right = self.split(boxes, centres, mid, end);
+        self.split(boxes, centres, start, mid, depth + 1);
+        let right = self.split(boxes, centres, mid, end, depth + 1);
         self.nodes[node].first = right as u32;
         self.nodes[node].count = 0;
         node
@@ -164,7 +172,7 @@ impl Bvh {
             return;
         }
         let inv = Vec3::ONE / d;
-        let mut stack = [0u32; 64];
+        let mut stack = [0u32; STACK];
         let mut sp = 1;
         while sp > 0 {
             sp -= 1;
@@ -187,9 +195,7 @@ impl Bvh {
                 let rn = &self.nodes[right as usize];
                 let dl = entry(ln, o, inv);
                 let dr = entry(rn, o, inv);
-                if sp + 2 > stack.len() {
-                    continue;
-                }
+                // The depth bound of `build` keeps sp + 2 within the stack (see `STACK`).
                 if dl <= dr {
                     stack[sp] = right;
                     stack[sp + 1] = left;

@@ -80,7 +80,7 @@ pub fn write(path: &Path, img: &Image) -> Result<usize> {
             )));
         }
     };
-    crate::format::write_atomic(path, &bytes)?;
+    crate::io::write_atomic(path, &bytes)?;
     Ok(bytes.len())
 }
 
@@ -90,21 +90,9 @@ fn extension(path: &Path) -> Option<String> {
         .map(|e| e.to_ascii_lowercase())
 }
 
-/// Check an output path's extension before any work is done.
-pub fn check_output(path: &Path) -> Result<()> {
-    match extension(path).as_deref() {
-        Some("png") | Some("exr") => Ok(()),
-        other => Err(Error::usage(format!(
-            "{}: unknown image extension {:?}: expected .png or .exr",
-            path.display(),
-            other.unwrap_or("")
-        ))),
-    }
-}
-
 /// Read a `.png` (sRGB decoded to linear) or `.exr` (linear) image.
 pub fn read(path: &Path) -> Result<Image> {
-    let bytes = crate::format::read_file(path)?;
+    let bytes = crate::io::read_input(path)?;
     match extension(path).as_deref() {
         Some("png") => {
             let dec = png::Decoder::new(Cursor::new(&bytes));

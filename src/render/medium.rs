@@ -138,7 +138,20 @@ impl RenderTexel {
         let mut path = [0u32; 16];
         let mut known: u32 = 0;
         let mut last: Option<((i64, i64), u64, u64, u64)> = None;
-        while f < 1.0 && steps < 1 << 20 {
+        // Every step leaves its cell (at the leaf level at worst), except a tiny step off a face
+        // it starts on: so a path crosses at most `2 * (|d|_1 N + 3)` steps. More is a bug, and
+        // it stops the render with an internal error rather than a quietly cut path.
+        let bound = 2.0 * ((dir.x.abs() + dir.y.abs() + dir.z.abs()) * full as f64 + 3.0) + 16.0;
+        let max_steps = if bound < u64::MAX as f64 {
+            bound as u64
+        } else {
+            u64::MAX
+        };
+        while f < 1.0 {
+            assert!(
+                steps <= max_steps,
+                "octree walk exceeded its bound of {max_steps} steps"
+            );
             let probe = (f + tiny).min(1.0);
             let p = a + dir * probe;
             let lambda = level(probe).clamp(0.0, depth);

@@ -228,18 +228,115 @@ fn check_finite(path: &Path, what: &str, values: &[f64]) -> Result<()> {
     }
 }
 
+/// Where a scene comes from: a scene file, or a scene table inside a build manifest. Relative
+/// paths resolve from `dir`; a path written `@NAME` is the output of build step `NAME`, looked up
+/// in `outputs` (empty outside `vtex build`).
+#[derive(Debug, Clone)]
+pub struct Source {
+    /// The file that holds the scene (named in messages).
+    pub origin: PathBuf,
+    /// The scene table when it is inline in a manifest; `None` reads `origin`.
+    pub inline: Option<toml::Table>,
+    pub dir: PathBuf,
+    pub outputs: std::collections::BTreeMap<String, PathBuf>,
+}
+
+impl Source {
+    /// A scene file, its paths relative to its own folder.
+    pub fn file(path: &Path) -> Source {
+        Source {
+            origin: path.to_path_buf(),
+            inline: None,
+            dir: crate::io::parent_dir(path).to_path_buf(),
+            outputs: Default::default(),
+        }
+    }
+
+    pub fn origin(&self) -> &Path {
+        &self.origin
+    }
+
+    /// A path the scene names, resolved.
+    fn resolve(&self, p: &str) -> Result<PathBuf> {
+        match p.strip_prefix('@') {
+            Some(name) => self.outputs.get(name).cloned().ok_or_else(|| {
+                Error::input(
+                    &self.origin,
+                    None,
+                    format!(
+                        "{:?} names the output of build step {:?}, which only `vtex build` knows",
+                        crate::io::shown_str(p),
+                        crate::io::shown_str(name)
+                    ),
+                )
+            }),
+            None => Ok(self.dir.join(p)),
+        }
+    }
+}
+
+/// A loaded scene and every file that loading it read (the scene file, meshes and their
+/// material libraries and buffers, patch sets, texels, samples): what `render --depfile`
+/// lists and what `vtex build` hashes.
+pub struct Loaded {
+    pub scene: Scene,
+    pub files: Vec<PathBuf>,
+}
+
 /// Load a scene file and everything it names.
 pub fn load(path: &Path) -> Result<Scene> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::input(path, None, e))?;
-    let desc: SceneFile = toml::from_str(&text).map_err(|e| {
-        let place = e.span().map(|s| {
-            let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-            line.to_string()
-        });
-        Error::input(path, place.as_deref(), e.message().trim())
-    })?;
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let rel = |p: &str| -> PathBuf { dir.join(p) };
+    Ok(load_source(&Source::file(path))?.scene)
+}
+
+/// The `@NAME` build-step references a scene table makes (its texels' and meshes' paths).
+pub fn step_references(table: &toml::Table) -> Vec<String> {
+    let mut out = Vec::new();
+    let strings = |v: &toml::Value, keys: &[&str], out: &mut Vec<String>| {
+        if let Some(t) = v.as_table() {
+            for k in keys {
+                if let Some(name) = t
+                    .get(*k)
+                    .and_then(|x| x.as_str())
+                    .and_then(|x| x.strip_prefix('@'))
+                {
+                    out.push(name.to_string());
+                }
+            }
+        }
+    };
+    for (list, keys) in [
+        ("texel", &["patches", "mesh", "texel", "sample"][..]),
+        ("mesh", &["path"][..]),
+    ] {
+        if let Some(items) = table.get(list).and_then(|v| v.as_array()) {
+            for item in items {
+                strings(item, keys, &mut out);
+            }
+        }
+    }
+    out
+}
+
+/// Load a scene from its source, with everything it names.
+pub fn load_source(source: &Source) -> Result<Loaded> {
+    let path = source.origin();
+    let mut files = Vec::new();
+    let desc: SceneFile = match &source.inline {
+        Some(table) => SceneFile::deserialize(toml::Value::Table(table.clone()))
+            .map_err(|e| Error::input(path, None, format!("scene: {}", e.message().trim())))?,
+        None => {
+            let text = crate::io::read_input_text(path)?;
+            files.push(path.to_path_buf());
+            toml::from_str(&text).map_err(|e| {
+                let place = e.span().map(|s| {
+                    let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+                    line.to_string()
+                });
+                Error::input(path, place.as_deref(), e.message().trim())
+            })?
+        }
+    };
+    let rel = |p: &str| source.resolve(p);
 
     // Camera.
     let c = &desc.camera;
@@ -337,7 +434,8 @@ pub fn load(path: &Path) -> Result<Scene> {
     let mut materials = Vec::new();
     let mut triangles = Vec::new();
     for m in &desc.mesh {
-        let mesh = crate::mesh::load(&rel(&m.path))?;
+        let mesh = crate::mesh::load(&rel(&m.path)?)?;
+        files.extend(mesh.files.iter().cloned());
         let phong = PhongParams {
             kd: m.kd.unwrap_or(1.0),
             ks: m.ks.unwrap_or(0.0),
@@ -392,14 +490,15 @@ pub fn load(path: &Path) -> Result<Scene> {
             None
         };
         let (patches, texel): (Vec<Patch>, Texel) = if let Some(p) = &t.patches {
-            let file = rel(p);
-            let bytes = crate::format::read_file(&file)?;
+            let file = rel(p)?;
+            let bytes = crate::io::read_input(&file)?;
             let set = crate::format::vpatch::decode(&file, &bytes)?;
-            let texel_path = file
-                .parent()
-                .unwrap_or(Path::new("."))
-                .join(&set.texel.path);
-            let tb = crate::format::read_file(&texel_path)?;
+            files.push(file.clone());
+            let texel_path = crate::io::parent_dir(&file).join(&set.texel.path);
+            let tb = crate::io::read_input(&texel_path).map_err(|e| {
+                Error::input(&file, Some("section TEXL"), format!("its texel: {e}"))
+            })?;
+            files.push(texel_path.clone());
             if *blake3::hash(&tb).as_bytes() != set.texel.hash {
                 return Err(Error::input(
                     &file,
@@ -422,11 +521,14 @@ pub fn load(path: &Path) -> Result<Scene> {
             (live, texel)
         } else if let Some(m) = &t.mesh {
             let texel = if let Some(tx) = &t.texel {
-                let file = rel(tx);
-                let bytes = crate::format::read_file(&file)?;
+                let file = rel(tx)?;
+                let bytes = crate::io::read_input(&file)?;
+                files.push(file.clone());
                 crate::format::vtex::decode(&file, &bytes)?
             } else if let Some(s) = &t.sample {
-                bake_sample(&rel(s), t)?
+                let (texel, sample_files) = bake_sample(&rel(s)?, t)?;
+                files.extend(sample_files);
+                texel
             } else {
                 return Err(where_(
                     "`mesh` needs `texel` (a .vtex) or `sample` (a mesh to bake)".into(),
@@ -444,7 +546,8 @@ pub fn load(path: &Path) -> Result<Scene> {
                 ..Default::default()
             };
             options.check().map_err(|e| where_(e.to_string()))?;
-            let mesh = crate::mesh::load(&rel(m))?;
+            let mesh = crate::mesh::load(&rel(m)?)?;
+            files.extend(mesh.files.iter().cloned());
             let (set, _) = build_patches(&mesh, &options)?;
             let live = set
                 .patches
@@ -544,7 +647,7 @@ pub fn load(path: &Path) -> Result<Scene> {
     } else {
         1.0
     };
-    Ok(Scene {
+    let scene = Scene {
         camera,
         spp,
         seed: desc.seed.unwrap_or(0),
@@ -564,11 +667,12 @@ pub fn load(path: &Path) -> Result<Scene> {
         shells,
         texels,
         scale,
-    })
+    };
+    Ok(Loaded { scene, files })
 }
 
 /// Bake a sample mesh into a texel in memory (voxelize + filter with default rules).
-fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<Texel> {
+fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
     let mesh = crate::mesh::load(sample)?;
     let bounds = t
         .bounds
@@ -594,8 +698,11 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<Texel> {
         ..Default::default()
     };
     let (octree, _) = crate::octree::bake(&mesh, &options, &Default::default())?;
-    Ok(Texel {
-        octree,
-        phong: Default::default(),
-    })
+    Ok((
+        Texel {
+            octree,
+            phong: Default::default(),
+        },
+        mesh.files,
+    ))
 }

@@ -506,11 +506,17 @@ impl<'a> Tracer<'a> {
         let set = &self.sources[texel as usize];
         let dir = b - a;
         let mut f = 0.0;
-        // Tile by tile along the segment (2D DDA in s, t).
-        for _ in 0..1_000_000 {
-            if f >= 1.0 {
-                break;
-            }
+        // Tile by tile along the segment (2D DDA in s, t): each pass leaves a tile, so at most
+        // |ds| + |dt| + 2 passes (twice that for a tiny step off a tile's side). More is a bug,
+        // stopped as an internal error rather than a quietly cut search.
+        let bound = 2.0 * (dir.x.abs() + dir.y.abs() + 2.0) + 8.0;
+        let mut passes = 0.0;
+        while f < 1.0 {
+            passes += 1.0;
+            assert!(
+                passes <= bound,
+                "source tile search exceeded its bound of {bound} tiles"
+            );
             let p = a + dir * (f + 1e-12);
             let tile = DVec3::new(p.x.floor(), p.y.floor(), 0.0);
             let mut exit: f64 = 1.0;

@@ -1,0 +1,697 @@
+//! The pipeline's steps as library functions: each takes its parameters and its input and output
+//! paths, checks every output before any work (extension, folder, not an input), reads and
+//! verifies its inputs, writes its outputs atomically, and returns its statistics and the files
+//! it read. `bin/vtex.rs` parses flags into these parameter structs and calls one function;
+//! `vtex build` (`crate::build`) deserialises the same structs from a manifest and calls the
+//! very same functions, so a step built either way gives the same bytes.
+//!
+//! The parameter structs are both clap argument groups and serde records: the flag names of the
+//! command line are the keys of a manifest, with the same defaults.
+
+use crate::error::{Error, Result};
+use crate::progress::Progress;
+use serde::{Deserialize, Serialize};
+use serde_json::{Value, json};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// What a step did: its JSON statistics (the subcommand's `--json` object), its one-line
+/// summary, its warnings, the files it read (every one, for depfiles and build keys) and the
+/// files it wrote.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub json: Value,
+    pub line: String,
+    pub warnings: Vec<String>,
+    pub reads: Vec<PathBuf>,
+    pub writes: Vec<PathBuf>,
+}
+
+/// `K` comma-separated finite numbers on the command line, an array of `K` numbers in a manifest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Floats<const K: usize>(pub [f64; K]);
+
+impl<const K: usize> std::str::FromStr for Floats<K> {
+    type Err = String;
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+        if parts.len() != K {
+            return Err(format!(
+                "expected {K} comma-separated numbers, got {}",
+                parts.len()
+            ));
+        }
+        let mut out = [0.0; K];
+        for (o, p) in out.iter_mut().zip(&parts) {
+            *o = p
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("{p:?} is not a finite number"))?;
+        }
+        Ok(Floats(out))
+    }
+}
+
+impl<const K: usize> Serialize for Floats<K> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        self.0.as_slice().serialize(s)
+    }
+}
+
+impl<'de, const K: usize> Deserialize<'de> for Floats<K> {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let v = Vec::<f64>::deserialize(d)?;
+        let got = v.len();
+        let a: [f64; K] = v.try_into().map_err(|_| {
+            serde::de::Error::custom(format!("expected an array of {K} numbers, got {got}"))
+        })?;
+        if a.iter().any(|x| !x.is_finite()) {
+            return Err(serde::de::Error::custom("expected finite numbers"));
+        }
+        Ok(Floats(a))
+    }
+}
+
+fn default_resolution() -> u32 {
+    64
+}
+fn default_max_voxels() -> u64 {
+    crate::voxelize::DEFAULT_MAX_VOXELS
+}
+fn one() -> f32 {
+    1.0
+}
+fn twenty() -> f32 {
+    20.0
+}
+fn default_tiles() -> Floats<2> {
+    Floats([1.0, 1.0])
+}
+fn default_crease() -> f64 {
+    60.0
+}
+fn default_diff_scale() -> f64 {
+    4.0
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DensityArg {
+    Coverage,
+    Area,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum RuleArg {
+    SggxReproject,
+    Sggx,
+    Neyret,
+}
+
+/// The voxelization parameters (`vtex voxelize`, `vtex bake`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct VoxelParams {
+    /// Leaf resolution N (a power of two, 1 to 1024).
+    #[arg(short, long, default_value_t = 64)]
+    #[serde(default = "default_resolution")]
+    pub resolution: u32,
+    /// Box mapped to the reference volume, `x0,y0,z0,x1,y1,z1` (default: the mesh's bounds).
+    #[arg(long, allow_hyphen_values = true)]
+    #[serde(default)]
+    pub bounds: Option<Floats<6>>,
+    /// Fill the inside of closed meshes.
+    #[arg(long)]
+    #[serde(default)]
+    pub solid: bool,
+    /// Make the texel tile in u and v: geometry crossing a side wraps to the other.
+    #[arg(long)]
+    #[serde(default)]
+    pub cyclic: bool,
+    /// Density from clipped area: `coverage` (an opaque surface blocks 99% across its voxel) or
+    /// `area` (microflake extinction).
+    #[arg(long, value_enum, default_value_t = DensityArg::Coverage)]
+    #[serde(default = "coverage")]
+    pub density: DensityArg,
+    /// Refuse a texel that needs more voxels than this.
+    #[arg(long, default_value_t = crate::voxelize::DEFAULT_MAX_VOXELS)]
+    #[serde(default = "default_max_voxels")]
+    pub max_voxels: u64,
+}
+
+fn coverage() -> DensityArg {
+    DensityArg::Coverage
+}
+
+impl Default for VoxelParams {
+    fn default() -> Self {
+        VoxelParams {
+            resolution: 64,
+            bounds: None,
+            solid: false,
+            cyclic: false,
+            density: DensityArg::Coverage,
+            max_voxels: crate::voxelize::DEFAULT_MAX_VOXELS,
+        }
+    }
+}
+
+impl VoxelParams {
+    /// Validate (before any file is read) and build the options.
+    pub fn options(&self) -> Result<crate::voxelize::VoxelizeOptions> {
+        crate::voxelize::check_resolution(self.resolution)?;
+        let bounds = match self.bounds {
+            Some(Floats(v)) => {
+                let lo = glam::DVec3::new(v[0], v[1], v[2]);
+                let hi = glam::DVec3::new(v[3], v[4], v[5]);
+                crate::voxelize::check_bounds(lo, hi)?;
+                Some((lo, hi))
+            }
+            None => None,
+        };
+        Ok(crate::voxelize::VoxelizeOptions {
+            resolution: self.resolution,
+            bounds,
+            solid: self.solid,
+            cyclic: self.cyclic,
+            density: match self.density {
+                DensityArg::Coverage => crate::voxelize::DensityMode::Coverage,
+                DensityArg::Area => crate::voxelize::DensityMode::Area,
+            },
+            max_voxels: self.max_voxels,
+        })
+    }
+}
+
+/// The filtering parameters (`vtex filter`, `vtex bake`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct FilterParams {
+    /// How a parent's ellipsoid is made from its children's (see formats/vtex.md for the
+    /// measured errors): `sggx-reproject` (default, the most accurate), `sggx`, `neyret` (the
+    /// paper's).
+    #[arg(long, value_enum, default_value_t = RuleArg::SggxReproject)]
+    #[serde(default = "default_rule")]
+    pub rule: RuleArg,
+    /// Merge a subtree into one node when every leaf below stays within this bound: density
+    /// within a relative T, albedo within T, apparent surface within T in every direction.
+    /// 0 (default) merges only identical subtrees.
+    #[arg(long, default_value_t = 0.0)]
+    #[serde(default)]
+    pub tolerance: f64,
+    /// Diffuse Phong coefficient stored in the texel.
+    #[arg(long, default_value_t = 1.0)]
+    #[serde(default = "one")]
+    pub kd: f32,
+    /// Specular Phong coefficient stored in the texel.
+    #[arg(long, default_value_t = 0.0)]
+    #[serde(default)]
+    pub ks: f32,
+    /// Phong exponent stored in the texel.
+    #[arg(long, default_value_t = 20.0)]
+    #[serde(default = "twenty")]
+    pub shininess: f32,
+}
+
+fn default_rule() -> RuleArg {
+    RuleArg::SggxReproject
+}
+
+impl Default for FilterParams {
+    fn default() -> Self {
+        FilterParams {
+            rule: RuleArg::SggxReproject,
+            tolerance: 0.0,
+            kd: 1.0,
+            ks: 0.0,
+            shininess: 20.0,
+        }
+    }
+}
+
+impl FilterParams {
+    /// Validate and build the options and shading defaults.
+    pub fn options(&self) -> Result<(crate::octree::BuildOptions, crate::format::vtex::Phong)> {
+        use crate::octree::FilterRule;
+        if !(self.tolerance >= 0.0 && self.tolerance.is_finite()) {
+            return Err(Error::usage(format!(
+                "--tolerance {}: expected a finite number >= 0",
+                self.tolerance
+            )));
+        }
+        for (name, v) in [
+            ("kd", self.kd),
+            ("ks", self.ks),
+            ("shininess", self.shininess),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::usage(format!(
+                    "--{name} {v}: expected a finite number >= 0"
+                )));
+            }
+        }
+        let rule = match self.rule {
+            RuleArg::SggxReproject => FilterRule::SggxReproject,
+            RuleArg::Sggx => FilterRule::Sggx,
+            RuleArg::Neyret => FilterRule::Neyret,
+        };
+        Ok((
+            crate::octree::BuildOptions {
+                rule,
+                tolerance: self.tolerance,
+            },
+            crate::format::vtex::Phong {
+                kd: self.kd,
+                ks: self.ks,
+                shininess: self.shininess,
+            },
+        ))
+    }
+}
+
+/// The mapping parameters (`vtex map`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct MapParams {
+    /// Shell height, in the base mesh's units.
+    #[arg(long)]
+    pub height: f64,
+    /// Texel repeats `U,V`: per unit of UV where the mesh has texture coordinates, else per patch.
+    #[arg(long, default_value = "1,1")]
+    #[serde(default = "default_tiles")]
+    pub tiles: Floats<2>,
+    /// Perturb each vertex's normals by a random vector of this length (seeded).
+    #[arg(long, default_value_t = 0.0)]
+    #[serde(default)]
+    pub jitter: f64,
+    /// Bend the normals toward `X,Y,Z` (combed hair): N' = normalize(N + comb).
+    #[arg(long, allow_hyphen_values = true)]
+    #[serde(default)]
+    pub comb: Option<Floats<3>>,
+    /// Vary the height per vertex by up to this fraction (seeded), in [0, 1).
+    #[arg(long, default_value_t = 0.0)]
+    #[serde(default)]
+    pub height_var: f64,
+    /// Seed for --jitter and --height-var.
+    #[arg(long, default_value_t = 0)]
+    #[serde(default)]
+    pub seed: u64,
+    /// Crease angle in degrees for computed normals: sharper edges stay hard.
+    #[arg(long, default_value_t = 60.0)]
+    #[serde(default = "default_crease")]
+    pub crease: f64,
+}
+
+impl MapParams {
+    pub fn options(&self) -> Result<crate::map::MapOptions> {
+        let options = crate::map::MapOptions {
+            height: self.height,
+            tiles: glam::DVec2::from_array(self.tiles.0),
+            jitter: self.jitter,
+            comb: self.comb.map(|c| glam::DVec3::from_array(c.0)),
+            height_var: self.height_var,
+            seed: self.seed,
+            crease_degrees: self.crease,
+        };
+        options.check()?;
+        Ok(options)
+    }
+}
+
+/// The render parameters (`vtex render`): overrides of the scene's own settings.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct RenderParams {
+    /// Override the camera's width.
+    #[arg(long)]
+    #[serde(default)]
+    pub width: Option<u32>,
+    /// Override the camera's height.
+    #[arg(long)]
+    #[serde(default)]
+    pub height: Option<u32>,
+    /// Override samples per pixel.
+    #[arg(long)]
+    #[serde(default)]
+    pub spp: Option<u32>,
+    /// Render the texels' source triangles through the same mapping (the ground truth) instead
+    /// of the volume; use many samples per pixel.
+    #[arg(long)]
+    #[serde(default)]
+    pub reference: bool,
+}
+
+/// The comparison parameters (`vtex compare`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct CompareParams {
+    /// Gain of the difference map.
+    #[arg(long, default_value_t = 4.0)]
+    #[serde(default = "default_diff_scale")]
+    pub diff_scale: f64,
+}
+
+impl Default for CompareParams {
+    fn default() -> Self {
+        CompareParams { diff_scale: 4.0 }
+    }
+}
+
+pub const LEAVES_EXT: &[&str] = &["vleaf"];
+pub const TEXEL_EXT: &[&str] = &["vtex"];
+pub const PATCHES_EXT: &[&str] = &["vpatch"];
+pub const IMAGE_EXT: &[&str] = &["png", "exr"];
+
+fn outcome(
+    json: Value,
+    line: String,
+    warnings: Vec<String>,
+    reads: Vec<PathBuf>,
+    writes: &[&Path],
+) -> Outcome {
+    Outcome {
+        json,
+        line,
+        warnings,
+        reads,
+        writes: writes.iter().map(|p| p.to_path_buf()).collect(),
+    }
+}
+
+/// Voxelize a mesh into leaves.
+pub fn voxelize(
+    input: &Path,
+    output: &Path,
+    params: &VoxelParams,
+    progress: &dyn Progress,
+) -> Result<Outcome> {
+    let start = Instant::now();
+    crate::io::check_output(output, "output", LEAVES_EXT, &[input])?;
+    let options = params.options()?;
+    let mesh = crate::mesh::load(input)?;
+    let (leaves, stats) = crate::voxelize::voxelize(&mesh, &options, progress)?;
+    let bytes = crate::format::leaves::encode(&leaves)?;
+    crate::io::write_atomic(output, &bytes)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let json = json!({
+        "input": input.display().to_string(),
+        "output": output.display().to_string(),
+        "triangles": stats.triangles,
+        "voxels": stats.voxels,
+        "solid_voxels": stats.solid_voxels,
+        "pieces": stats.pieces,
+        "area": stats.area,
+        "resolution": options.resolution,
+        "bounds": [leaves.bounds.0.to_array(), leaves.bounds.1.to_array()],
+        "file_bytes": bytes.len(),
+        "seconds": seconds,
+    });
+    let line = format!(
+        "{}: {} triangles -> {} voxels at {}^3 (area {:.6}), {} bytes in {:.3} s",
+        output.display(),
+        stats.triangles,
+        stats.voxels,
+        options.resolution,
+        stats.area,
+        bytes.len(),
+        seconds
+    );
+    let mut warnings = mesh.warnings;
+    warnings.extend(stats.warnings);
+    Ok(outcome(json, line, warnings, mesh.files, &[output]))
+}
+
+/// Filter leaves into a texel, write it; `extra` keys are added to the statistics.
+fn filter_and_write(
+    leaves: &crate::voxelize::Leaves,
+    params: &FilterParams,
+    output: &Path,
+    start: Instant,
+    extra: Value,
+) -> Result<(Value, String)> {
+    let (options, phong) = params.options()?;
+    let octree = crate::octree::build(leaves, &options)?;
+    let texel = crate::format::vtex::Texel { octree, phong };
+    let bytes = crate::format::vtex::encode(&texel)?;
+    crate::io::write_atomic(output, &bytes)?;
+    let t = &texel.octree;
+    let seconds = start.elapsed().as_secs_f64();
+    let mut value = json!({
+        "output": output.display().to_string(),
+        "resolution": t.resolution,
+        "levels": t.levels(),
+        "leaves": t.leaf_count,
+        "stored_nodes": t.stored_nodes(),
+        "compression": t.compression(),
+        "rule": t.rule.name(),
+        "tolerance": t.tolerance,
+        "file_bytes": bytes.len(),
+        "bytes_per_node": bytes.len() as f64 / t.stored_nodes() as f64,
+        "seconds": seconds,
+    });
+    if let (Some(v), Some(e)) = (value.as_object_mut(), extra.as_object()) {
+        for (k, x) in e {
+            v.insert(k.clone(), x.clone());
+        }
+    }
+    let line = format!(
+        "{}: {}^3, {} levels, {} leaves -> {} stored nodes (compression {:.2}%), {} bytes in {:.3} s",
+        output.display(),
+        t.resolution,
+        t.levels(),
+        t.leaf_count,
+        t.stored_nodes(),
+        100.0 * t.compression(),
+        bytes.len(),
+        seconds
+    );
+    Ok((value, line))
+}
+
+/// Filter leaves (`.vleaf`) into a texel (`.vtex`).
+pub fn filter(input: &Path, output: &Path, params: &FilterParams) -> Result<Outcome> {
+    let start = Instant::now();
+    crate::io::check_output(output, "output", TEXEL_EXT, &[input])?;
+    params.options()?;
+    let bytes = crate::io::read_input(input)?;
+    let leaves = crate::format::leaves::decode(input, &bytes)?;
+    let extra = json!({ "input": input.display().to_string() });
+    let (json, line) = filter_and_write(&leaves, params, output, start, extra)?;
+    Ok(outcome(
+        json,
+        line,
+        Vec::new(),
+        vec![input.to_path_buf()],
+        &[output],
+    ))
+}
+
+/// Voxelize a mesh and filter it into a texel in one go.
+pub fn bake(
+    input: &Path,
+    output: &Path,
+    voxel: &VoxelParams,
+    filter: &FilterParams,
+    progress: &dyn Progress,
+) -> Result<Outcome> {
+    let start = Instant::now();
+    crate::io::check_output(output, "output", TEXEL_EXT, &[input])?;
+    let options = voxel.options()?;
+    filter.options()?;
+    let mesh = crate::mesh::load(input)?;
+    let (leaves, stats) = crate::voxelize::voxelize(&mesh, &options, progress)?;
+    let extra = json!({
+        "input": input.display().to_string(),
+        "triangles": stats.triangles,
+        "voxels": stats.voxels,
+        "area": stats.area,
+    });
+    let (json, line) = filter_and_write(&leaves, filter, output, start, extra)?;
+    let mut warnings = mesh.warnings;
+    warnings.extend(stats.warnings);
+    Ok(outcome(json, line, warnings, mesh.files, &[output]))
+}
+
+/// Map a base mesh to a patch set carrying `texel`.
+pub fn map(input: &Path, texel: &Path, output: &Path, params: &MapParams) -> Result<Outcome> {
+    let start = Instant::now();
+    crate::io::check_output(output, "output", PATCHES_EXT, &[input, texel])?;
+    let options = params.options()?;
+    let texel_ref = crate::format::vpatch::texel_ref(texel, output)?;
+    let mesh = crate::mesh::load(input)?;
+    let (patches, stats) = crate::map::build_patches(&mesh, &options)?;
+    let set = crate::format::vpatch::PatchSet {
+        patches,
+        options,
+        texel: texel_ref,
+    };
+    let bytes = crate::format::vpatch::encode(&set)?;
+    // What is written must read back: a patch set vtex itself would refuse is never written.
+    crate::format::vpatch::decode(output, &bytes)
+        .map_err(|e| Error::usage(format!("the patch set would not be readable: {e}")))?;
+    crate::io::write_atomic(output, &bytes)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let hash: String = set.texel.hash.iter().map(|b| format!("{b:02x}")).collect();
+    let json = json!({
+        "input": input.display().to_string(),
+        "output": output.display().to_string(),
+        "texel": set.texel.path,
+        "texel_blake3": hash,
+        "patches": stats.patches,
+        "input_faces": stats.input_faces,
+        "quads": stats.quads,
+        "split_faces": stats.split_faces,
+        "welded_vertices": stats.welded_vertices,
+        "folded": stats.folded,
+        "degenerate": stats.degenerate,
+        "uses_uvs": set.patches.uses_uvs,
+        "file_bytes": bytes.len(),
+        "seconds": seconds,
+    });
+    let line = format!(
+        "{}: {} faces -> {} patches ({} folded, {} degenerate), {} bytes in {:.3} s",
+        output.display(),
+        stats.input_faces,
+        stats.patches,
+        stats.folded,
+        stats.degenerate,
+        bytes.len(),
+        seconds
+    );
+    let mut warnings = mesh.warnings;
+    warnings.extend(stats.warnings);
+    let mut reads = mesh.files;
+    reads.push(texel.to_path_buf());
+    Ok(outcome(json, line, warnings, reads, &[output]))
+}
+
+/// Render a loaded scene's source to `output`.
+pub fn render(
+    source: &crate::render::scene::Source,
+    output: &Path,
+    params: &RenderParams,
+    progress: &dyn Progress,
+) -> Result<Outcome> {
+    let start = Instant::now();
+    crate::io::check_output(output, "output", IMAGE_EXT, &[source.origin()])?;
+    let loaded = crate::render::scene::load_source(source)?;
+    for f in &loaded.files {
+        crate::io::same_as_input(output, "output", &[f.as_path()])?;
+    }
+    let scene = &loaded.scene;
+    let load_seconds = start.elapsed().as_secs_f64();
+    let options = crate::render::trace::RenderOptions {
+        width: params.width,
+        height: params.height,
+        spp: params.spp,
+        mode: if params.reference {
+            crate::render::trace::Mode::Reference
+        } else {
+            crate::render::trace::Mode::Volume
+        },
+    };
+    let t0 = Instant::now();
+    let (image, stats) = crate::render::trace::render(scene, &options, progress)?;
+    let render_seconds = t0.elapsed().as_secs_f64();
+    let bytes = crate::render::image::write(output, &image)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let spp = options.spp.unwrap_or(scene.spp);
+    let json = json!({
+        "scene": source.origin().display().to_string(),
+        "output": output.display().to_string(),
+        "mode": if params.reference { "reference" } else { "volume" },
+        "width": image.width,
+        "height": image.height,
+        "spp": spp,
+        "seconds": seconds,
+        "load_seconds": load_seconds,
+        "render_seconds": render_seconds,
+        "primary_rays": stats.primary_rays,
+        "shadow_rays": stats.shadow_rays,
+        "voxel_steps": stats.voxel_steps,
+        "shells": scene.shells.len(),
+        "triangles": scene.triangles.len(),
+        "file_bytes": bytes,
+        "peak_rss_bytes": crate::bench::peak_rss_bytes(),
+    });
+    let line = format!(
+        "{}: {}x{} at {} spp, {} primary and {} shadow rays, {} voxel steps, {:.3} s",
+        output.display(),
+        image.width,
+        image.height,
+        spp,
+        stats.primary_rays,
+        stats.shadow_rays,
+        stats.voxel_steps,
+        seconds
+    );
+    Ok(outcome(json, line, Vec::new(), loaded.files, &[output]))
+}
+
+/// Compare two images; with `diff`, also write the difference map.
+pub fn compare(a: &Path, b: &Path, diff: Option<&Path>, params: &CompareParams) -> Result<Outcome> {
+    if let Some(d) = diff {
+        crate::io::check_output(d, "--diff", IMAGE_EXT, &[a, b])?;
+        if !(params.diff_scale.is_finite() && params.diff_scale > 0.0) {
+            return Err(Error::usage(format!(
+                "--diff-scale {}: expected a positive number",
+                params.diff_scale
+            )));
+        }
+    }
+    let ia = crate::render::image::read(a)?;
+    let ib = crate::render::image::read(b)?;
+    let c = crate::render::image::compare(&ia, &ib)?;
+    if let Some(d) = diff {
+        let map = crate::render::image::difference_image(&ia, &ib, params.diff_scale)?;
+        crate::render::image::write(d, &map)?;
+    }
+    let mut json = serde_json::to_value(c).map_err(|e| Error::failure(format!("json: {e}")))?;
+    if let Some(d) = diff {
+        json["diff"] = json!(d.display().to_string());
+    }
+    let line = format!(
+        "rmse {:.6}  psnr {:.2} dB  mae {:.6}  flip {:.4}  mean {:.4?} vs {:.4?}  ({}x{})",
+        c.rmse, c.psnr, c.mae, c.flip, c.mean_a, c.mean_b, c.width, c.height
+    );
+    let writes: Vec<&Path> = diff.into_iter().collect();
+    Ok(outcome(
+        json,
+        line,
+        Vec::new(),
+        vec![a.to_path_buf(), b.to_path_buf()],
+        &writes,
+    ))
+}
+
+/// The rule of Makefile depfiles (`cc -MD`): `target: dep dep ...`, spaces and `#`, `$`
+/// escaped, one dependency per continued line.
+pub fn depfile(target: &Path, deps: &[PathBuf]) -> String {
+    fn esc(p: &Path) -> String {
+        let mut out = String::new();
+        for c in p.to_string_lossy().chars() {
+            match c {
+                ' ' | '#' | '\\' => {
+                    out.push('\\');
+                    out.push(c);
+                }
+                '$' => out.push_str("$$"),
+                ':' => out.push_str("\\:"),
+                _ => out.push(c),
+            }
+        }
+        out
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    let mut text = format!("{}:", esc(target));
+    for d in deps {
+        if seen.insert(d.clone()) {
+            text.push_str(" \\\n  ");
+            text.push_str(&esc(d));
+        }
+    }
+    text.push('\n');
+    text
+}

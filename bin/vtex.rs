@@ -74,6 +74,12 @@ enum Command {
         #[command(flatten)]
         params: CompareParams,
     },
+    /// Run a build manifest's steps (formats/build.md): only those whose inputs, parameters or
+    /// outputs changed, independent ones in parallel.
+    #[command(
+        after_help = "Exit codes: 0 built, 1 a step failed (the others still finish), 2 a bad manifest (nothing runs).\n\nExample:\n  vtex build fixtures/pipelines/demo.toml --explain\n  vtex build fixtures/pipelines/demo.toml --clean"
+    )]
+    Build(BuildArgs),
     /// Statistics of a .vleaf, .vtex or .vpatch file: one summary line, and for texels a
     /// per-level table with -l.
     /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
@@ -171,6 +177,28 @@ struct MapArgs {
 }
 
 #[derive(Args)]
+struct BuildArgs {
+    /// The manifest (TOML).
+    #[arg(default_value = "vtex.toml")]
+    manifest: PathBuf,
+    /// Steps run at once (default: the number of cores).
+    #[arg(short = 'j', long = "jobs", default_value_t = 0)]
+    jobs: usize,
+    /// Print the plan (what would run and why) without running anything.
+    #[arg(short = 'n', long)]
+    dry_run: bool,
+    /// Say for every step why it runs or why it is skipped.
+    #[arg(long)]
+    explain: bool,
+    /// Remove the outputs and the state this manifest's builds created, and nothing else.
+    #[arg(long)]
+    clean: bool,
+    /// Folder for outputs and build state (default: the manifest's folder).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
 struct RenderArgs {
     /// The scene file (TOML, see formats/scene.md).
     scene: PathBuf,
@@ -254,6 +282,136 @@ fn report(common: &Common, o: &Outcome) {
     print_json_or(common, o.json.clone(), || o.line.clone());
 }
 
+/// One spinner line per running step, on a terminal only.
+struct BuildLines {
+    multi: Option<indicatif::MultiProgress>,
+    bars: std::sync::Mutex<Vec<(String, indicatif::ProgressBar)>>,
+    common: Common,
+    explain: bool,
+}
+
+impl vtex::build::Observer for BuildLines {
+    fn started(&self, step: &str, kind: &str) {
+        if let Some(m) = &self.multi {
+            let bar = m.add(indicatif::ProgressBar::new_spinner());
+            bar.set_message(format!("{step} ({kind})"));
+            bar.enable_steady_tick(std::time::Duration::from_millis(120));
+            if let Ok(mut b) = self.bars.lock() {
+                b.push((step.to_string(), bar));
+            }
+        }
+    }
+
+    fn finished(&self, r: &vtex::build::StepReport) {
+        if let Ok(mut b) = self.bars.lock()
+            && let Some(i) = b.iter().position(|(n, _)| *n == r.name)
+        {
+            let (_, bar) = b.remove(i);
+            bar.finish_and_clear();
+        }
+        use vtex::build::Status;
+        let say = |line: String| match &self.multi {
+            Some(m) => {
+                let _ = m.println(line);
+            }
+            None => eprintln!("{line}"),
+        };
+        if self.explain {
+            let verb = match r.status {
+                Status::UpToDate => "skipped",
+                Status::NotRun => "not run",
+                _ => "runs",
+            };
+            say(format!("vtex: explain: {}: {verb}: {}", r.name, r.reason));
+        }
+        if !self.common.quiet {
+            for w in &r.warnings {
+                say(format!("vtex: warning: {}: {w}", r.name));
+            }
+        }
+        if let Some(e) = &r.error {
+            say(format!(
+                "vtex: error: step {} ({}) failed: {e}",
+                r.name, r.kind
+            ));
+        }
+        if !self.common.json && !self.common.quiet {
+            let text = match r.status {
+                Status::Ran => format!("{}: ran in {:.2} s: {}", r.name, r.seconds, r.line),
+                Status::UpToDate => format!("{}: up to date: {}", r.name, r.line),
+                Status::WouldRun => format!("{}: would run: {}", r.name, r.reason),
+                Status::Failed | Status::NotRun => return,
+            };
+            match &self.multi {
+                Some(m) => {
+                    let _ = m.println(text);
+                }
+                None => emit(&text),
+            }
+        }
+    }
+}
+
+fn build(args: &BuildArgs, common: &Common) -> Result<()> {
+    if args.clean {
+        let c = vtex::build::clean(&args.manifest, args.out.as_deref())?;
+        print_json_or(
+            common,
+            json!({
+                "removed_files": c.files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+                "removed_dirs": c.dirs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+            }),
+            || {
+                format!(
+                    "build: removed {} files and {} folders",
+                    c.files.len(),
+                    c.dirs.len()
+                )
+            },
+        );
+        return Ok(());
+    }
+    let options = vtex::build::Options {
+        jobs: args.jobs,
+        dry_run: args.dry_run,
+        out: args.out.clone(),
+    };
+    let lines = BuildLines {
+        multi: (!common.quiet && std::io::stderr().is_terminal())
+            .then(indicatif::MultiProgress::new),
+        bars: Default::default(),
+        common: common.clone(),
+        explain: args.explain,
+    };
+    let report = vtex::build::build(&args.manifest, &options, &lines)?;
+    if let Some(n) = &report.notice {
+        warn(common, std::slice::from_ref(n));
+    }
+    use vtex::build::Status;
+    print_json_or(common, report.to_json(), || {
+        format!(
+            "build: {} run, {} up to date, {} failed, {} not run{} in {:.3} s",
+            report.count(Status::Ran),
+            report.count(Status::UpToDate),
+            report.count(Status::Failed),
+            report.count(Status::NotRun),
+            if args.dry_run {
+                format!(", {} would run", report.count(Status::WouldRun))
+            } else {
+                String::new()
+            },
+            report.seconds
+        )
+    });
+    if report.failed() {
+        return Err(Error::failure(format!(
+            "build: {} step(s) failed",
+            report.count(Status::Failed)
+        )));
+    }
+    Ok(())
+}
+
 fn render(args: &RenderArgs, common: &Common) -> Result<()> {
     if let Some(d) = &args.depfile {
         vtex::io::check_output(d, "--depfile", &["d", "dep"], &[&args.scene, &args.output])?;
@@ -304,6 +462,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Render(args) => render(&args, &common),
+        Command::Build(args) => build(&args, &common),
         Command::Compare { a, b, diff, params } => {
             report(&common, &steps::compare(&a, &b, diff.as_deref(), &params)?);
             Ok(())

@@ -212,11 +212,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .file_name()
         .ok_or_else(|| Error::usage(format!("{}: not a file path", shown(path))))?;
     let fail = |e: std::io::Error| Error::failure(format!("{}: cannot write: {e}", shown(path)));
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&format!("{TEMP_PREFIX}{}-", name.to_string_lossy()))
-        .rand_bytes(8)
-        .tempfile_in(dir)
-        .map_err(fail)?;
+    let prefix = format!("{TEMP_PREFIX}{}-", name.to_string_lossy());
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&prefix).rand_bytes(8);
+    // An ordinary file's mode (0666 less the umask), not the temporary's private 0600.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    let mut tmp = builder.tempfile_in(dir).map_err(fail)?;
     tmp.write_all(bytes).map_err(fail)?;
     tmp.as_file().sync_all().map_err(fail)?;
     tmp.persist(path).map_err(|e| fail(e.error))?;
@@ -307,6 +312,13 @@ mod tests {
                 .is_symlink()
         );
         assert!(stale_temporaries(dir.path()).is_empty());
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(&out).expect("meta").permissions().mode();
+        assert_eq!(
+            mode & 0o044,
+            0o044,
+            "readable by others as an ordinary file: {mode:o}"
+        );
     }
 
     #[test]

@@ -5,6 +5,7 @@
 //! `bin/vtex.rs` only parses flags, calls one library function and prints.
 
 pub mod bench;
+pub mod build;
 pub mod ellipsoid;
 pub mod error;
 pub mod format;

@@ -90,6 +90,31 @@ fn extension(path: &Path) -> Option<String> {
         .map(|e| e.to_ascii_lowercase())
 }
 
+/// Images side by side, left to right, on a common height (shorter ones padded with black at
+/// the bottom): one picture of several renders, as the paper's figure 4 shows its levels.
+pub fn montage(images: &[Image]) -> Result<Image> {
+    let width: u32 = images.iter().map(|i| i.width).sum();
+    let height = images.iter().map(|i| i.height).max().unwrap_or(0);
+    if width == 0 || height == 0 {
+        return Err(Error::usage("montage: no images"));
+    }
+    let mut pixels = vec![[0.0f32; 3]; width as usize * height as usize];
+    let mut x0 = 0usize;
+    for img in images {
+        for y in 0..img.height as usize {
+            let row = &img.pixels[y * img.width as usize..(y + 1) * img.width as usize];
+            let at = y * width as usize + x0;
+            pixels[at..at + img.width as usize].copy_from_slice(row);
+        }
+        x0 += img.width as usize;
+    }
+    Ok(Image {
+        width,
+        height,
+        pixels,
+    })
+}
+
 /// Read a `.png` (sRGB decoded to linear) or `.exr` (linear) image.
 pub fn read(path: &Path) -> Result<Image> {
     let bytes = crate::io::read_input(path)?;

@@ -30,6 +30,7 @@ struct SceneFile {
     spp: Option<u32>,
     seed: Option<u64>,
     lod_bias: Option<f64>,
+    max_level: Option<f64>,
     shadow_lod_bias: Option<f64>,
     shadow_skip: Option<f64>,
     shadows: Option<bool>,
@@ -194,6 +195,9 @@ pub struct Scene {
     pub tau: f64,
     /// Added to the octree level of view rays (default 0.5, formats/scene.md).
     pub lod_bias: f64,
+    /// The finest octree level any ray uses (default: the leaves); a preview of level `L`
+    /// renders the texel as its `2^L` cube of voxels (the paper's figure 4).
+    pub max_level: f64,
     /// Whether lights are shadowed (default true; false gives a fast preview).
     pub shadows: bool,
     /// Added to the level of shadow rays (default 0; negative is coarser: faster, blurrier).
@@ -575,6 +579,14 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
     let tau = desc.tau.unwrap_or(1.0);
     let lod_bias = desc.lod_bias.unwrap_or(0.5);
+    let max_level = desc.max_level.unwrap_or(f64::INFINITY);
+    if max_level.is_nan() || max_level < 0.0 {
+        return Err(Error::input(
+            path,
+            None,
+            format!("max_level {max_level}: expected a level >= 0"),
+        ));
+    }
     let shadow_lod_bias = desc.shadow_lod_bias.unwrap_or(0.0);
     let shadow_skip = desc.shadow_skip.unwrap_or(2.0);
     check_finite(
@@ -656,6 +668,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         ambient,
         tau,
         lod_bias,
+        max_level,
         shadow_lod_bias,
         shadow_skip,
         shadows: desc.shadows.unwrap_or(true),

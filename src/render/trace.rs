@@ -405,7 +405,7 @@ impl<'a> Tracer<'a> {
     /// The fractional octree level for a cone of world radius `r` in a shell whose texture
     /// space has scale `kappa` (texture length per world length).
     fn level(&self, r: f64, kappa: f64) -> f64 {
-        -(2.0 * r * kappa).max(1e-300).log2() + self.scene.lod_bias
+        (-(2.0 * r * kappa).max(1e-300).log2() + self.scene.lod_bias).min(self.scene.max_level)
     }
 
     /// Transmittance from `q.x` toward a light at distance `q.dist` along `q.l`.

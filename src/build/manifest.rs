@@ -1,0 +1,582 @@
+//! The build manifest (`formats/build.md`): named steps of each kind, their inputs (files, or
+//! `@NAME` for another step's output) and their parameters — the same keys, defaults and checks
+//! as the subcommands' flags, because they deserialise into the same structs (`crate::steps`).
+//!
+//! Everything that can be refused is refused here, before any step runs: unknown kinds and keys
+//! (with the line), unknown step references, cycles (printed), outputs outside the output folder
+//! or claimed twice, and missing input files.
+
+use crate::error::{Error, Result};
+use crate::steps::{CompareParams, FilterParams, MapParams, RenderParams, VoxelParams};
+use serde::Deserialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// The step kinds, in the order the manifest's tables are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Kind {
+    Voxelize,
+    Filter,
+    Bake,
+    Map,
+    Render,
+    Compare,
+    Montage,
+}
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Voxelize => "voxelize",
+            Kind::Filter => "filter",
+            Kind::Bake => "bake",
+            Kind::Map => "map",
+            Kind::Render => "render",
+            Kind::Compare => "compare",
+            Kind::Montage => "montage",
+        }
+    }
+
+    /// The output's allowed extensions.
+    fn extensions(self) -> &'static [&'static str] {
+        match self {
+            Kind::Voxelize => crate::steps::LEAVES_EXT,
+            Kind::Filter | Kind::Bake => crate::steps::TEXEL_EXT,
+            Kind::Map => crate::steps::PATCHES_EXT,
+            Kind::Render | Kind::Montage => crate::steps::IMAGE_EXT,
+            Kind::Compare => &["json"],
+        }
+    }
+
+    /// The keys that name inputs or outputs rather than parameters.
+    fn structural_keys(self) -> &'static [&'static str] {
+        match self {
+            Kind::Voxelize | Kind::Filter | Kind::Bake => &["input", "output"],
+            Kind::Map => &["input", "texel", "output"],
+            Kind::Render => &["scene", "output"],
+            Kind::Compare => &["a", "b", "output", "diff"],
+            Kind::Montage => &["inputs", "output"],
+        }
+    }
+}
+
+/// Where an input comes from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Input {
+    /// A file outside the build (absolute, resolved from the manifest's folder).
+    File(PathBuf),
+    /// The output of the named step.
+    Step(String),
+}
+
+/// A step's parameters, typed by kind.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Params {
+    Voxelize(VoxelParams),
+    Filter(FilterParams),
+    Bake(VoxelParams, FilterParams),
+    Map(MapParams),
+    /// The scene inline (`None`: the scene is the `scene` input file).
+    Render(RenderParams, Option<toml::Table>),
+    Compare(CompareParams),
+    Montage,
+}
+
+impl Params {
+    /// The canonical form the step's key hashes and `--explain` compares, key by key.
+    pub fn canonical(&self) -> serde_json::Value {
+        use serde_json::json;
+        let v = |x: &dyn erased::Ser| x.to_json();
+        match self {
+            Params::Voxelize(p) => v(p),
+            Params::Filter(p) => v(p),
+            Params::Bake(a, b) => {
+                let mut m = v(a);
+                if let (Some(m), serde_json::Value::Object(f)) = (m.as_object_mut(), v(b)) {
+                    m.extend(f);
+                }
+                m
+            }
+            Params::Map(p) => v(p),
+            Params::Render(p, scene) => {
+                let mut m = v(p);
+                if let (Some(m), Some(t)) = (m.as_object_mut(), scene) {
+                    m.insert(
+                        "scene".into(),
+                        serde_json::to_value(t).unwrap_or(serde_json::Value::Null),
+                    );
+                }
+                m
+            }
+            Params::Compare(p) => v(p),
+            Params::Montage => json!({}),
+        }
+    }
+}
+
+mod erased {
+    /// Serialise any parameter struct to JSON (keys in declaration order, as serde writes them).
+    pub trait Ser {
+        fn to_json(&self) -> serde_json::Value;
+    }
+    impl<T: serde::Serialize> Ser for T {
+        fn to_json(&self) -> serde_json::Value {
+            serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+        }
+    }
+}
+
+/// One declared step.
+#[derive(Debug, Clone)]
+pub struct Step {
+    pub name: String,
+    pub kind: Kind,
+    /// Named inputs in a fixed order (`input`, `texel`, `scene`, `a`, `b`, `inputs.0`, ...; a
+    /// render's scene references as `scene @NAME`).
+    pub inputs: Vec<(String, Input)>,
+    /// The main output, then any others (compare's `diff`), absolute, inside the output folder.
+    pub outputs: Vec<PathBuf>,
+    pub params: Params,
+    /// The manifest line of the step's table header.
+    pub line: usize,
+}
+
+impl Step {
+    /// The steps this one needs, by name, in input order, each once.
+    pub fn dependencies(&self) -> Vec<String> {
+        let mut seen = BTreeSet::new();
+        let mut out = Vec::new();
+        let named = self.inputs.iter().filter_map(|(_, i)| match i {
+            Input::Step(s) => Some(s.clone()),
+            Input::File(_) => None,
+        });
+        for n in named {
+            if seen.insert(n.clone()) {
+                out.push(n);
+            }
+        }
+        out
+    }
+}
+
+/// A manifest read and checked.
+#[derive(Debug, Clone)]
+pub struct Manifest {
+    pub path: PathBuf,
+    /// The manifest's folder, absolute: relative inputs resolve from it.
+    pub dir: PathBuf,
+    /// Where outputs and the build state go, absolute.
+    pub out: PathBuf,
+    /// Steps in topological order (every step after the steps it needs).
+    pub steps: Vec<Step>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawManifest {
+    #[serde(default)]
+    voxelize: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    filter: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    bake: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    map: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    render: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    compare: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    montage: BTreeMap<String, toml::Table>,
+}
+
+const FILTER_KEYS: &[&str] = &["rule", "tolerance", "kd", "ks", "shininess"];
+
+/// The line of `key` inside the table `[kind.name]` (the header's line when not found).
+fn line_of(text: &str, kind: &str, name: &str, key: Option<&str>) -> usize {
+    let header = format!("[{kind}.{name}]");
+    let lines: Vec<&str> = text.lines().collect();
+    let Some(h) = lines
+        .iter()
+        .position(|l| l.trim().replace(' ', "") == header)
+    else {
+        return 1;
+    };
+    if let Some(key) = key {
+        for (i, l) in lines.iter().enumerate().skip(h + 1) {
+            let t = l.trim_start();
+            if t.starts_with('[') && !t.starts_with(&format!("[{kind}.{name}.")) {
+                break;
+            }
+            if let Some(rest) = t.strip_prefix(key)
+                && rest.trim_start().starts_with('=')
+            {
+                return i + 1;
+            }
+        }
+    }
+    h + 1
+}
+
+/// Read and check a manifest. `out`: the output folder (default: the manifest's folder).
+pub fn load(path: &Path, out: Option<&Path>) -> Result<Manifest> {
+    let text = crate::io::read_input_text(path)?;
+    let raw: RawManifest = toml::from_str(&text).map_err(|e| {
+        let place = e.span().map(|s| {
+            let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+            line.to_string()
+        });
+        Error::input(path, place.as_deref(), e.message().trim())
+    })?;
+    let dir = crate::io::parent_dir(path)
+        .canonicalize()
+        .map_err(|e| Error::input(path, None, format!("its folder: {e}")))?;
+    let out = match out {
+        Some(o) => {
+            std::fs::create_dir_all(o).map_err(|e| {
+                Error::input(o, None, format!("cannot create the output folder: {e}"))
+            })?;
+            o.canonicalize()
+                .map_err(|e| Error::input(o, None, format!("output folder: {e}")))?
+        }
+        None => dir.clone(),
+    };
+
+    let tables = [
+        (Kind::Voxelize, raw.voxelize),
+        (Kind::Filter, raw.filter),
+        (Kind::Bake, raw.bake),
+        (Kind::Map, raw.map),
+        (Kind::Render, raw.render),
+        (Kind::Compare, raw.compare),
+        (Kind::Montage, raw.montage),
+    ];
+    let mut steps: Vec<Step> = Vec::new();
+    let mut names: BTreeMap<String, Kind> = BTreeMap::new();
+    for (kind, table) in tables {
+        for (name, t) in table {
+            let line = line_of(&text, kind.name(), &name, None);
+            let at = |key: Option<&str>, why: String| {
+                Error::input(
+                    path,
+                    Some(&line_of(&text, kind.name(), &name, key).to_string()),
+                    format!("step {:?}: {why}", crate::io::shown_str(&name)),
+                )
+            };
+            if name.is_empty()
+                || !name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            {
+                return Err(at(
+                    None,
+                    "a step name is letters, digits, `_` and `-`".into(),
+                ));
+            }
+            if let Some(k) = names.insert(name.clone(), kind) {
+                return Err(at(None, format!("the name is already a {} step", k.name())));
+            }
+            steps.push(parse_step(&dir, &out, kind, &name, t, line, &at)?);
+        }
+    }
+
+    // Every reference names a step; every output has one step; file inputs exist.
+    let mut owners: BTreeMap<PathBuf, String> = BTreeMap::new();
+    for s in &steps {
+        let at = |why: String| {
+            Error::input(
+                path,
+                Some(&s.line.to_string()),
+                format!("step {:?}: {why}", s.name),
+            )
+        };
+        for d in s.dependencies() {
+            if !names.contains_key(&d) {
+                return Err(at(format!(
+                    "@{} names no step in this manifest",
+                    crate::io::shown_str(&d)
+                )));
+            }
+            if d == s.name {
+                return Err(at("a step cannot use its own output".into()));
+            }
+        }
+        for o in &s.outputs {
+            if let Some(other) = owners.insert(o.clone(), s.name.clone()) {
+                return Err(at(format!(
+                    "output {} is also step {other:?}'s",
+                    crate::io::shown(o)
+                )));
+            }
+        }
+        for (role, i) in &s.inputs {
+            if let Input::File(f) = i
+                && !f.is_file()
+            {
+                return Err(at(format!("{role} {}: no such file", crate::io::shown(f))));
+            }
+        }
+    }
+    for s in &steps {
+        for (role, i) in &s.inputs {
+            if let Input::File(f) = i
+                && let Some(owner) = owners.get(f)
+            {
+                return Err(Error::input(
+                    path,
+                    Some(&s.line.to_string()),
+                    format!(
+                        "step {:?}: {role} is step {owner:?}'s output: write it as \"@{owner}\"",
+                        s.name
+                    ),
+                ));
+            }
+        }
+    }
+    let steps = topological(path, steps)?;
+    Ok(Manifest {
+        path: path.to_path_buf(),
+        dir,
+        out,
+        steps,
+    })
+}
+
+/// One step's table into a `Step`.
+fn parse_step(
+    dir: &Path,
+    out: &Path,
+    kind: Kind,
+    name: &str,
+    mut t: toml::Table,
+    line: usize,
+    at: &dyn Fn(Option<&str>, String) -> Error,
+) -> Result<Step> {
+    let mut structural = BTreeMap::new();
+    for key in kind.structural_keys() {
+        if let Some(v) = t.remove(*key) {
+            structural.insert(*key, v);
+        }
+    }
+    let input = |key: &str, v: &toml::Value| -> Result<Input> {
+        let s = v
+            .as_str()
+            .ok_or_else(|| at(Some(key), format!("`{key}` must be a path string")))?;
+        Ok(match s.strip_prefix('@') {
+            Some(n) => Input::Step(n.to_string()),
+            None => Input::File(dir.join(s)),
+        })
+    };
+    let mut inputs = Vec::new();
+    let mut scene_table = None;
+    let required = |key: &str| -> Result<&toml::Value> {
+        structural
+            .get(key)
+            .ok_or_else(|| at(None, format!("a {} step needs `{key}`", kind.name())))
+    };
+    match kind {
+        Kind::Voxelize | Kind::Filter | Kind::Bake => {
+            inputs.push(("input".to_string(), input("input", required("input")?)?));
+        }
+        Kind::Map => {
+            inputs.push(("input".to_string(), input("input", required("input")?)?));
+            inputs.push(("texel".to_string(), input("texel", required("texel")?)?));
+        }
+        Kind::Render => {
+            let refs = match required("scene")? {
+                toml::Value::Table(table) => {
+                    scene_table = Some(table.clone());
+                    crate::render::scene::step_references(table)
+                }
+                v => {
+                    let scene = input("scene", v)?;
+                    // A scene file may name step outputs too: read it for its references (a
+                    // file that does not parse is reported when the step runs).
+                    let refs = match &scene {
+                        Input::File(f) => std::fs::read_to_string(f)
+                            .ok()
+                            .and_then(|text| text.parse::<toml::Table>().ok())
+                            .map(|t| crate::render::scene::step_references(&t))
+                            .unwrap_or_default(),
+                        Input::Step(_) => Vec::new(),
+                    };
+                    inputs.push(("scene".to_string(), scene));
+                    refs
+                }
+            };
+            for r in refs {
+                inputs.push((format!("scene @{r}"), Input::Step(r)));
+            }
+        }
+        Kind::Compare => {
+            inputs.push(("a".to_string(), input("a", required("a")?)?));
+            inputs.push(("b".to_string(), input("b", required("b")?)?));
+        }
+        Kind::Montage => {
+            let list = required("inputs")?
+                .as_array()
+                .filter(|a| !a.is_empty())
+                .ok_or_else(|| at(Some("inputs"), "`inputs` must be a list of images".into()))?;
+            for (k, v) in list.iter().enumerate() {
+                inputs.push((format!("inputs.{k}"), input("inputs", v)?));
+            }
+        }
+    }
+    let output_path = |key: &str, v: &toml::Value, extensions: &[&str]| -> Result<PathBuf> {
+        let s = v
+            .as_str()
+            .ok_or_else(|| at(Some(key), format!("`{key}` must be a path string")))?;
+        let rel = Path::new(s);
+        let inside = !s.is_empty()
+            && rel.components().all(|c| {
+                matches!(
+                    c,
+                    std::path::Component::Normal(_) | std::path::Component::CurDir
+                )
+            });
+        if !inside {
+            return Err(at(
+                Some(key),
+                format!(
+                    "{key} {:?} must be a relative path inside the output folder (no `..`, not absolute)",
+                    crate::io::shown_str(s)
+                ),
+            ));
+        }
+        let ext = rel
+            .extension()
+            .map(|e| e.to_string_lossy().to_ascii_lowercase())
+            .unwrap_or_default();
+        if !extensions.contains(&ext.as_str()) {
+            return Err(at(
+                Some(key),
+                format!(
+                    "{key} {:?} must end in .{}",
+                    crate::io::shown_str(s),
+                    extensions.join(" or .")
+                ),
+            ));
+        }
+        Ok(out.join(rel))
+    };
+    let mut outputs = vec![output_path(
+        "output",
+        required("output")?,
+        kind.extensions(),
+    )?];
+    if let Some(d) = structural.get("diff") {
+        outputs.push(output_path("diff", d, crate::steps::IMAGE_EXT)?);
+    }
+
+    // The rest are parameters, refused when unknown.
+    let params_of = |table: toml::Table| -> Result<toml::Value> { Ok(toml::Value::Table(table)) };
+    let bad_key = |e: toml::de::Error| {
+        let msg = e.message().trim().to_string();
+        let key = msg
+            .split('`')
+            .nth(1)
+            .map(str::to_string)
+            .filter(|_| msg.starts_with("unknown field"));
+        at(key.as_deref(), msg)
+    };
+    let params = match kind {
+        Kind::Voxelize => {
+            Params::Voxelize(VoxelParams::deserialize(params_of(t)?).map_err(bad_key)?)
+        }
+        Kind::Filter => Params::Filter(FilterParams::deserialize(params_of(t)?).map_err(bad_key)?),
+        Kind::Bake => {
+            let mut f = toml::Table::new();
+            for k in FILTER_KEYS {
+                if let Some(v) = t.remove(*k) {
+                    f.insert(k.to_string(), v);
+                }
+            }
+            Params::Bake(
+                VoxelParams::deserialize(params_of(t)?).map_err(bad_key)?,
+                FilterParams::deserialize(params_of(f)?).map_err(bad_key)?,
+            )
+        }
+        Kind::Map => Params::Map(MapParams::deserialize(params_of(t)?).map_err(bad_key)?),
+        Kind::Render => Params::Render(
+            RenderParams::deserialize(params_of(t)?).map_err(bad_key)?,
+            scene_table,
+        ),
+        Kind::Compare => {
+            Params::Compare(CompareParams::deserialize(params_of(t)?).map_err(bad_key)?)
+        }
+        Kind::Montage => {
+            if let Some(k) = t.keys().next() {
+                return Err(at(
+                    Some(k),
+                    format!("unknown field `{k}`, expected `inputs` or `output`"),
+                ));
+            }
+            Params::Montage
+        }
+    };
+    Ok(Step {
+        name: name.to_string(),
+        kind,
+        inputs,
+        outputs,
+        params,
+        line,
+    })
+}
+
+/// The steps ordered so that each comes after the steps it needs (ties by manifest order), or
+/// the cycle, printed as `a -> b -> a`.
+fn topological(path: &Path, steps: Vec<Step>) -> Result<Vec<Step>> {
+    let index: BTreeMap<String, usize> = steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.name.clone(), i))
+        .collect();
+    let deps: Vec<Vec<usize>> = steps
+        .iter()
+        .map(|s| s.dependencies().iter().map(|d| index[d]).collect())
+        .collect();
+    // 0 unvisited, 1 on the current path, 2 done.
+    let mut mark = vec![0u8; steps.len()];
+    let mut order = Vec::with_capacity(steps.len());
+    for start in 0..steps.len() {
+        if mark[start] != 0 {
+            continue;
+        }
+        let mut stack: Vec<(usize, usize)> = vec![(start, 0)];
+        mark[start] = 1;
+        while let Some(top) = stack.last_mut() {
+            let node = top.0;
+            if top.1 < deps[node].len() {
+                let d = deps[node][top.1];
+                top.1 += 1;
+                match mark[d] {
+                    0 => {
+                        mark[d] = 1;
+                        stack.push((d, 0));
+                    }
+                    1 => {
+                        let from = stack.iter().position(|&(n, _)| n == d).unwrap_or(0);
+                        let mut cycle: Vec<&str> = stack[from..]
+                            .iter()
+                            .map(|&(n, _)| steps[n].name.as_str())
+                            .collect();
+                        cycle.push(steps[d].name.as_str());
+                        return Err(Error::input(
+                            path,
+                            Some(&steps[d].line.to_string()),
+                            format!("the steps form a cycle: {}", cycle.join(" -> ")),
+                        ));
+                    }
+                    _ => {}
+                }
+            } else {
+                mark[node] = 2;
+                order.push(node);
+                stack.pop();
+            }
+        }
+    }
+    let mut slots: Vec<Option<Step>> = steps.into_iter().map(Some).collect();
+    Ok(order.into_iter().filter_map(|i| slots[i].take()).collect())
+}

@@ -1,0 +1,678 @@
+//! `vtex build`: the steps of a manifest run as a graph, each only when it is stale.
+//!
+//! A step's key is a BLAKE3 hash of the vtex version, the step kind, its canonical parameters
+//! and the content hashes of its inputs (never their times). A step runs when it was never built,
+//! when its key changed, when an output is missing or altered, or when a file it read last time
+//! (a material library, a scene's patch set) changed; every one of those decisions is made in
+//! `decide`, which also says why (`--explain`). An output rebuilt to the same bytes leaves its
+//! dependants' keys as they were, so they do not run (early cut-off). Independent steps run in
+//! parallel; each step is the same library function the subcommand calls (`crate::steps`), whose
+//! outputs are written atomically; the state is saved after every step.
+//!
+//! `-n` runs the same planner with nothing executed; `--clean` removes what the state says the
+//! build wrote, and the state.
+
+pub mod manifest;
+pub mod state;
+
+use crate::error::{Error, Result};
+use crate::steps::Outcome;
+use manifest::{Input, Manifest, Params, Step};
+use serde_json::{Value, json};
+use state::{Record, State};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::{Condvar, Mutex};
+use std::time::Instant;
+
+/// The version a step's key covers: a new vtex rebuilds everything.
+pub const VERSION: &str = concat!("vtex ", env!("CARGO_PKG_VERSION"));
+
+#[derive(Debug, Clone, Default)]
+pub struct Options {
+    /// Steps run at once (0: the number of cores).
+    pub jobs: usize,
+    /// Plan only: nothing runs or is written.
+    pub dry_run: bool,
+    /// Where outputs and state go (default: the manifest's folder).
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    Ran,
+    UpToDate,
+    Failed,
+    /// A step it needs failed.
+    NotRun,
+    /// `--dry-run`: it would run.
+    WouldRun,
+}
+
+impl Status {
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Ran => "ran",
+            Status::UpToDate => "up-to-date",
+            Status::Failed => "failed",
+            Status::NotRun => "not-run",
+            Status::WouldRun => "would-run",
+        }
+    }
+}
+
+/// What happened to one step.
+#[derive(Debug, Clone)]
+pub struct StepReport {
+    pub name: String,
+    pub kind: &'static str,
+    pub status: Status,
+    /// Why it ran or did not (`--explain`).
+    pub reason: String,
+    pub seconds: f64,
+    /// The step's summary line (from this run or the run that built it).
+    pub line: String,
+    pub stats: Value,
+    pub warnings: Vec<String>,
+    pub error: Option<String>,
+}
+
+/// What a build did.
+#[derive(Debug, Clone)]
+pub struct Report {
+    pub manifest: PathBuf,
+    pub out: PathBuf,
+    pub steps: Vec<StepReport>,
+    pub seconds: f64,
+    /// Why the old state was discarded, if it was.
+    pub notice: Option<String>,
+}
+
+impl Report {
+    pub fn count(&self, s: Status) -> usize {
+        self.steps.iter().filter(|r| r.status == s).count()
+    }
+
+    pub fn failed(&self) -> bool {
+        self.count(Status::Failed) > 0
+    }
+
+    pub fn to_json(&self) -> Value {
+        json!({
+            "manifest": self.manifest.display().to_string(),
+            "out": self.out.display().to_string(),
+            "steps_run": self.count(Status::Ran),
+            "steps_skipped": self.count(Status::UpToDate),
+            "steps_failed": self.count(Status::Failed),
+            "steps_not_run": self.count(Status::NotRun),
+            "steps_would_run": self.count(Status::WouldRun),
+            "seconds": self.seconds,
+            "steps": self.steps.iter().map(|r| json!({
+                "name": r.name,
+                "kind": r.kind,
+                "status": r.status.name(),
+                "reason": r.reason,
+                "seconds": r.seconds,
+                "stats": r.stats,
+                "error": r.error,
+            })).collect::<Vec<_>>(),
+        })
+    }
+}
+
+/// Told when steps start and end (the command line draws a line per running step).
+pub trait Observer: Sync {
+    fn started(&self, _step: &str, _kind: &str) {}
+    fn finished(&self, _report: &StepReport) {}
+}
+
+/// Observes nothing.
+pub struct Quiet;
+impl Observer for Quiet {}
+
+fn hex(h: &blake3::Hash) -> String {
+    h.to_hex().to_string()
+}
+
+/// Content hashes of files, each file read once per build (outputs are re-hashed when a step
+/// writes them).
+#[derive(Default)]
+struct Hashes(Mutex<HashMap<PathBuf, Option<String>>>);
+
+impl Hashes {
+    fn get(&self, path: &Path) -> Option<String> {
+        if let Some(h) = self.0.lock().ok()?.get(path) {
+            return h.clone();
+        }
+        let h = hash_file(path);
+        if let Ok(mut m) = self.0.lock() {
+            m.insert(path.to_path_buf(), h.clone());
+        }
+        h
+    }
+
+    fn forget(&self, path: &Path) {
+        if let Ok(mut m) = self.0.lock() {
+            m.remove(path);
+        }
+    }
+}
+
+/// The BLAKE3 of a regular file, streamed; `None` when it cannot be read.
+fn hash_file(path: &Path) -> Option<String> {
+    let meta = std::fs::metadata(path).ok()?;
+    if !meta.is_file() {
+        return None;
+    }
+    let mut h = blake3::Hasher::new();
+    h.update_reader(std::fs::File::open(path).ok()?).ok()?;
+    Some(hex(&h.finalize()))
+}
+
+fn key_of(step: &Step, params: &Value, inputs: &BTreeMap<String, (String, String)>) -> String {
+    let hashes: BTreeMap<&String, &String> = inputs.iter().map(|(k, (_, h))| (k, h)).collect();
+    let text = json!({
+        "vtex": VERSION,
+        "kind": step.kind.name(),
+        "params": params,
+        "inputs": hashes,
+    })
+    .to_string();
+    hex(&blake3::hash(text.as_bytes()))
+}
+
+/// Every "is this step stale?" decision, with its reason. `inputs` are the current input
+/// hashes, `key` the current key.
+fn decide(
+    step: &Step,
+    rec: Option<&Record>,
+    key: &str,
+    params: &Value,
+    inputs: &BTreeMap<String, (String, String)>,
+    hashes: &Hashes,
+) -> Option<String> {
+    let Some(rec) = rec else {
+        return Some("never built".into());
+    };
+    if rec.kind != step.kind.name() {
+        return Some(format!("was a {} step", rec.kind));
+    }
+    if rec.version != VERSION {
+        return Some(format!("new vtex version ({} -> {VERSION})", rec.version));
+    }
+    if rec.key != key {
+        let mut changed = Vec::new();
+        if let (Some(a), Some(b)) = (rec.params.as_object(), params.as_object()) {
+            for k in a.keys().chain(b.keys().filter(|k| !a.contains_key(*k))) {
+                if a.get(k) != b.get(k) {
+                    changed.push(format!("changed parameter {k}"));
+                }
+            }
+        }
+        for (role, (path, h)) in inputs {
+            match rec.inputs.get(role) {
+                Some((_, old)) if old == h => {}
+                _ => changed.push(format!("changed input {role} ({path})")),
+            }
+        }
+        if changed.is_empty() {
+            changed.push("changed key".into());
+        }
+        return Some(changed.join(", "));
+    }
+    for (o, h) in &rec.outputs {
+        match hashes.get(Path::new(o)) {
+            None => return Some(format!("missing output {o}")),
+            Some(now) if now != *h => {
+                return Some(format!("output {o} altered since it was built"));
+            }
+            _ => {}
+        }
+    }
+    for o in &step.outputs {
+        if !rec.outputs.contains_key(&o.display().to_string()) {
+            return Some(format!("new output {}", o.display()));
+        }
+    }
+    for (f, h) in &rec.reads {
+        if hashes.get(Path::new(f)).as_deref() != Some(h) {
+            return Some(format!("changed file {f} (read last time)"));
+        }
+    }
+    None
+}
+
+/// The path an input resolves to.
+fn resolve(m: &Manifest, index: &BTreeMap<&str, &Step>, i: &Input) -> PathBuf {
+    match i {
+        Input::File(f) => f.clone(),
+        Input::Step(n) => index
+            .get(n.as_str())
+            .map(|s| s.outputs[0].clone())
+            .unwrap_or_else(|| m.out.join(n)),
+    }
+}
+
+/// Run one step through the library function of its subcommand.
+fn execute(m: &Manifest, index: &BTreeMap<&str, &Step>, step: &Step) -> Result<Outcome> {
+    let input = |role: &str| -> PathBuf {
+        step.inputs
+            .iter()
+            .find(|(r, _)| r == role)
+            .map(|(_, i)| resolve(m, index, i))
+            .unwrap_or_default()
+    };
+    let out = &step.outputs[0];
+    let silent = &crate::progress::Silent;
+    match &step.params {
+        Params::Voxelize(p) => crate::steps::voxelize(&input("input"), out, p, silent),
+        Params::Filter(p) => crate::steps::filter(&input("input"), out, p),
+        Params::Bake(v, f) => crate::steps::bake(&input("input"), out, v, f, silent),
+        Params::Map(p) => crate::steps::map(&input("input"), &input("texel"), out, p),
+        Params::Render(p, inline) => {
+            let outputs = index
+                .iter()
+                .map(|(n, s)| (n.to_string(), s.outputs[0].clone()))
+                .collect();
+            let source = match inline {
+                Some(table) => crate::render::scene::Source {
+                    origin: m.path.clone(),
+                    inline: Some(table.clone()),
+                    dir: m.dir.clone(),
+                    outputs,
+                },
+                None => {
+                    let file = input("scene");
+                    let mut s = crate::render::scene::Source::file(&file);
+                    s.outputs = outputs;
+                    s
+                }
+            };
+            crate::steps::render(&source, out, p, silent)
+        }
+        Params::Compare(p) => {
+            let (a, b) = (input("a"), input("b"));
+            crate::io::check_output(out, "output", &["json"], &[&a, &b])?;
+            let mut o = crate::steps::compare(&a, &b, step.outputs.get(1).map(|p| p.as_path()), p)?;
+            let text = serde_json::to_string_pretty(&o.json)
+                .map_err(|e| Error::failure(format!("json: {e}")))?;
+            crate::io::write_atomic(out, format!("{text}\n").as_bytes())?;
+            o.writes.push(out.clone());
+            Ok(o)
+        }
+        Params::Montage => {
+            let paths: Vec<PathBuf> = step
+                .inputs
+                .iter()
+                .map(|(_, i)| resolve(m, index, i))
+                .collect();
+            let refs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
+            crate::io::check_output(out, "output", crate::steps::IMAGE_EXT, &refs)?;
+            let images = paths
+                .iter()
+                .map(|p| crate::render::image::read(p))
+                .collect::<Result<Vec<_>>>()?;
+            let image = crate::render::image::montage(&images)?;
+            let bytes = crate::render::image::write(out, &image)?;
+            Ok(Outcome {
+                json: json!({
+                    "output": out.display().to_string(),
+                    "images": paths.len(),
+                    "width": image.width,
+                    "height": image.height,
+                    "file_bytes": bytes,
+                }),
+                line: format!(
+                    "{}: {} images side by side, {}x{}",
+                    out.display(),
+                    paths.len(),
+                    image.width,
+                    image.height
+                ),
+                warnings: Vec::new(),
+                reads: paths,
+                writes: vec![out.clone()],
+            })
+        }
+    }
+}
+
+/// Shared by the workers: each step's report once it is decided, the state, and which steps
+/// are taken.
+struct Sched {
+    reports: Vec<Option<StepReport>>,
+    taken: Vec<bool>,
+    state: State,
+    save_error: Option<String>,
+}
+
+/// Build the manifest's steps that are stale.
+pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -> Result<Report> {
+    let start = Instant::now();
+    let m = manifest::load(manifest_path, options.out.as_deref())?;
+    let (state, notice) = State::load(&m.out);
+    let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
+    let pos: BTreeMap<&str, usize> = m
+        .steps
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.name.as_str(), i))
+        .collect();
+    let deps: Vec<Vec<usize>> = m
+        .steps
+        .iter()
+        .map(|s| s.dependencies().iter().map(|d| pos[d.as_str()]).collect())
+        .collect();
+    let hashes = Hashes::default();
+    let n = m.steps.len();
+    let sched = Mutex::new(Sched {
+        reports: vec![None; n],
+        taken: vec![false; n],
+        state,
+        save_error: None,
+    });
+    let wake = Condvar::new();
+
+    // One step from claim to report (outside the lock but for the state's bookkeeping).
+    let process = |i: usize| -> StepReport {
+        let step = &m.steps[i];
+        let t0 = Instant::now();
+        let params = step.params.canonical();
+        let inputs: BTreeMap<String, (String, String)> = step
+            .inputs
+            .iter()
+            .map(|(role, inp)| {
+                let p = resolve(&m, &index, inp);
+                let h = hashes.get(&p).unwrap_or_default();
+                (role.clone(), (p.display().to_string(), h))
+            })
+            .collect();
+        let key = key_of(step, &params, &inputs);
+        let rec = sched
+            .lock()
+            .ok()
+            .and_then(|s| s.state.steps.get(&step.name).cloned());
+        let reason = decide(step, rec.as_ref(), &key, &params, &inputs, &hashes);
+        let base = |status: Status, reason: String| StepReport {
+            name: step.name.clone(),
+            kind: step.kind.name(),
+            status,
+            reason,
+            seconds: 0.0,
+            line: rec.as_ref().map(|r| r.line.clone()).unwrap_or_default(),
+            stats: rec.as_ref().map(|r| r.stats.clone()).unwrap_or(Value::Null),
+            warnings: Vec::new(),
+            error: None,
+        };
+        let Some(reason) = reason else {
+            return base(Status::UpToDate, "up to date".into());
+        };
+        if options.dry_run {
+            return base(Status::WouldRun, reason);
+        }
+        observer.started(&step.name, step.kind.name());
+        // Create the outputs' folders (recorded, so --clean can remove them when empty).
+        let mut made = Vec::new();
+        for o in &step.outputs {
+            let mut missing = Vec::new();
+            let mut d = crate::io::parent_dir(o).to_path_buf();
+            while !d.exists() && d.starts_with(&m.out) {
+                missing.push(d.clone());
+                if !d.pop() {
+                    break;
+                }
+            }
+            if let Err(e) = std::fs::create_dir_all(crate::io::parent_dir(o)) {
+                let mut r = base(Status::Failed, reason);
+                r.error = Some(format!("{}: cannot create: {e}", crate::io::shown(o)));
+                return r;
+            }
+            made.extend(missing);
+        }
+        for o in &step.outputs {
+            hashes.forget(o);
+        }
+        let result = execute(&m, &index, step);
+        let seconds = t0.elapsed().as_secs_f64();
+        let mut report = base(Status::Ran, reason);
+        report.seconds = seconds;
+        match result {
+            Ok(outcome) => {
+                let outputs: BTreeMap<String, String> = step
+                    .outputs
+                    .iter()
+                    .map(|o| (o.display().to_string(), hashes.get(o).unwrap_or_default()))
+                    .collect();
+                let reads: BTreeMap<String, String> = outcome
+                    .reads
+                    .iter()
+                    .map(|p| {
+                        let abs = std::path::absolute(p).unwrap_or_else(|_| p.clone());
+                        let h = hashes.get(&abs).unwrap_or_default();
+                        (abs.display().to_string(), h)
+                    })
+                    .collect();
+                let record = Record {
+                    kind: step.kind.name().into(),
+                    key,
+                    version: VERSION.into(),
+                    params,
+                    inputs,
+                    reads,
+                    outputs,
+                    stats: outcome.json.clone(),
+                    line: outcome.line.clone(),
+                };
+                report.line = outcome.line;
+                report.stats = outcome.json;
+                report.warnings = outcome.warnings;
+                if let Ok(mut s) = sched.lock() {
+                    s.state.steps.insert(step.name.clone(), record);
+                    for d in made {
+                        let d = d.display().to_string();
+                        if !s.state.dirs.contains(&d) {
+                            s.state.dirs.push(d);
+                        }
+                    }
+                    if let Err(e) = s.state.save(&m.out) {
+                        s.save_error = Some(e.to_string());
+                    }
+                }
+            }
+            Err(e) => {
+                report.status = Status::Failed;
+                report.error = Some(e.to_string());
+            }
+        }
+        report
+    };
+
+    if options.dry_run {
+        // The same planner, in order, with nothing run: a step after one that would run would
+        // see new inputs.
+        let mut reports: Vec<StepReport> = Vec::with_capacity(n);
+        for (i, needs) in deps.iter().enumerate() {
+            let upstream = needs
+                .iter()
+                .find(|&&d| reports[d].status == Status::WouldRun)
+                .map(|&d| m.steps[d].name.clone());
+            let r = match upstream {
+                Some(d) => StepReport {
+                    name: m.steps[i].name.clone(),
+                    kind: m.steps[i].kind.name(),
+                    status: Status::WouldRun,
+                    reason: format!("input @{d} would be rebuilt"),
+                    seconds: 0.0,
+                    line: String::new(),
+                    stats: Value::Null,
+                    warnings: Vec::new(),
+                    error: None,
+                },
+                None => process(i),
+            };
+            reports.push(r);
+        }
+        return Ok(Report {
+            manifest: m.path.clone(),
+            out: m.out.clone(),
+            steps: reports,
+            seconds: start.elapsed().as_secs_f64(),
+            notice,
+        });
+    }
+
+    let jobs = if options.jobs == 0 {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        options.jobs
+    }
+    .clamp(1, n.max(1));
+    std::thread::scope(|scope| {
+        for _ in 0..jobs {
+            scope.spawn(|| {
+                loop {
+                    // Claim the first step whose dependencies are done; mark those below a
+                    // failure as not run.
+                    let claim = {
+                        let Ok(mut s) = sched.lock() else { return };
+                        loop {
+                            if s.reports.iter().all(|r| r.is_some()) {
+                                break None;
+                            }
+                            let mut found = None;
+                            for (i, needs) in deps.iter().enumerate() {
+                                if s.taken[i] {
+                                    continue;
+                                }
+                                let states: Vec<Option<Status>> = deps[i]
+                                    .iter()
+                                    .map(|&d| s.reports[d].as_ref().map(|r| r.status))
+                                    .collect();
+                                if let Some(pos) = states.iter().position(|st| {
+                                    matches!(st, Some(Status::Failed | Status::NotRun))
+                                }) {
+                                    let d = &m.steps[needs[pos]].name;
+                                    s.taken[i] = true;
+                                    let r = StepReport {
+                                        name: m.steps[i].name.clone(),
+                                        kind: m.steps[i].kind.name(),
+                                        status: Status::NotRun,
+                                        reason: format!("needs @{d}, which failed"),
+                                        seconds: 0.0,
+                                        line: String::new(),
+                                        stats: Value::Null,
+                                        warnings: Vec::new(),
+                                        error: None,
+                                    };
+                                    observer.finished(&r);
+                                    s.reports[i] = Some(r);
+                                    wake.notify_all();
+                                    continue;
+                                }
+                                if states.iter().all(|st| st.is_some()) {
+                                    found = Some(i);
+                                    break;
+                                }
+                            }
+                            match found {
+                                Some(i) => {
+                                    s.taken[i] = true;
+                                    break Some(i);
+                                }
+                                None => {
+                                    if s.reports.iter().all(|r| r.is_some()) {
+                                        break None;
+                                    }
+                                    s = match wake.wait(s) {
+                                        Ok(g) => g,
+                                        Err(_) => return,
+                                    };
+                                }
+                            }
+                        }
+                    };
+                    let Some(i) = claim else {
+                        wake.notify_all();
+                        return;
+                    };
+                    let r = process(i);
+                    observer.finished(&r);
+                    if let Ok(mut s) = sched.lock() {
+                        s.reports[i] = Some(r);
+                    }
+                    wake.notify_all();
+                }
+            });
+        }
+    });
+    let s = sched
+        .into_inner()
+        .map_err(|_| Error::failure("build: a worker panicked"))?;
+    if let Some(e) = s.save_error {
+        return Err(Error::failure(format!("build state not saved: {e}")));
+    }
+    Ok(Report {
+        manifest: m.path.clone(),
+        out: m.out.clone(),
+        steps: s.reports.into_iter().flatten().collect(),
+        seconds: start.elapsed().as_secs_f64(),
+        notice,
+    })
+}
+
+/// What `--clean` removed.
+#[derive(Debug, Clone, Default)]
+pub struct Cleaned {
+    pub files: Vec<PathBuf>,
+    pub dirs: Vec<PathBuf>,
+}
+
+/// Remove the outputs the state records (and temporaries a killed build left beside them), the
+/// folders the build created when they are empty, and the state. Nothing else is touched.
+pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
+    let m = manifest::load(manifest_path, out)?;
+    let (state, _) = State::load(&m.out);
+    let mut cleaned = Cleaned::default();
+    let mut folders = std::collections::BTreeSet::new();
+    for rec in state.steps.values() {
+        for o in rec.outputs.keys() {
+            let p = PathBuf::from(o);
+            // Only inside the output folder, whatever a state file says.
+            if !p.starts_with(&m.out) {
+                continue;
+            }
+            folders.insert(crate::io::parent_dir(&p).to_path_buf());
+            if std::fs::symlink_metadata(&p).is_ok_and(|md| md.is_file())
+                && std::fs::remove_file(&p).is_ok()
+            {
+                cleaned.files.push(p);
+            }
+        }
+    }
+    for s in &m.steps {
+        for o in &s.outputs {
+            folders.insert(crate::io::parent_dir(o).to_path_buf());
+        }
+    }
+    for f in folders {
+        for t in crate::io::stale_temporaries(&f) {
+            if std::fs::remove_file(&t).is_ok() {
+                cleaned.files.push(t);
+            }
+        }
+    }
+    let dir = State::dir(&m.out);
+    if dir.is_dir() {
+        let _ = std::fs::remove_dir_all(&dir);
+        cleaned.dirs.push(dir);
+    }
+    let mut dirs: Vec<PathBuf> = state.dirs.iter().map(PathBuf::from).collect();
+    // Deepest first, so nested created folders go too.
+    dirs.sort_by_key(|d| std::cmp::Reverse(d.components().count()));
+    for d in dirs {
+        if d.starts_with(&m.out) && std::fs::remove_dir(&d).is_ok() {
+            cleaned.dirs.push(d);
+        }
+    }
+    Ok(cleaned)
+}

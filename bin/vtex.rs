@@ -19,7 +19,7 @@ Example:
   vtex voxelize fixtures/samples/lawn.obj -r 128 --cyclic --bounds 0,0,0,1,1,1 -o lawn.vleaf";
 
 #[derive(Parser)]
-#[command(name = "vtex", version, about = "Volumetric texels: voxelize, filter, map and render repetitive geometry", after_help = AFTER_HELP)]
+#[command(name = "vtex", version = concat!(env!("CARGO_PKG_VERSION"), " ", env!("VTEX_COMMIT")), about = "Volumetric texels: voxelize, filter, map and render repetitive geometry", after_help = AFTER_HELP)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -107,6 +107,9 @@ enum Command {
         /// The folder of shared test assets.
         #[arg(long, default_value = "../shared/assets")]
         assets: PathBuf,
+        /// The folder of the committed fixtures (samples/, bases/).
+        #[arg(long, default_value = "fixtures")]
+        fixtures: PathBuf,
         /// Repetitions per case (the best time is reported).
         #[arg(long, default_value_t = 3)]
         repeat: u32,
@@ -125,6 +128,8 @@ enum BenchWhat {
     Render,
     /// Fidelity against --reference, and aliasing at 1 versus 64 spp (slow: minutes).
     Fidelity,
+    /// The figure pipelines: a first build of each, then a no-op rebuild of all.
+    Build,
 }
 
 #[derive(Args)]
@@ -482,15 +487,19 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench {
             what,
             assets,
+            fixtures,
             repeat,
             work,
         } => {
+            let inputs = vtex::bench::Inputs { assets, fixtures };
+            let repeat = repeat.max(1);
             let report = match what {
-                BenchWhat::Voxelize => vtex::bench::voxelize(&assets, repeat.max(1))?,
-                BenchWhat::Filter => vtex::bench::filter(repeat.max(1))?,
-                BenchWhat::Map => vtex::bench::map(&assets, repeat.max(1))?,
-                BenchWhat::Render => vtex::bench::render(&work, repeat.max(1))?,
-                BenchWhat::Fidelity => vtex::bench::fidelity(&work)?,
+                BenchWhat::Voxelize => vtex::bench::voxelize(&inputs, repeat)?,
+                BenchWhat::Filter => vtex::bench::filter(&inputs, repeat)?,
+                BenchWhat::Map => vtex::bench::map(&inputs, repeat)?,
+                BenchWhat::Render => vtex::bench::render(&inputs, &work, repeat)?,
+                BenchWhat::Fidelity => vtex::bench::fidelity(&inputs, &work)?,
+                BenchWhat::Build => vtex::bench::build(&inputs, &work, repeat)?,
             };
             if common.json {
                 emit(

@@ -2,7 +2,9 @@
 //! check — nothing here asserts a time. Numbers are only meaningful from a release build.
 
 use crate::error::Result;
-use crate::octree::{BuildOptions, FilterRule, build, hemisphere_directions, rule_error};
+use crate::octree::{
+    BuildOptions, FilterRule, build as build_octree, hemisphere_directions, rule_error,
+};
 use crate::progress::Silent;
 use crate::voxelize::{VoxelizeOptions, voxelize as run_voxelize};
 use serde_json::{Map, Value, json};
@@ -41,10 +43,17 @@ impl BenchResult {
     }
 }
 
-fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fixtures/samples")
-        .join(name)
+/// Where the benchmarks find their inputs: the shared assets and the committed fixtures (the
+/// `--assets` and `--fixtures` flags; nothing is taken from where vtex was built).
+pub struct Inputs {
+    pub assets: PathBuf,
+    pub fixtures: PathBuf,
+}
+
+impl Inputs {
+    fn sample(&self, name: &str) -> PathBuf {
+        self.fixtures.join("samples").join(name)
+    }
 }
 
 fn file_name(p: &Path) -> String {
@@ -67,12 +76,13 @@ fn best_of<T>(repeat: u32, mut f: impl FnMut() -> Result<T>) -> Result<(f64, T)>
 }
 
 /// Voxelize the shared assets and the fixtures at the resolutions.
-pub fn voxelize(assets: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
+pub fn voxelize(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
+    let assets = &inputs.assets;
     let cases = [
         (assets.join("GlassVaseFlowers.glb"), 256u32),
         (assets.join("spot_quadrangulated.obj"), 512),
-        (fixture("lawn.obj"), 128),
-        (fixture("bush.obj"), 256),
+        (inputs.sample("lawn.obj"), 128),
+        (inputs.sample("bush.obj"), 256),
     ];
     let mut out = Vec::new();
     for (path, n) in cases {
@@ -107,7 +117,7 @@ pub fn voxelize(assets: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
 
 /// Build octrees of the fixtures (the bush at N = 256 is the case) and measure the three
 /// filter rules against the exact extinction.
-pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
+pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
     let unit = Some((glam::DVec3::ZERO, glam::DVec3::ONE));
     let cases = [
         ("bush.obj", 256u32, false, None),
@@ -118,7 +128,7 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
     ];
     let mut out = Vec::new();
     for (name, n, cyclic, bounds) in cases {
-        let mesh = crate::mesh::load(&fixture(name))?;
+        let mesh = crate::mesh::load(&inputs.sample(name))?;
         let options = VoxelizeOptions {
             resolution: n,
             cyclic,
@@ -126,7 +136,8 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
             ..Default::default()
         };
         let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
-        let (seconds, octree) = best_of(repeat, || build(&leaves, &BuildOptions::default()))?;
+        let (seconds, octree) =
+            best_of(repeat, || build_octree(&leaves, &BuildOptions::default()))?;
         let texel = crate::format::vtex::Texel {
             octree,
             phong: Default::default(),
@@ -165,7 +176,7 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
         ("bush.obj", 64, false, None),
         ("buildings.obj", 64, false, None),
     ] {
-        let mesh = crate::mesh::load(&fixture(name))?;
+        let mesh = crate::mesh::load(&inputs.sample(name))?;
         let options = VoxelizeOptions {
             resolution: n,
             cyclic,
@@ -191,10 +202,11 @@ pub fn filter(repeat: u32) -> Result<Vec<BenchResult>> {
 
 /// Map a generated 100,352-triangle grid (the case), the fixture bases and the shared
 /// assets into patch sets, including encoding the `.vpatch` bytes.
-pub fn map(assets: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
+pub fn map(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
+    let assets = &inputs.assets;
     use crate::format::vpatch::{PatchSet, TexelRef, encode};
     use crate::map::{MapOptions, build_patches, grid_mesh};
-    let bases = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/bases");
+    let bases = inputs.fixtures.join("bases");
     let mut cases: Vec<(String, crate::mesh::Mesh)> =
         vec![("grid 224x224x2 triangles".into(), grid_mesh(224, 224))];
     for p in [
@@ -346,7 +358,7 @@ fn bench_scenes(size: u32) -> Vec<(&'static str, String)> {
 }
 
 /// Write the bases and bake the texels the benchmark scenes use (skipped when present).
-fn prepare(dir: &Path) -> Result<()> {
+fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
         .map_err(|e| crate::Error::failure(format!("{}: {e}", dir.display())))?;
     let write =
@@ -362,7 +374,7 @@ fn prepare(dir: &Path) -> Result<()> {
         if dir.join(name).exists() {
             continue;
         }
-        let mesh = crate::mesh::load(&fixture(sample))?;
+        let mesh = crate::mesh::load(&inputs.sample(sample))?;
         let options = VoxelizeOptions {
             resolution: n,
             cyclic,
@@ -379,36 +391,24 @@ fn prepare(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Run `vtex render` on a scene in its own process (so its peak memory is its own) and return
-/// its JSON report.
-fn render_process(scene: &Path, out: &Path, extra: &[&str]) -> Result<Value> {
-    let exe =
-        std::env::current_exe().map_err(|e| crate::Error::failure(format!("current exe: {e}")))?;
-    let output = std::process::Command::new(exe)
-        .arg("render")
-        .arg(scene)
-        .arg("-o")
-        .arg(out)
-        .arg("--json")
-        .arg("-q")
-        .args(extra)
-        .output()
-        .map_err(|e| crate::Error::failure(format!("cannot run vtex render: {e}")))?;
-    if !output.status.success() {
-        return Err(crate::Error::failure(format!(
-            "vtex render {} failed: {}",
-            scene.display(),
-            String::from_utf8_lossy(&output.stderr).trim()
-        )));
-    }
-    serde_json::from_slice(&output.stdout)
-        .map_err(|e| crate::Error::failure(format!("vtex render output: {e}")))
+/// Render a scene through the same library step as `vtex render` and return its JSON report.
+/// The peak-memory figure is this render's own: the process's peak is reset first (Linux
+/// `clear_refs`), so earlier renders of the benchmark do not count.
+fn render_step(scene: &Path, out: &Path, spp: Option<u32>, reference: bool) -> Result<Value> {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+    let params = crate::steps::RenderParams {
+        spp,
+        reference,
+        ..Default::default()
+    };
+    let source = crate::render::scene::Source::file(scene);
+    Ok(crate::steps::render(&source, out, &params, &Silent)?.json)
 }
 
 /// The paper's render figures at 444 x 444, 1 spp (figure 6, 7 and 4 scenes), and the
 /// apparent-complexity pair. Times are the render alone (scene loading reported beside).
-pub fn render(dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
-    prepare(dir)?;
+pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
+    prepare(inputs, dir)?;
     let mut out = Vec::new();
     let mut times = std::collections::BTreeMap::new();
     for (name, text) in bench_scenes(444) {
@@ -416,7 +416,7 @@ pub fn render(dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
         crate::io::write_atomic(&scene, text.as_bytes())?;
         let mut best: Option<Value> = None;
         for _ in 0..repeat.max(1) {
-            let v = render_process(&scene, &dir.join(format!("{name}.png")), &[])?;
+            let v = render_step(&scene, &dir.join(format!("{name}.png")), None, false)?;
             let better = best
                 .as_ref()
                 .is_none_or(|b| v["render_seconds"].as_f64() < b["render_seconds"].as_f64());
@@ -454,8 +454,8 @@ pub fn render(dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
 /// views of the lawn and bush fields, at 222 x 222; beside them, the volume at 16 spp (fine
 /// levels) against the reference, and the reference against itself blurred by a Gaussian of 0.5
 /// and 0.7 pixel (what a prefilter of that width alone costs).
-pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
-    prepare(dir)?;
+pub fn fidelity(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
+    prepare(inputs, dir)?;
     let soil = [0.2, 0.15, 0.08];
     let views = [
         (
@@ -484,12 +484,12 @@ pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
         let scene = dir.join(format!("{name}.toml"));
         crate::io::write_atomic(&scene, format!("{SKY}{cam}{SUN}{texel}").as_bytes())?;
         let img = |tag: &str| dir.join(format!("{name}-{tag}.exr"));
-        let vol1 = render_process(&scene, &img("vtex1"), &[])?;
-        render_process(&scene, &img("vtex16"), &["--spp", "16"])?;
-        render_process(&scene, &img("vtex64"), &["--spp", "64"])?;
-        render_process(&scene, &img("ref256"), &["--reference", "--spp", "256"])?;
-        render_process(&scene, &img("ref1"), &["--reference", "--spp", "1"])?;
-        render_process(&scene, &img("ref64"), &["--reference", "--spp", "64"])?;
+        let vol1 = render_step(&scene, &img("vtex1"), None, false)?;
+        render_step(&scene, &img("vtex16"), Some(16), false)?;
+        render_step(&scene, &img("vtex64"), Some(64), false)?;
+        render_step(&scene, &img("ref256"), Some(256), true)?;
+        render_step(&scene, &img("ref1"), Some(1), true)?;
+        render_step(&scene, &img("ref64"), Some(64), true)?;
         let read = |tag: &str| crate::render::image::read(&img(tag));
         let fidelity = crate::render::image::compare(&read("vtex1")?, &read("ref256")?)?;
         let alias_vtex = crate::render::image::compare(&read("vtex1")?, &read("vtex64")?)?;
@@ -519,5 +519,65 @@ pub fn fidelity(dir: &Path) -> Result<Vec<BenchResult>> {
             }),
         ));
     }
+    Ok(out)
+}
+
+/// The figure pipelines (`fixtures/pipelines/*.toml`): each built once into a fresh folder under
+/// `dir` (its first-build time and what it printed), then a no-op rebuild of all of them
+/// together (best of `repeat`), which must run no step.
+pub fn build(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
+    let folder = inputs.fixtures.join("pipelines");
+    let mut manifests: Vec<PathBuf> = std::fs::read_dir(&folder)
+        .map_err(|e| crate::Error::input(&folder, None, e))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    manifests.sort();
+    let mut out = Vec::new();
+    let options = |m: &Path| crate::build::Options {
+        out: Some(
+            dir.join("pipelines")
+                .join(file_name(m).trim_end_matches(".toml")),
+        ),
+        ..Default::default()
+    };
+    for m in &manifests {
+        let o = options(m);
+        if let Some(d) = &o.out {
+            let _ = std::fs::remove_dir_all(d);
+        }
+        let report = crate::build::build(m, &o, &crate::build::Quiet)?;
+        if report.failed() {
+            return Err(crate::Error::failure(format!(
+                "{}: a step failed",
+                m.display()
+            )));
+        }
+        let mut values = json!({
+            "steps_run": report.count(crate::build::Status::Ran),
+            "seconds": report.seconds,
+        });
+        for s in &report.steps {
+            for key in ["compression", "patches"] {
+                if let Some(v) = s.stats.get(key) {
+                    values[format!("{}.{key}", s.name)] = v.clone();
+                }
+            }
+        }
+        out.push(BenchResult::new(format!("build {}", file_name(m)), values));
+    }
+    let (seconds, run) = best_of(repeat, || {
+        let mut run = 0;
+        for m in &manifests {
+            let r = crate::build::build(m, &options(m), &crate::build::Quiet)?;
+            run += r.count(crate::build::Status::Ran);
+        }
+        Ok(run)
+    })?;
+    out.push(BenchResult::new(
+        "build no-op, all pipelines".into(),
+        json!({ "pipelines": manifests.len(), "steps_run": run, "seconds": seconds }),
+    ));
     Ok(out)
 }

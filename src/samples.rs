@@ -253,6 +253,65 @@ pub fn hair() -> String {
     o.text
 }
 
+/// Velvet: 64 straight thin cylinders orthogonal to the surface on a cyclic unit tile (fig. 7).
+pub fn velvet() -> String {
+    let mut o = Obj::new(
+        "velvet: 64 thin cylinders orthogonal to a cyclic unit tile (Neyret 1995, fig. 7)",
+        Some("velvet.mtl"),
+    );
+    o.line("usemtl velvet");
+    let mut rng = Rng::new(0x5e1f);
+    for h in 0..64 {
+        let (i, j) = ((h % 8) as f64, (h / 8) as f64);
+        // Kept 0.02 off the sides so no fibre crosses the tile's border.
+        let base = DVec3::new(
+            (i + rng.range(0.2, 0.8)) / 8.0,
+            (j + rng.range(0.2, 0.8)) / 8.0,
+            0.0,
+        );
+        let height = rng.range(0.85, 0.95);
+        o.line(&format!("g fibre{h:02}"));
+        o.tube(&[base, base + DVec3::Z * height], 6, |_| 0.01);
+    }
+    o.text
+}
+
+/// A forest seen from far: 9 small trees (trunk, conical crown of flattened-sphere leaves) on a
+/// cyclic unit tile (fig. 8).
+pub fn forest() -> String {
+    let mut o = Obj::new(
+        "forest: 9 small trees on a cyclic unit tile (Neyret 1995, fig. 8)",
+        Some("forest.mtl"),
+    );
+    let mut rng = Rng::new(0xf0e5);
+    for t in 0..9 {
+        let (i, j) = ((t % 3) as f64, (t / 3) as f64);
+        let base = DVec3::new(
+            (i + rng.range(0.35, 0.65)) / 3.0,
+            (j + rng.range(0.35, 0.65)) / 3.0,
+            0.0,
+        );
+        let height = rng.range(0.75, 0.95);
+        o.line(&format!("g trunk{t}"));
+        o.line("usemtl bark");
+        o.tube(&[base, base + DVec3::Z * height * 0.35], 6, |_| 0.012);
+        o.line(&format!("g crown{t}"));
+        o.line("usemtl needles");
+        let mut placed = 0;
+        while placed < 150 {
+            // A cone: radius shrinking with height above the trunk.
+            let h = rng.range(0.0, 1.0);
+            let r = 0.13 * (1.0 - h) * rng.range(0.0, 1.0).sqrt();
+            let a = rng.range(0.0, TAU);
+            let c = base + DVec3::new(r * a.cos(), r * a.sin(), height * (0.3 + 0.7 * h));
+            let n = (rng.unit_vector() + DVec3::Z).normalize();
+            o.flat_sphere(c, n, rng.range(0.015, 0.022), 0.3, 6, 3);
+            placed += 1;
+        }
+    }
+    o.text
+}
+
 /// A bush: a trunk and about 2000 flattened-sphere leaves in a round crown (fig. 6).
 pub fn bush() -> String {
     let mut o = Obj::new(
@@ -402,6 +461,44 @@ pub fn hill() -> String {
     o.text
 }
 
+/// A rolling field of 52 x 27 = 1404 quads over [0, 5.2] x [0, 2.7], UVs equal to x, y (the
+/// 1404 patches of fig. 7).
+pub fn field() -> String {
+    let mut o = Obj::new(
+        "field: 1404 quads (52 x 27) over [0,5.2] x [0,2.7] (Neyret 1995, fig. 7)",
+        None,
+    );
+    let (nx, ny) = (52u32, 27u32);
+    for j in 0..=ny {
+        for i in 0..=nx {
+            let x = 5.2 * i as f64 / nx as f64;
+            let y = 2.7 * j as f64 / ny as f64;
+            let z = 0.15 * (1.3 * x).sin() * (0.9 * y + 0.5).cos();
+            o.v(DVec3::new(x, y, z));
+            o.vt(x, y);
+        }
+    }
+    for j in 0..ny {
+        for i in 0..nx {
+            let a = j * (nx + 1) + i + 1;
+            let q = [a, a + 1, a + nx + 2, a + nx + 1];
+            o.f_uv(&q.map(|k| (k, k)));
+        }
+    }
+    o.text
+}
+
+/// One flat quad of 5 x 50, UVs equal to x, y: 10 tiles per unit give fig. 6's 50 x 500 texels.
+pub fn strip() -> String {
+    let mut o = Obj::new("strip: one 5 x 50 quad (Neyret 1995, fig. 6)", None);
+    for (x, y) in [(0.0, 0.0), (5.0, 0.0), (5.0, 50.0), (0.0, 50.0)] {
+        o.v(DVec3::new(x, y, 0.0));
+        o.vt(x, y);
+    }
+    o.f_uv(&[(1, 1), (2, 2), (3, 3), (4, 4)]);
+    o.text
+}
+
 /// A torus of 24 x 10 = 240 quads, major radius 1, minor 0.35, with seamed UVs (fig. 9).
 pub fn torus() -> String {
     let mut o = Obj::new(
@@ -485,6 +582,13 @@ pub fn all() -> Vec<(&'static str, String)> {
         ("samples/lawn.mtl", mtl(&[("grass", [0.18, 0.42, 0.08])])),
         ("samples/hair.obj", hair()),
         ("samples/hair.mtl", mtl(&[("hair", [0.45, 0.3, 0.16])])),
+        ("samples/velvet.obj", velvet()),
+        ("samples/velvet.mtl", mtl(&[("velvet", [0.55, 0.08, 0.12])])),
+        ("samples/forest.obj", forest()),
+        (
+            "samples/forest.mtl",
+            mtl(&[("bark", [0.3, 0.2, 0.12]), ("needles", [0.12, 0.32, 0.1])]),
+        ),
         ("samples/bush.obj", bush()),
         (
             "samples/bush.mtl",
@@ -502,6 +606,8 @@ pub fn all() -> Vec<(&'static str, String)> {
         ),
         ("bases/plane.obj", plane()),
         ("bases/hill.obj", hill()),
+        ("bases/field.obj", field()),
+        ("bases/strip.obj", strip()),
         ("bases/torus.obj", torus()),
         ("bases/cubes.obj", cubes()),
     ]

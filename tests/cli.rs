@@ -1475,7 +1475,7 @@ mod build {
         let d = dir.path();
         pipeline(d, 16);
         build(d, &[]);
-        std::fs::write(d.join(".vtex-build/state.json"), b"{ not json").expect("write");
+        std::fs::write(d.join(".vtex-build/vtex.toml.json"), b"{ not json").expect("write");
         let out = vtex(d, &["build"]);
         assert!(out.status.success(), "{}", stderr(&out));
         assert!(

@@ -25,8 +25,9 @@ use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
-/// The version a step's key covers: a new vtex rebuilds everything.
-pub const VERSION: &str = concat!("vtex ", env!("CARGO_PKG_VERSION"));
+/// The version a step's key covers, with the git commit vtex was built from: a new vtex
+/// rebuilds everything. (Uncommitted edits to vtex itself are not seen.)
+pub const VERSION: &str = concat!("vtex ", env!("CARGO_PKG_VERSION"), " ", env!("VTEX_COMMIT"));
 
 #[derive(Debug, Clone, Default)]
 pub struct Options {
@@ -350,7 +351,7 @@ struct Sched {
 pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -> Result<Report> {
     let start = Instant::now();
     let m = manifest::load(manifest_path, options.out.as_deref())?;
-    let (state, notice) = State::load(&m.out);
+    let (state, notice) = State::load(&m.out, &m.path);
     let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
     let pos: BTreeMap<&str, usize> = m
         .steps
@@ -432,7 +433,13 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         for o in &step.outputs {
             hashes.forget(o);
         }
-        let result = execute(&m, &index, step);
+        // A panic in a step is a bug in vtex: that step fails (the hook has printed where),
+        // and the rest of the build goes on.
+        let result =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| execute(&m, &index, step)))
+                .unwrap_or_else(|_| {
+                    Err(Error::failure("internal error (a bug: please report it)"))
+                });
         let seconds = t0.elapsed().as_secs_f64();
         let mut report = base(Status::Ran, reason);
         report.seconds = seconds;
@@ -474,7 +481,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                             s.state.dirs.push(d);
                         }
                     }
-                    if let Err(e) = s.state.save(&m.out) {
+                    if let Err(e) = s.state.save(&m.out, &m.path) {
                         s.save_error = Some(e.to_string());
                     }
                 }
@@ -631,7 +638,7 @@ pub struct Cleaned {
 /// folders the build created when they are empty, and the state. Nothing else is touched.
 pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     let m = manifest::load(manifest_path, out)?;
-    let (state, _) = State::load(&m.out);
+    let (state, _) = State::load(&m.out, &m.path);
     let mut cleaned = Cleaned::default();
     let mut folders = std::collections::BTreeSet::new();
     for rec in state.steps.values() {
@@ -661,9 +668,12 @@ pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
             }
         }
     }
+    let file = State::file(&m.out, &m.path);
+    if std::fs::remove_file(&file).is_ok() {
+        cleaned.files.push(file);
+    }
     let dir = State::dir(&m.out);
-    if dir.is_dir() {
-        let _ = std::fs::remove_dir_all(&dir);
+    if std::fs::remove_dir(&dir).is_ok() {
         cleaned.dirs.push(dir);
     }
     let mut dirs: Vec<PathBuf> = state.dirs.iter().map(PathBuf::from).collect();

@@ -1,4 +1,5 @@
-//! The build state: one versioned JSON file, `.vtex-build/state.json` in the output folder,
+//! The build state: one versioned JSON file per manifest, `.vtex-build/<manifest>.json` in the
+//! output folder (so several manifests can share a folder),
 //! with what each step was last built from (its key, vtex version, canonical parameters, the
 //! content hashes of its inputs and of every file it read) and what it wrote (output hashes).
 //! A state of another format, or one that does not parse, is discarded with a notice and the
@@ -13,7 +14,6 @@ use std::path::{Path, PathBuf};
 /// The state file's format name; any other is discarded.
 pub const FORMAT: &str = "vtex-build-state/1";
 pub const DIR: &str = ".vtex-build";
-const FILE: &str = "state.json";
 
 /// What one step was last built from and what it wrote. Paths are absolute; hashes are BLAKE3
 /// in hex.
@@ -47,9 +47,19 @@ impl State {
         out.join(DIR)
     }
 
-    /// The state in `out`, or an empty one with the notice why the old one was discarded.
-    pub fn load(out: &Path) -> (State, Option<String>) {
-        let path = Self::dir(out).join(FILE);
+    /// The state file of the manifest `manifest` in `out`.
+    pub fn file(out: &Path, manifest: &Path) -> PathBuf {
+        let name = manifest
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "vtex.toml".into());
+        Self::dir(out).join(format!("{name}.json"))
+    }
+
+    /// The state of `manifest` in `out`, or an empty one with the notice why the old one was
+    /// discarded.
+    pub fn load(out: &Path, manifest: &Path) -> (State, Option<String>) {
+        let path = Self::file(out, manifest);
         let empty = State {
             format: FORMAT.into(),
             ..Default::default()
@@ -78,13 +88,13 @@ impl State {
     }
 
     /// Write the state atomically.
-    pub fn save(&self, out: &Path) -> Result<()> {
+    pub fn save(&self, out: &Path, manifest: &Path) -> Result<()> {
         let dir = Self::dir(out);
         std::fs::create_dir_all(&dir).map_err(|e| {
             crate::Error::failure(format!("{}: cannot create: {e}", crate::io::shown(&dir)))
         })?;
         let text = serde_json::to_string_pretty(self)
             .map_err(|e| crate::Error::failure(format!("build state: {e}")))?;
-        crate::io::write_atomic(&dir.join(FILE), text.as_bytes())
+        crate::io::write_atomic(&Self::file(out, manifest), text.as_bytes())
     }
 }

@@ -123,7 +123,16 @@ impl RenderTexel {
         mut visit: impl FnMut(&Step) -> bool,
     ) -> u64 {
         let dir = b - a;
-        let mut f = 0.0f64;
+        // Only the part of the path inside the slab 0 <= w <= 1 holds cells: clip to it (a path
+        // that grazes outside would otherwise creep along it in tiny steps).
+        let (mut f, f_end) = if dir.z.abs() > 0.0 {
+            let (f0, f1) = ((0.0 - a.z) / dir.z, (1.0 - a.z) / dir.z);
+            (f0.min(f1).max(0.0), f0.max(f1).min(1.0))
+        } else if (0.0..=1.0).contains(&a.z) {
+            (0.0, 1.0)
+        } else {
+            (1.0, 1.0)
+        };
         let mut steps = 0u64;
         let depth = self.depth as f64;
         // A step always advances by at least 1e-9 in texture space (a thousandth of a leaf at
@@ -147,12 +156,12 @@ impl RenderTexel {
         } else {
             u64::MAX
         };
-        while f < 1.0 {
+        while f < f_end {
             assert!(
                 steps <= max_steps,
                 "octree walk exceeded its bound of {max_steps} steps"
             );
-            let probe = (f + tiny).min(1.0);
+            let probe = (f + tiny).min(f_end);
             let p = a + dir * probe;
             let lambda = level(probe).clamp(0.0, depth);
             let (lf, lc) = (lambda.floor() as u32, lambda.ceil() as u32);
@@ -211,15 +220,23 @@ impl RenderTexel {
                 idx.2 as f64 * size,
             );
             let hi = lo + DVec3::splat(size);
+            // The cell's exit: the nearest face ahead of the probe. A face at or behind the probe
+            // is a rounding artefact (the probe lies on it, moving along it by a negligible
+            // amount): it is not the way out, and taking it would creep in tiny steps.
             let mut exit = 1.0f64;
             for k in 0..3 {
-                if dir[k] > 0.0 {
-                    exit = exit.min((hi[k] - a[k]) * inv_dir[k]);
+                let e = if dir[k] > 0.0 {
+                    (hi[k] - a[k]) * inv_dir[k]
                 } else if dir[k] < 0.0 {
-                    exit = exit.min((lo[k] - a[k]) * inv_dir[k]);
+                    (lo[k] - a[k]) * inv_dir[k]
+                } else {
+                    continue;
+                };
+                if e > probe {
+                    exit = exit.min(e);
                 }
             }
-            let next = exit.max(f + tiny).min(1.0);
+            let next = exit.max(f + tiny).min(f_end);
             steps += 1;
             // Coarse: the node at `lf`, or the terminal node that stands for it; fine: the node
             // found, unless the octant was empty.
@@ -279,6 +296,27 @@ mod tests {
             phong: Phong::default(),
         };
         (RenderTexel::from_texel(&texel), texel.octree)
+    }
+
+    /// Regression: a path lying on a tile's side (x = 12 exactly) that drifts off it by a
+    /// rounding error (dx = -2e-15) crept along the side in tiny steps until a silent step cap
+    /// cut it (velvet on the torus, fig. 7). It must cross its cells and reach its end.
+    #[test]
+    fn a_path_along_a_cell_face_is_walked_to_its_end_in_few_steps() {
+        let texel = lawn();
+        let a = DVec3::new(12.0, 5.353064210880273, 1.0);
+        let b = DVec3::new(11.999999999999998, 5.220151750040786, 0.0);
+        let steps = texel.walk(a, b, |_| 5.0, |_| true);
+        let cells = ((b - a).abs().element_sum() * 32.0).ceil() as u64 + 3;
+        assert!(steps <= 2 * cells, "{steps} steps for {cells} cells");
+        // Paths that start or run outside the slab 0 <= w <= 1 walk only its inside.
+        let steps = texel.walk(
+            DVec3::new(0.3, 0.3, 1.5),
+            DVec3::new(0.6, 0.3, 1.2),
+            |_| 5.0,
+            |_| true,
+        );
+        assert_eq!(steps, 0);
     }
 
     #[test]

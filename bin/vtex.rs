@@ -35,6 +35,13 @@ struct Common {
     /// Print no progress and no warnings.
     #[arg(long, short, global = true)]
     quiet: bool,
+    /// The most memory, in MiB, that decoding one file may take (texels, leaves, patch sets);
+    /// a bigger file is refused before it is decoded.
+    #[arg(long, global = true, default_value_t = vtex::limits::DEFAULT_MAX_MEMORY >> 20)]
+    max_memory: u64,
+    /// The most samples (width x height x spp) one render may take.
+    #[arg(long, global = true, default_value_t = vtex::limits::DEFAULT_MAX_SAMPLES)]
+    max_samples: u64,
 }
 
 #[derive(Subcommand)]
@@ -447,6 +454,8 @@ fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> 
 
 fn run(cli: Cli) -> Result<()> {
     let common = cli.common.clone();
+    vtex::limits::set_max_memory(common.max_memory.saturating_mul(1 << 20));
+    vtex::limits::set_max_samples(common.max_samples);
     match cli.command {
         Command::Voxelize(a) => {
             let o = steps::voxelize(&a.input, &a.output, &a.voxel, &Bar::new(&common))?;

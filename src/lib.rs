@@ -11,6 +11,7 @@ pub mod error;
 pub mod format;
 pub mod inspect;
 pub mod io;
+pub mod limits;
 pub mod map;
 pub mod math;
 pub mod mesh;

@@ -1150,6 +1150,223 @@ mod hardening {
         assert!(!d.join("x.vleaf").exists());
     }
 
+    /// Recompute a container's header checksum after its fixed fields were forged.
+    fn reseal(bytes: &mut [u8]) {
+        let header = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes")) as usize;
+        let sum = blake3::hash(&bytes[..header - 16]);
+        bytes[header - 16..header].copy_from_slice(&sum.as_bytes()[..16]);
+    }
+
+    #[test]
+    fn forged_counts_and_decompression_bombs_are_refused_before_allocating() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let lawn = fixture("samples/lawn.obj");
+        let out = vtex(
+            d,
+            &[
+                "voxelize",
+                lawn.to_str().unwrap(),
+                "-r",
+                "16",
+                "-o",
+                "l.vleaf",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let out = vtex(
+            d,
+            &["bake", lawn.to_str().unwrap(), "-r", "16", "-o", "t.vtex"],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let leaves = std::fs::read(d.join("l.vleaf")).expect("read");
+        let texel = std::fs::read(d.join("t.vtex")).expect("read");
+        // A checksum-valid 512^3 leaves file claiming every voxel (134 M leaves, ~15 GiB).
+        let mut forged = leaves.clone();
+        forged[28..32].copy_from_slice(&512u32.to_le_bytes());
+        forged[32..40].copy_from_slice(&(512u64 * 512 * 512).to_le_bytes());
+        reseal(&mut forged);
+        std::fs::write(d.join("full.vleaf"), &forged).expect("write");
+        // A checksum-valid 512^3 texel claiming a full octree.
+        let mut forged = texel.clone();
+        forged[28..32].copy_from_slice(&512u32.to_le_bytes());
+        forged[32..36].copy_from_slice(&10u32.to_le_bytes());
+        forged[36..44].copy_from_slice(&(512u64 * 512 * 512).to_le_bytes());
+        reseal(&mut forged);
+        std::fs::write(d.join("full.vtex"), &forged).expect("write");
+        // A zstd bomb: 256 MiB of zeros (a few KiB stored) as the key section of 10 leaves.
+        let zeros = vec![0u8; 256 << 20];
+        let fixed = {
+            let mut f = leaves[28..28 + vtex::format::leaves::FIXED_BYTES].to_vec();
+            f[4..12].copy_from_slice(&10u64.to_le_bytes());
+            f
+        };
+        let bomb = vtex::format::container::Writer {
+            magic: vtex::format::leaves::MAGIC,
+            version: vtex::format::leaves::VERSION,
+            flags: 0,
+            fixed,
+            sections: vec![(*b"KEYS", &zeros)],
+        }
+        .to_bytes()
+        .expect("encodes");
+        assert!(
+            bomb.len() < 1 << 20,
+            "the bomb is small: {} bytes",
+            bomb.len()
+        );
+        std::fs::write(d.join("bomb.vleaf"), &bomb).expect("write");
+        let cases: &[(&[&str], &str)] = &[
+            (
+                &["filter", "full.vleaf", "-o", "x.vtex"],
+                "raise it with --max-memory",
+            ),
+            (&["inspect", "full.vleaf"], "raise it with --max-memory"),
+            (&["inspect", "full.vtex"], "raise it with --max-memory"),
+            (
+                &["filter", "bomb.vleaf", "-o", "x.vtex"],
+                "section KEYS, offset",
+            ),
+            (
+                &["filter", "bomb.vleaf", "-o", "x.vtex"],
+                "declares 268435456 bytes; the header allows at most 50",
+            ),
+        ];
+        for (args, needle) in cases {
+            let t = std::time::Instant::now();
+            assert_refused(&vtex_capped(d, args), needle);
+            assert!(
+                t.elapsed().as_secs() < 30,
+                "{args:?}: refused only after a long time"
+            );
+        }
+        assert!(!d.join("x.vtex").exists());
+    }
+
+    #[test]
+    fn cpu_bombs_are_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let lawn = fixture("samples/lawn.obj");
+        let plane = fixture("bases/plane.obj");
+        let plane = plane.to_str().unwrap();
+        let out = vtex(
+            d,
+            &["bake", lawn.to_str().unwrap(), "-r", "8", "-o", "t.vtex"],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let cases: &[(&[&str], &str)] = &[
+            (
+                &[
+                    "map", plane, "--texel", "t.vtex", "--height", "1e39", "-o", "p.vpatch",
+                ],
+                "--height 1e39: at most",
+            ),
+            (
+                &[
+                    "map",
+                    plane,
+                    "--texel",
+                    "t.vtex",
+                    "--height",
+                    "0.1",
+                    "--tiles",
+                    "1e39,1e39",
+                    "-o",
+                    "p.vpatch",
+                ],
+                "at most 1e6 per unit",
+            ),
+            (
+                &[
+                    "map", plane, "--texel", "t.vtex", "--height", "0.1", "--tiles", "5000,1",
+                    "-o", "p.vpatch",
+                ],
+                "span more than 4096 tiles",
+            ),
+        ];
+        for (args, needle) in cases {
+            assert_refused(&vtex(d, args), needle);
+        }
+        assert!(!d.join("p.vpatch").exists());
+        // A patch set whose texture coordinates were forged to 3.4e38 (valid checksums).
+        let out = vtex(
+            d,
+            &[
+                "map", plane, "--texel", "t.vtex", "--height", "0.1", "-o", "p.vpatch",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let set = vtex::format::vpatch::decode(
+            Path::new("p.vpatch"),
+            &std::fs::read(d.join("p.vpatch")).expect("read"),
+        )
+        .expect("decodes");
+        let mut forged = set.clone();
+        forged.patches.patches[0].st[2] = glam::DVec2::splat(3.4e38);
+        let bytes = vtex::format::vpatch::encode(&forged).expect("encodes");
+        std::fs::write(d.join("p.vpatch"), bytes).expect("write");
+        std::fs::write(d.join("s.toml"), "[camera]\neye = [0.5, -1.0, 1.0]\ntarget = [0.5, 0.5, 0.0]\nwidth = 24\nheight = 24\n[[texel]]\npatches = \"p.vpatch\"\n").expect("write");
+        assert_refused(
+            &vtex(d, &["render", "s.toml", "-o", "x.png"]),
+            "section TEXC",
+        );
+        // 16384 x 16384 at 65536 spp would never finish: refused, unless the limit is raised.
+        std::fs::write(
+            d.join("e.toml"),
+            "[camera]\neye = [0.5, -1.0, 1.0]\ntarget = [0.5, 0.5, 0.0]\n",
+        )
+        .expect("write");
+        assert_refused(
+            &vtex(
+                d,
+                &[
+                    "render", "e.toml", "-o", "x.png", "--width", "16384", "--height", "16384",
+                    "--spp", "65536",
+                ],
+            ),
+            "raise it with --max-samples",
+        );
+        let out = vtex(
+            d,
+            &[
+                "render",
+                "e.toml",
+                "-o",
+                "x.png",
+                "--width",
+                "64",
+                "--height",
+                "64",
+                "--spp",
+                "4",
+                "--max-samples",
+                "16384",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert_refused(
+            &vtex(
+                d,
+                &[
+                    "render",
+                    "e.toml",
+                    "-o",
+                    "y.png",
+                    "--width",
+                    "64",
+                    "--height",
+                    "64",
+                    "--spp",
+                    "5",
+                    "--max-samples",
+                    "16384",
+                ],
+            ),
+            "more than the limit of 16384",
+        );
+    }
+
     #[test]
     fn usage_errors_are_one_line() {
         let dir = tempfile::tempdir().expect("tempdir");

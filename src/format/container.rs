@@ -295,6 +295,24 @@ impl<'a> Reader<'a> {
 
     /// The decompressed bytes of section `id`, checksum verified; an error if it is absent.
     pub fn section(&self, id: &[u8; 4]) -> Result<Vec<u8>> {
+        self.section_within(id, MAX_RAW_SECTION)
+    }
+
+    /// `section`, refused before anything is decompressed when the table declares more than
+    /// `max_raw` bytes: the size the file's own header implies for it. Decompression never
+    /// goes past the declared size.
+    pub fn section_within(&self, id: &[u8; 4], max_raw: u64) -> Result<Vec<u8>> {
+        if let Some(s) = self.sections.iter().find(|s| &s.id == id)
+            && s.raw_len > max_raw
+        {
+            return Err(self.section_error(
+                id,
+                format!(
+                    "declares {} bytes; the header allows at most {max_raw}",
+                    s.raw_len
+                ),
+            ));
+        }
         let s = *self.sections.iter().find(|s| &s.id == id).ok_or_else(|| {
             Error::input(
                 self.path,
@@ -339,7 +357,7 @@ impl<'a> Reader<'a> {
         width: usize,
         what: &str,
     ) -> Result<Vec<f32>> {
-        let raw = self.section(id)?;
+        let raw = self.section_within(id, (count * width * 4) as u64)?;
         let v = super::columns::get_f32(&raw)
             .ok_or_else(|| self.section_error(id, "length is not a multiple of 4"))?;
         if v.len() != count * width {

@@ -124,6 +124,10 @@ pub fn open<'a>(path: &'a Path, bytes: &'a [u8]) -> Result<LeavesHeader<'a>> {
             format!("{count} leaves in a {resolution}^3 grid of {cells} voxels"),
         ));
     }
+    // Decoding holds per leaf its key, five columns (12 f32) and the decoded leaf.
+    if let Some(why) = crate::limits::memory_exceeded("leaves", count, 120) {
+        return Err(bad(4, why));
+    }
     let lo = DVec3::new(f64_at(f, 12), f64_at(f, 20), f64_at(f, 28));
     let hi = DVec3::new(f64_at(f, 36), f64_at(f, 44), f64_at(f, 52));
     if !(lo.is_finite() && hi.is_finite() && lo.cmplt(hi).all()) {
@@ -152,7 +156,8 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<Leaves> {
 pub fn decode_sections(h: &LeavesHeader) -> Result<Leaves> {
     let r = &h.reader;
     let n = h.count as usize;
-    let keys_raw = r.section(&KEYS)?;
+    // A key is a varint of at most 5 bytes.
+    let keys_raw = r.section_within(&KEYS, 5 * n as u64)?;
     let keys = get_sorted_u32(&keys_raw, n)
         .map_err(|(at, why)| r.section_error(&KEYS, format!("byte {at} of the data: {why}")))?;
     let column = |id: &[u8; 4], width: usize| r.f32_column(id, n, width, "leaves");
@@ -212,7 +217,8 @@ pub fn read_source(r: &Reader, id: &[u8; 4]) -> Result<Vec<crate::voxelize::Sour
     if !r.sections.iter().any(|s| &s.id == id) {
         return Ok(Vec::new());
     }
-    let raw = r.section(id)?;
+    // 48 bytes a triangle, within the memory budget.
+    let raw = r.section_within(id, crate::limits::max_memory() / 2)?;
     get_triangles(&raw)
         .ok_or_else(|| r.section_error(id, "not a whole number of finite triangles (12 f32 each)"))
 }

@@ -5,7 +5,7 @@ use super::columns::{get_u32, put_f32, put_u32};
 use super::container::{PREAMBLE_BYTES, Reader, Writer};
 use crate::error::{Error, Result};
 use crate::map::patch::Patch;
-use crate::map::{MapOptions, Patches};
+use crate::map::{MAX_COORDINATE, MAX_TILE_SPAN, MapOptions, Patches};
 use glam::{DVec2, DVec3};
 use std::path::Path;
 
@@ -136,6 +136,10 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
             format!("{n} patches cannot fit in a file of {} bytes", bytes.len()),
         ));
     }
+    // Decoding holds per patch its 36 f32 columns and the decoded patch (f64).
+    if let Some(why) = crate::limits::memory_exceeded("patches", n, 500) {
+        return Err(bad(0, why));
+    }
     let n = n as usize;
     let g = |k: usize| f64::from_le_bytes(le(f, 16 + 8 * k));
     let comb = DVec3::new(g(4), g(5), g(6));
@@ -189,15 +193,39 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
             ));
         }
         let h = [0, 1, 2, 3].map(|k| hgt[4 * i + k] as f64);
-        if h.iter().any(|&x| x < 0.0) {
-            return Err(r.section_error(&HEIGHTS, format!("patch {i}: negative height")));
+        if h.iter().any(|&x| !(0.0..=MAX_COORDINATE).contains(&x)) {
+            return Err(r.section_error(
+                &HEIGHTS,
+                format!("patch {i}: a height is negative or above {MAX_COORDINATE:e}"),
+            ));
+        }
+        let p = [0, 1, 2, 3].map(|k| v3(pc, k));
+        if p.iter().any(|v| v.abs().max_element() > MAX_COORDINATE) {
+            return Err(r.section_error(
+                &POSITIONS,
+                format!("patch {i}: a coordinate is above {MAX_COORDINATE:e}"),
+            ));
+        }
+        let st = [0, 1, 2, 3]
+            .map(|k| DVec2::new(tex[8 * i + 2 * k] as f64, tex[8 * i + 2 * k + 1] as f64));
+        let (lo, hi) = st
+            .iter()
+            .fold((st[0], st[0]), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+        if lo.abs().max_element().max(hi.abs().max_element()) > MAX_COORDINATE
+            || (hi - lo).max_element() > MAX_TILE_SPAN
+        {
+            return Err(r.section_error(
+                &TEXCOORDS,
+                format!(
+                    "patch {i}: texture coordinates {lo} .. {hi} span more than {MAX_TILE_SPAN} tiles"
+                ),
+            ));
         }
         patches.push(Patch {
-            p: [0, 1, 2, 3].map(|k| v3(pc, k)),
+            p,
             n: normals,
             h,
-            st: [0, 1, 2, 3]
-                .map(|k| DVec2::new(tex[8 * i + 2 * k] as f64, tex[8 * i + 2 * k + 1] as f64)),
+            st,
         });
     }
     let mut hash = [0u8; 32];

@@ -83,8 +83,8 @@ fn decode_vec<T: Decode<()>>(
     count: usize,
     elem_bytes: usize,
 ) -> Result<Vec<T>> {
-    let bytes = r.section(id)?;
     let want = 8 + count * elem_bytes;
+    let bytes = r.section_within(id, want as u64)?;
     if bytes.len() != want {
         return Err(r.section_error(
             id,
@@ -276,6 +276,11 @@ pub fn open<'a>(path: &'a Path, bytes: &'a [u8]) -> Result<VtexHeader<'a>> {
             16,
             format!("{leaf_count} leaves in a {resolution}^3 grid"),
         ));
+    }
+    // What decoding and rendering hold per node: the decoded voxel, its mask, first-child and
+    // occlusion entries, and the renderer's 64-byte node with its 8-byte topology.
+    if let Some(why) = crate::limits::memory_exceeded("nodes", node_count, 160) {
+        return Err(bad(8, why));
     }
     let lo = DVec3::from_array([0, 8, 16].map(|k| f64::from_le_bytes(le(f, 24 + k))));
     let hi = DVec3::from_array([0, 8, 16].map(|k| f64::from_le_bytes(le(f, 48 + k))));

@@ -67,6 +67,19 @@ impl MapOptions {
         finite_pos("height", self.height)?;
         finite_pos("tiles", self.tiles.x)?;
         finite_pos("tiles", self.tiles.y)?;
+        // f32 in the file; beyond these a patch set is not geometry but a CPU bomb.
+        if self.height > MAX_COORDINATE {
+            return Err(Error::usage(format!(
+                "--height {:e}: at most {MAX_COORDINATE:e}",
+                self.height
+            )));
+        }
+        if self.tiles.max_element() > MAX_TILES {
+            return Err(Error::usage(format!(
+                "--tiles {:e},{:e}: at most {MAX_TILES:e} per unit",
+                self.tiles.x, self.tiles.y
+            )));
+        }
         if !(self.jitter >= 0.0 && self.jitter.is_finite()) {
             return Err(Error::usage(format!(
                 "--jitter {}: expected a finite number >= 0",
@@ -91,6 +104,14 @@ impl MapOptions {
         Ok(())
     }
 }
+
+/// The largest coordinate or height a patch set holds.
+pub const MAX_COORDINATE: f64 = 1e9;
+/// The most texel tiles per unit of texture coordinate.
+pub const MAX_TILES: f64 = 1e6;
+/// The most texel tiles one patch may span along s or t: the work of a ray through a shell
+/// grows with the tiles it crosses.
+pub const MAX_TILE_SPAN: f64 = 4096.0;
 
 /// Per-patch flags.
 pub const FLAG_DEGENERATE: u8 = 1;

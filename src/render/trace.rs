@@ -884,6 +884,13 @@ pub fn render(
     if spp == 0 || spp > 65536 {
         return Err(Error::usage(format!("spp {spp}: expected 1..65536")));
     }
+    let samples = width as u64 * height as u64 * spp as u64;
+    if samples > crate::limits::max_samples() {
+        return Err(Error::usage(format!(
+            "{width}x{height} at {spp} spp is {samples} samples, more than the limit of {} (raise it with --max-samples N)",
+            crate::limits::max_samples()
+        )));
+    }
     let tracer = Tracer::new(scene, options.mode)?;
     let slope = match options.mode {
         // Each sample's cone covers its share of the pixel.

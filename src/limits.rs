@@ -1,0 +1,44 @@
+//! Limits that protect the machine, each checked before the work or the allocation it guards,
+//! each refused with a message naming the limit and the flag that raises it. The command line
+//! sets them once at start (`--max-memory`, `--max-samples`); the library reads them here.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Default memory budget for what one file may make vtex allocate when it is decoded (8 GiB:
+/// two jobs fit in this project's 24 GiB machines with room to spare).
+pub const DEFAULT_MAX_MEMORY: u64 = 8 << 30;
+/// Default bound on a render's total samples, width x height x spp (2^31: 4096 x 4096 at 128
+/// spp).
+pub const DEFAULT_MAX_SAMPLES: u64 = 1 << 31;
+
+static MAX_MEMORY: AtomicU64 = AtomicU64::new(DEFAULT_MAX_MEMORY);
+static MAX_SAMPLES: AtomicU64 = AtomicU64::new(DEFAULT_MAX_SAMPLES);
+
+pub fn max_memory() -> u64 {
+    MAX_MEMORY.load(Ordering::Relaxed)
+}
+
+pub fn set_max_memory(bytes: u64) {
+    MAX_MEMORY.store(bytes, Ordering::Relaxed);
+}
+
+pub fn max_samples() -> u64 {
+    MAX_SAMPLES.load(Ordering::Relaxed)
+}
+
+pub fn set_max_samples(n: u64) {
+    MAX_SAMPLES.store(n, Ordering::Relaxed);
+}
+
+/// `Some(message)` when decoding `count` records of about `bytes_each` bytes would pass the
+/// memory budget.
+pub fn memory_exceeded(what: &str, count: u64, bytes_each: u64) -> Option<String> {
+    let need = count.saturating_mul(bytes_each);
+    (need > max_memory()).then(|| {
+        format!(
+            "{count} {what} need about {} MiB to decode, more than the limit of {} MiB (raise it with --max-memory MIB)",
+            need >> 20,
+            max_memory() >> 20
+        )
+    })
+}

@@ -32,7 +32,8 @@ struct Common {
     /// Print one JSON object of statistics on stdout.
     #[arg(long, global = true)]
     json: bool,
-    /// Print no progress and no warnings.
+    /// Print nothing but errors: no summary, progress or warnings (`--json` still prints its
+    /// object).
     #[arg(long, short, global = true)]
     quiet: bool,
     /// The most memory, in MiB, that decoding one file may take (texels, leaves, patch sets);
@@ -442,7 +443,7 @@ fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> 
     if common.json {
         let v = serde_json::to_value(&report).map_err(|e| Error::failure(format!("json: {e}")))?;
         emit(&v.to_string());
-    } else {
+    } else if !common.quiet {
         emit(&report.summary());
         let table = report.table();
         if levels && !table.is_empty() {
@@ -515,7 +516,7 @@ fn run(cli: Cli) -> Result<()> {
                     &serde_json::Value::Array(report.iter().map(|r| r.to_json()).collect())
                         .to_string(),
                 );
-            } else {
+            } else if !common.quiet {
                 for r in &report {
                     emit(&r.line());
                 }

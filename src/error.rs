@@ -50,6 +50,37 @@ impl Error {
     }
 }
 
+/// A TOML syntax or type error in `text` (the file `path`) as one input error: the line of its
+/// span, the message's lines joined.
+pub fn toml_error(path: &Path, text: &str, e: &toml::de::Error) -> Error {
+    let place = e.span().map(|s| {
+        let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+        line.to_string()
+    });
+    let why: Vec<&str> = e
+        .message()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    Error::input(path, place.as_deref(), why.join(": "))
+}
+
+/// The line of the `index`-th `[[name]]` table (or of `[name]` when `index` is `None`) in a
+/// TOML text, for semantic errors found after deserialisation; `None` where the table is
+/// written inline.
+pub fn toml_table_line(text: &str, name: &str, index: Option<usize>) -> Option<usize> {
+    let header = match index {
+        Some(_) => format!("[[{name}]]"),
+        None => format!("[{name}]"),
+    };
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| l.trim().replace(' ', "") == header)
+        .nth(index.unwrap_or(0))
+        .map(|(i, _)| i + 1)
+}
+
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.message())

@@ -9,6 +9,7 @@ pub mod build;
 pub mod ellipsoid;
 pub mod error;
 pub mod format;
+pub mod fuzz;
 pub mod inspect;
 pub mod io;
 pub mod limits;

@@ -161,7 +161,8 @@ impl Default for VoxelParams {
 impl VoxelParams {
     /// Validate (before any file is read) and build the options.
     pub fn options(&self) -> Result<crate::voxelize::VoxelizeOptions> {
-        crate::voxelize::check_resolution(self.resolution)?;
+        crate::voxelize::check_resolution(self.resolution)
+            .map_err(|e| Error::usage(format!("--{e}")))?;
         let bounds = match self.bounds {
             Some(Floats(v)) => {
                 let lo = glam::DVec3::new(v[0], v[1], v[2]);
@@ -198,19 +199,19 @@ pub struct FilterParams {
     /// Merge a subtree into one node when every leaf below stays within this bound: density
     /// within a relative T, albedo within T, apparent surface within T in every direction.
     /// 0 (default) merges only identical subtrees.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     #[serde(default)]
     pub tolerance: f64,
     /// Diffuse Phong coefficient stored in the texel.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
     #[serde(default = "one")]
     pub kd: f32,
     /// Specular Phong coefficient stored in the texel.
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     #[serde(default)]
     pub ks: f32,
     /// Phong exponent stored in the texel.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
     #[serde(default = "twenty")]
     pub shininess: f32,
 }
@@ -276,14 +277,14 @@ impl FilterParams {
 #[serde(deny_unknown_fields)]
 pub struct MapParams {
     /// Shell height, in the base mesh's units.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub height: f64,
     /// Texel repeats `U,V`: per unit of UV where the mesh has texture coordinates, else per patch.
-    #[arg(long, default_value = "1,1")]
+    #[arg(long, default_value = "1,1", allow_hyphen_values = true)]
     #[serde(default = "default_tiles")]
     pub tiles: Floats<2>,
     /// Perturb each vertex's normals by a random vector of this length (seeded).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     #[serde(default)]
     pub jitter: f64,
     /// Bend the normals toward `X,Y,Z` (combed hair): N' = normalize(N + comb).
@@ -291,7 +292,7 @@ pub struct MapParams {
     #[serde(default)]
     pub comb: Option<Floats<3>>,
     /// Vary the height per vertex by up to this fraction (seeded), in [0, 1).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
     #[serde(default)]
     pub height_var: f64,
     /// Seed for --jitter and --height-var.
@@ -299,7 +300,7 @@ pub struct MapParams {
     #[serde(default)]
     pub seed: u64,
     /// Crease angle in degrees for computed normals: sharper edges stay hard.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, allow_hyphen_values = true)]
     #[serde(default = "default_crease")]
     pub crease: f64,
 }
@@ -348,7 +349,7 @@ pub struct RenderParams {
 #[serde(deny_unknown_fields)]
 pub struct CompareParams {
     /// Gain of the difference map.
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 4.0, allow_hyphen_values = true)]
     #[serde(default = "default_diff_scale")]
     pub diff_scale: f64,
 }
@@ -402,7 +403,7 @@ pub fn voxelize(
         "voxels": stats.voxels,
         "solid_voxels": stats.solid_voxels,
         "pieces": stats.pieces,
-        "area": stats.area,
+        "area": stats.area + 0.0,
         "resolution": options.resolution,
         "bounds": [leaves.bounds.0.to_array(), leaves.bounds.1.to_array()],
         "file_bytes": bytes.len(),
@@ -414,13 +415,25 @@ pub fn voxelize(
         stats.triangles,
         stats.voxels,
         options.resolution,
-        stats.area,
+        stats.area + 0.0,
         bytes.len(),
         seconds
     );
     let mut warnings = mesh.warnings;
+    warnings.extend(empty_warning(input, &stats));
     warnings.extend(stats.warnings);
     Ok(outcome(json, line, warnings, mesh.files, &[output]))
+}
+
+/// A warning when no triangle lies inside the box (a `--bounds` that misses the mesh).
+fn empty_warning(input: &Path, stats: &crate::voxelize::VoxelizeStats) -> Option<String> {
+    (stats.voxels == 0 && stats.triangles > 0).then(|| {
+        format!(
+            "{}: none of its {} triangles lies inside the box: the texel is empty",
+            crate::io::shown(input),
+            stats.triangles
+        )
+    })
 }
 
 /// Filter leaves into a texel, write it; `extra` keys are added to the statistics.
@@ -506,10 +519,11 @@ pub fn bake(
         "input": input.display().to_string(),
         "triangles": stats.triangles,
         "voxels": stats.voxels,
-        "area": stats.area,
+        "area": stats.area + 0.0,
     });
     let (json, line) = filter_and_write(&leaves, filter, output, start, extra)?;
     let mut warnings = mesh.warnings;
+    warnings.extend(empty_warning(input, &stats));
     warnings.extend(stats.warnings);
     Ok(outcome(json, line, warnings, mesh.files, &[output]))
 }

@@ -1367,6 +1367,181 @@ mod hardening {
         );
     }
 
+    /// The exact first (and only) line of stderr and the exit code, for one bad input of each
+    /// class: what a build script sees.
+    #[test]
+    fn every_error_class_gives_its_exact_line() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let write = |name: &str, text: &str| std::fs::write(d.join(name), text).expect("write");
+        std::fs::copy(fixture("bases/plane.obj"), d.join("p.obj")).expect("copy");
+        std::fs::create_dir(d.join("dir.obj")).expect("mkdir");
+        write("syn.toml", "[camera\neye = 1\n");
+        write(
+            "kind.toml",
+            "[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n\n[[light]]\nkind = \"directonal\"\ndirection = [0.0, 0.0, -1.0]\n",
+        );
+        write(
+            "nodir.toml",
+            "[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[light]]\nkind = \"directional\"\n",
+        );
+        write(
+            "cam.toml",
+            "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 1.0]\n",
+        );
+        write(
+            "res.toml",
+            "[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[texel]]\nmesh = \"p.obj\"\nsample = \"p.obj\"\nresolution = 3\nheight = 0.1\n",
+        );
+        write("esc.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n");
+        write(
+            "m.toml",
+            "[bake.a]\ninput = \"p.obj\"\noutput = \"a.vtex\"\nrule = \"best\"\n",
+        );
+        let cases: &[(&[&str], &str)] = &[
+            (
+                &["render", "syn.toml", "-o", "x.png"],
+                "vtex: error: syn.toml:1: invalid table header: expected `.`, `]`",
+            ),
+            (
+                &["render", "kind.toml", "-o", "x.png"],
+                "vtex: error: kind.toml:5: light 0: unknown kind \"directonal\": expected \"directional\" or \"point\"",
+            ),
+            (
+                &["render", "nodir.toml", "-o", "x.png"],
+                "vtex: error: nodir.toml:4: light 0: a directional light needs `direction`",
+            ),
+            (
+                &["render", "cam.toml", "-o", "x.png"],
+                "vtex: error: cam.toml:1: camera: eye equals target, or up is parallel to the view",
+            ),
+            (
+                &["render", "res.toml", "-o", "x.png"],
+                "vtex: error: res.toml:4: texel 0: resolution 3 is not a power of two from 1 to 1024",
+            ),
+            (
+                &["render", "gone.toml", "-o", "x.png"],
+                "vtex: error: gone.toml: no such file",
+            ),
+            (
+                &["voxelize", "p.obj", "-r", "3", "-o", "x.vleaf"],
+                "vtex: error: --resolution 3 is not a power of two from 1 to 1024",
+            ),
+            (
+                &["voxelize", "dir.obj", "-o", "x.vleaf"],
+                "vtex: error: dir.obj: is a folder, expected a file",
+            ),
+            (
+                &["voxelize", "gone.obj", "-o", "x.vleaf"],
+                "vtex: error: gone.obj: no such file",
+            ),
+            (
+                &["voxelize", "esc.obj", "-o", "x.vleaf"],
+                "vtex: error: esc.obj:4: face vertex index out of bounds",
+            ),
+            (
+                &["voxelize", "p.obj", "-o", "x.vtex"],
+                "vtex: error: x.vtex: output must end in .vleaf (got .vtex)",
+            ),
+            (
+                &["filter", "gone.vleaf", "-o", "x.vtex"],
+                "vtex: error: gone.vleaf: no such file",
+            ),
+            (
+                &[
+                    "map",
+                    "p.obj",
+                    "--texel",
+                    "gone.vtex",
+                    "--height",
+                    "0.1",
+                    "-o",
+                    "x.vpatch",
+                ],
+                "vtex: error: gone.vtex: no such file",
+            ),
+            (
+                &[
+                    "map",
+                    "p.obj",
+                    "--texel",
+                    "gone.vtex",
+                    "--height",
+                    "-1",
+                    "-o",
+                    "x.vpatch",
+                ],
+                "vtex: error: --height -1: expected a finite number > 0",
+            ),
+            (
+                &["compare", "gone.png", "gone.exr"],
+                "vtex: error: gone.png: no such file",
+            ),
+            (
+                &["build", "m.toml"],
+                "vtex: error: m.toml:4: step \"a\": unknown variant `best`, expected one of `sggx-reproject`, `sggx`, `neyret`",
+            ),
+            (
+                &["build", "gone.toml"],
+                "vtex: error: gone.toml: no such file",
+            ),
+            (
+                &["voxelize", "p.obj", "-o", "x.vleaf", "--frobnicate"],
+                "vtex: error: unexpected argument '--frobnicate' found (see vtex --help)",
+            ),
+        ];
+        for (args, want) in cases {
+            let out = vtex(d, args);
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+            assert_eq!(stderr(&out), format!("{want}\n"), "{args:?}");
+        }
+        // A box that misses the mesh: a warning, and a zero area printed as 0, not -0.
+        let out = vtex(
+            d,
+            &[
+                "voxelize",
+                "p.obj",
+                "-r",
+                "8",
+                "--bounds",
+                "5,5,5,6,6,6",
+                "-o",
+                "e.vleaf",
+                "--json",
+            ],
+        );
+        assert_eq!(
+            stderr(&out),
+            "vtex: warning: p.obj: none of its 2 triangles lies inside the box: the texel is empty\n"
+        );
+        assert_eq!(
+            json(&out)["area"].as_f64().map(f64::is_sign_negative),
+            Some(false)
+        );
+        // --quiet: nothing but errors, in every subcommand.
+        for args in [
+            &[
+                "voxelize",
+                "p.obj",
+                "-r",
+                "8",
+                "--bounds",
+                "5,5,5,6,6,6",
+                "-o",
+                "q.vleaf",
+                "-q",
+            ][..],
+            &["inspect", "q.vleaf", "-q"][..],
+        ] {
+            let out = vtex(d, args);
+            assert!(out.status.success(), "{}", stderr(&out));
+            assert!(
+                out.stdout.is_empty() && out.stderr.is_empty(),
+                "{args:?} printed"
+            );
+        }
+    }
+
     #[test]
     fn usage_errors_are_one_line() {
         let dir = tempfile::tempdir().expect("tempdir");

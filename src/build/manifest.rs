@@ -6,7 +6,7 @@
 //! (with the line), unknown step references, cycles (printed), outputs outside the output folder
 //! or claimed twice, and missing input files.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Result, toml_error};
 use crate::steps::{CompareParams, FilterParams, MapParams, RenderParams, VoxelParams};
 use serde::Deserialize;
 use std::collections::{BTreeMap, BTreeSet};
@@ -221,13 +221,8 @@ fn line_of(text: &str, kind: &str, name: &str, key: Option<&str>) -> usize {
 /// Read and check a manifest. `out`: the output folder (default: the manifest's folder).
 pub fn load(path: &Path, out: Option<&Path>) -> Result<Manifest> {
     let text = crate::io::read_input_text(path)?;
-    let raw: RawManifest = toml::from_str(&text).map_err(|e| {
-        let place = e.span().map(|s| {
-            let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-            line.to_string()
-        });
-        Error::input(path, place.as_deref(), e.message().trim())
-    })?;
+    // Refuse a bad manifest before the output folder is made.
+    toml::from_str::<RawManifest>(&text).map_err(|e| toml_error(path, &text, &e))?;
     let dir = crate::io::parent_dir(path)
         .canonicalize()
         .map_err(|e| Error::input(path, None, format!("its folder: {e}")))?;
@@ -241,7 +236,14 @@ pub fn load(path: &Path, out: Option<&Path>) -> Result<Manifest> {
         }
         None => dir.clone(),
     };
+    parse(&text, path, &dir, &out)
+}
 
+/// Check a manifest's text (`path` names it in messages; relative inputs resolve from `dir`,
+/// outputs go under `out`, both absolute). Reads no file but the scene files render steps name.
+pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest> {
+    let raw: RawManifest = toml::from_str(text).map_err(|e| toml_error(path, text, &e))?;
+    let (dir, out) = (dir.to_path_buf(), out.to_path_buf());
     let tables = [
         (Kind::Voxelize, raw.voxelize),
         (Kind::Filter, raw.filter),
@@ -255,11 +257,11 @@ pub fn load(path: &Path, out: Option<&Path>) -> Result<Manifest> {
     let mut names: BTreeMap<String, Kind> = BTreeMap::new();
     for (kind, table) in tables {
         for (name, t) in table {
-            let line = line_of(&text, kind.name(), &name, None);
+            let line = line_of(text, kind.name(), &name, None);
             let at = |key: Option<&str>, why: String| {
                 Error::input(
                     path,
-                    Some(&line_of(&text, kind.name(), &name, key).to_string()),
+                    Some(&line_of(text, kind.name(), &name, key).to_string()),
                     format!("step {:?}: {why}", crate::io::shown_str(&name)),
                 )
             };
@@ -470,14 +472,54 @@ fn parse_step(
 
     // The rest are parameters, refused when unknown.
     let params_of = |table: toml::Table| -> Result<toml::Value> { Ok(toml::Value::Table(table)) };
+    // The key a parameter error is about: named by serde for an unknown field, else the first
+    // key whose value alone fails the same way (so the message gets that key's line).
+    let all_keys: Vec<String> = t.keys().cloned().collect();
+    let culprit = |msg: &str, probe: &dyn Fn(&str) -> Option<String>| -> Option<String> {
+        if msg.starts_with("unknown field") {
+            return msg.split('`').nth(1).map(str::to_string);
+        }
+        all_keys
+            .iter()
+            .find(|k| probe(k).as_deref() == Some(msg))
+            .cloned()
+    };
+    let original = t.clone();
+    let bad = |msg: String, probe: &dyn Fn(&str) -> Option<String>| {
+        let key = culprit(&msg, probe);
+        at(key.as_deref(), msg)
+    };
+    // Deserialise `T` from the original table's key `k` alone (the error message, if any).
+    fn alone<T: serde::de::DeserializeOwned>(
+        t: &toml::Table,
+        k: &str,
+        keep: &[&str],
+    ) -> Option<String> {
+        let mut one = toml::Table::new();
+        for key in std::iter::once(k).chain(keep.iter().copied()) {
+            if let Some(v) = t.get(key) {
+                one.insert(key.to_string(), v.clone());
+            }
+        }
+        T::deserialize(toml::Value::Table(one))
+            .err()
+            .map(|e| e.message().trim().to_string())
+    }
     let bad_key = |e: toml::de::Error| {
         let msg = e.message().trim().to_string();
-        let key = msg
-            .split('`')
-            .nth(1)
-            .map(str::to_string)
-            .filter(|_| msg.starts_with("unknown field"));
-        at(key.as_deref(), msg)
+        let probe = |k: &str| -> Option<String> {
+            match kind {
+                Kind::Voxelize => alone::<VoxelParams>(&original, k, &[]),
+                Kind::Filter => alone::<FilterParams>(&original, k, &[]),
+                Kind::Bake if FILTER_KEYS.contains(&k) => alone::<FilterParams>(&original, k, &[]),
+                Kind::Bake => alone::<VoxelParams>(&original, k, &[]),
+                Kind::Map => alone::<MapParams>(&original, k, &["height"]),
+                Kind::Render => alone::<RenderParams>(&original, k, &[]),
+                Kind::Compare => alone::<CompareParams>(&original, k, &[]),
+                Kind::Montage => None,
+            }
+        };
+        bad(msg, &probe)
     };
     let params = match kind {
         Kind::Voxelize => {

@@ -39,6 +39,60 @@ fn checksum(bytes: &[u8]) -> [u8; CHECKSUM_BYTES] {
     out
 }
 
+/// The same container with every section stored uncompressed (checked as it is read).
+pub fn uncompressed(path: &Path, bytes: &[u8]) -> Result<Vec<u8>> {
+    if bytes.len() < PREAMBLE_BYTES {
+        return Err(Error::input(path, None, "too short for a container"));
+    }
+    let mut magic = [0u8; 8];
+    magic.copy_from_slice(&bytes[..8]);
+    let version = u32_at(bytes, 8);
+    let fixed = u32_at(bytes, 24) as usize;
+    let r = Reader::open(path, bytes, &magic, "vtex", version, "", fixed)?;
+    let raws = r
+        .sections
+        .iter()
+        .map(|s| r.section(&s.id).map(|b| (s.id, b)))
+        .collect::<Result<Vec<_>>>()?;
+    Writer {
+        magic,
+        version,
+        flags: r.flags,
+        fixed: r.fixed.to_vec(),
+        sections: raws.iter().map(|(id, b)| (*id, b.as_slice())).collect(),
+    }
+    .to_bytes_with(CODEC_RAW)
+}
+
+/// Recompute every checksum of a container in place (section checksums from the table, then
+/// the header's), where the table lies inside `bytes`: for tests that forge or mutate files and
+/// want the readers to get past the checksums.
+pub fn reseal(bytes: &mut [u8]) {
+    if bytes.len() < PREAMBLE_BYTES {
+        return;
+    }
+    let header = u32_at(bytes, 12) as usize;
+    let count = u32_at(bytes, 20) as usize;
+    let fixed = u32_at(bytes, 24) as usize;
+    let table = PREAMBLE_BYTES.saturating_add(fixed);
+    if header < CHECKSUM_BYTES || header > bytes.len() || count > MAX_SECTIONS as usize {
+        return;
+    }
+    for i in 0..count {
+        let at = table + i * SECTION_ENTRY_BYTES;
+        if at + SECTION_ENTRY_BYTES > header {
+            return;
+        }
+        let (offset, len) = (u64_at(bytes, at + 8), u64_at(bytes, at + 16));
+        if let Some(end) = offset.checked_add(len).filter(|&e| e <= bytes.len() as u64) {
+            let sum = checksum(&bytes[offset as usize..end as usize]);
+            bytes[at + 32..at + 48].copy_from_slice(&sum);
+        }
+    }
+    let sum = checksum(&bytes[..header - CHECKSUM_BYTES]);
+    bytes[header - CHECKSUM_BYTES..header].copy_from_slice(&sum);
+}
+
 /// A container to be written.
 pub struct Writer<'a> {
     pub magic: [u8; 8],
@@ -51,11 +105,20 @@ pub struct Writer<'a> {
 impl Writer<'_> {
     /// The file's bytes. Sections are compressed in parallel; the output does not depend on it.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        self.to_bytes_with(CODEC_ZSTD)
+    }
+
+    /// The file's bytes with every section stored by `codec` (`CODEC_RAW`: uncompressed, as
+    /// fuzzing seeds are, so that mutations reach the decoders rather than zstd's C code).
+    pub fn to_bytes_with(&self, codec: u32) -> Result<Vec<u8>> {
         use rayon::prelude::*;
         let stored: Vec<Result<Vec<u8>>> = self
             .sections
             .par_iter()
             .map(|(_, raw)| {
+                if codec == CODEC_RAW {
+                    return Ok(raw.to_vec());
+                }
                 zstd::bulk::compress(raw, ZSTD_LEVEL)
                     .map_err(|e| Error::failure(format!("zstd compression failed: {e}")))
             })
@@ -77,7 +140,7 @@ impl Writer<'_> {
         let mut offset = header_bytes as u64;
         for ((id, raw), s) in self.sections.iter().zip(&stored) {
             out.extend_from_slice(id);
-            out.extend_from_slice(&CODEC_ZSTD.to_le_bytes());
+            out.extend_from_slice(&codec.to_le_bytes());
             out.extend_from_slice(&offset.to_le_bytes());
             out.extend_from_slice(&(s.len() as u64).to_le_bytes());
             out.extend_from_slice(&(raw.len() as u64).to_le_bytes());
@@ -210,7 +273,8 @@ impl<'a> Reader<'a> {
         }
         // 4. Header checksum.
         let sum_at = header_bytes - CHECKSUM_BYTES;
-        if checksum(&bytes[..sum_at]) != bytes[sum_at..header_bytes] {
+        // (Fuzz builds skip the checksums, so that mutations reach the fields behind them.)
+        if !cfg!(fuzzing) && checksum(&bytes[..sum_at]) != bytes[sum_at..header_bytes] {
             return Err(err(
                 sum_at,
                 "header checksum mismatch: the header is corrupt".into(),
@@ -321,7 +385,7 @@ impl<'a> Reader<'a> {
             )
         })?;
         let stored = &self.bytes[s.offset as usize..(s.offset + s.stored_len) as usize];
-        if checksum(stored) != s.checksum {
+        if !cfg!(fuzzing) && checksum(stored) != s.checksum {
             return Err(self.section_error(id, "checksum mismatch: the section is corrupt"));
         }
         if s.codec == CODEC_RAW {

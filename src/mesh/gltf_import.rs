@@ -19,12 +19,12 @@ use std::path::{Path, PathBuf};
 pub const MAX_PLACED_TRIANGLES: u64 = 50_000_000;
 pub const MAX_PLACED_NODES: u64 = 10_000_000;
 
-pub(super) fn load(path: &Path, files: &mut Vec<PathBuf>) -> Result<Mesh> {
-    let bytes = crate::io::read_input(path)?;
-    check_glb_header(path, &bytes)?;
+/// Parse the glTF or GLB `bytes` of `path` (its buffers resolve from `path`'s folder).
+pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Result<Mesh> {
+    check_glb_header(path, bytes)?;
     // Parse without the crate's validation: its validation indexes the accessor list with the
     // POSITION index unchecked (a panic on a bad file), so that index is checked here first.
-    let raw = gltf::Gltf::from_slice_without_validation(&bytes)
+    let raw = gltf::Gltf::from_slice_without_validation(bytes)
         .map_err(|e| Error::input(path, None, format!("not a valid glTF file: {e}")))?;
     let blob = raw.blob;
     let json = raw.document.into_json();

@@ -230,11 +230,19 @@ impl MeshFormat {
 
 /// Load a mesh file (OBJ, glTF or GLB, chosen by extension) into world space.
 pub fn load(path: &Path) -> Result<Mesh> {
+    MeshFormat::from_path(path)?;
+    let bytes = crate::io::read_input(path)?;
+    from_bytes(path, &bytes)
+}
+
+/// A mesh from the bytes of the file `path` (its format by extension; material libraries and
+/// buffers it names resolve from its folder).
+pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Mesh> {
     let format = MeshFormat::from_path(path)?;
     let mut files = vec![path.to_path_buf()];
     let mut mesh = match format {
-        MeshFormat::Obj => obj::load(path, &mut files)?,
-        MeshFormat::Gltf | MeshFormat::Glb => gltf_import::load(path, &mut files)?,
+        MeshFormat::Obj => obj::parse(path, bytes, &mut files)?,
+        MeshFormat::Gltf | MeshFormat::Glb => gltf_import::parse(path, bytes, &mut files)?,
     };
     mesh.files = files;
     mesh.check_finite(path)?;

@@ -41,8 +41,8 @@ impl<R: BufRead> BufRead for LineCounter<R> {
     }
 }
 
-pub(super) fn load(path: &Path, files: &mut Vec<PathBuf>) -> Result<Mesh> {
-    let bytes = crate::io::read_input(path)?;
+/// Parse the OBJ text `bytes` of `path` (its material libraries resolve from `path`'s folder).
+pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Result<Mesh> {
     let lines = Rc::new(Cell::new(0usize));
     let mut reader = LineCounter {
         inner: BufReader::new(std::io::Cursor::new(bytes)),

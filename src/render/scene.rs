@@ -325,22 +325,25 @@ pub fn step_references(table: &toml::Table) -> Vec<String> {
 pub fn load_source(source: &Source) -> Result<Loaded> {
     let path = source.origin();
     let mut files = Vec::new();
+    // The file's text, to give semantic errors a line (empty for an inline scene).
+    let mut scene_text = String::new();
     let desc: SceneFile = match &source.inline {
         Some(table) => SceneFile::deserialize(toml::Value::Table(table.clone()))
             .map_err(|e| Error::input(path, None, format!("scene: {}", e.message().trim())))?,
         None => {
             let text = crate::io::read_input_text(path)?;
             files.push(path.to_path_buf());
-            toml::from_str(&text).map_err(|e| {
-                let place = e.span().map(|s| {
-                    let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
-                    line.to_string()
-                });
-                Error::input(path, place.as_deref(), e.message().trim())
-            })?
+            let parsed =
+                toml::from_str(&text).map_err(|e| crate::error::toml_error(path, &text, &e))?;
+            scene_text = text;
+            parsed
         }
     };
     let rel = |p: &str| source.resolve(p);
+    let at = |table: &str, index: Option<usize>, why: String| {
+        let line = crate::error::toml_table_line(&scene_text, table, index).map(|l| l.to_string());
+        Error::input(path, line.as_deref(), why)
+    };
 
     // Camera.
     let c = &desc.camera;
@@ -348,8 +351,8 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     check_finite(path, "camera", &[c.eye, c.target, up].concat())?;
     let fov = c.fov.unwrap_or(40.0);
     if !(fov > 0.0 && fov < 179.0) {
-        return Err(Error::input(
-            path,
+        return Err(at(
+            "camera",
             None,
             format!("camera fov {fov}: expected degrees in (0, 179)"),
         ));
@@ -357,17 +360,17 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let forward = (v3(c.target) - v3(c.eye)).normalize_or_zero();
     let right = forward.cross(v3(up)).normalize_or_zero();
     if forward == DVec3::ZERO || right == DVec3::ZERO {
-        return Err(Error::input(
-            path,
+        return Err(at(
+            "camera",
             None,
-            "camera: eye equals target, or up is parallel to the view",
+            "camera: eye equals target, or up is parallel to the view".into(),
         ));
     }
     let width = c.width.unwrap_or(444);
     let height = c.height.unwrap_or(444);
     if width == 0 || height == 0 || width > 16384 || height > 16384 {
-        return Err(Error::input(
-            path,
+        return Err(at(
+            "camera",
             None,
             format!("camera size {width}x{height}: expected 1..16384 each"),
         ));
@@ -405,9 +408,9 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
                 check_finite(path, &format!("light {i} direction"), &d)?;
                 let d = v3(d).normalize_or_zero();
                 if d == DVec3::ZERO {
-                    return Err(Error::input(
-                        path,
-                        None,
+                    return Err(at(
+                        "light",
+                        Some(i),
                         format!("light {i}: direction is zero"),
                     ));
                 }
@@ -418,12 +421,27 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
                 check_finite(path, &format!("light {i} position"), &p)?;
                 LightKind::Point(v3(p))
             }
+            ("directional", None, _) => {
+                return Err(at(
+                    "light",
+                    Some(i),
+                    format!("light {i}: a directional light needs `direction`"),
+                ));
+            }
+            ("point", _, None) => {
+                return Err(at(
+                    "light",
+                    Some(i),
+                    format!("light {i}: a point light needs `position`"),
+                ));
+            }
             (k, _, _) => {
-                return Err(Error::input(
-                    path,
-                    None,
+                return Err(at(
+                    "light",
+                    Some(i),
                     format!(
-                        "light {i}: kind {k:?} needs `direction` (directional) or `position` (point)"
+                        "light {i}: unknown kind {:?}: expected \"directional\" or \"point\"",
+                        crate::io::shown_str(k)
                     ),
                 ));
             }
@@ -479,7 +497,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let mut shells = Vec::new();
     let mut texels = Vec::new();
     for (i, t) in desc.texel.iter().enumerate() {
-        let where_ = |why: String| Error::input(path, None, format!("texel {i}: {why}"));
+        let where_ = |why: String| at("texel", Some(i), format!("texel {i}: {why}"));
         let base_material = if t.base.unwrap_or(true) {
             materials.push(Material {
                 color: v3(t.base_color.unwrap_or([0.25, 0.22, 0.18])),
@@ -530,6 +548,8 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
                 files.push(file.clone());
                 crate::format::vtex::decode(&file, &bytes)?
             } else if let Some(s) = &t.sample {
+                crate::voxelize::check_resolution(t.resolution.unwrap_or(64))
+                    .map_err(|e| where_(e.to_string()))?;
                 let (texel, sample_files) = bake_sample(&rel(s)?, t)?;
                 files.extend(sample_files);
                 texel

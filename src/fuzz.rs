@@ -1,0 +1,234 @@
+//! Entry points for fuzzing every reader vtex owns, shared by the coverage-guided targets in
+//! `fuzz/` (cargo-fuzz, nightly; their builds skip the containers' checksums so mutations reach
+//! the fields behind them) and by the seeded stable-toolchain run in this module's tests (which
+//! reseals the checksums after each mutation instead). Each entry must return, never panic, and
+//! do work bounded by its input: it reads no file but the ones an input names, and those resolve
+//! into a folder that does not exist.
+
+use std::path::{Path, PathBuf};
+
+/// Where fuzzed inputs pretend to live: a folder that does not exist, so every file they name is
+/// missing.
+fn nowhere(name: &str) -> PathBuf {
+    Path::new("/nonexistent-vtex-fuzz").join(name)
+}
+
+/// A `.vleaf` file.
+pub fn leaves(data: &[u8]) {
+    let _ = crate::format::leaves::decode(&nowhere("fuzz.vleaf"), data);
+}
+
+/// A `.vtex` file, and when it decodes, the renderer's form of it.
+pub fn texel(data: &[u8]) {
+    if let Ok(t) = crate::format::vtex::decode(&nowhere("fuzz.vtex"), data) {
+        let _ = crate::render::medium::RenderTexel::from_texel(&t);
+    }
+}
+
+/// A `.vpatch` file.
+pub fn patches(data: &[u8]) {
+    let _ = crate::format::vpatch::decode(&nowhere("fuzz.vpatch"), data);
+}
+
+/// A scene file's text, loaded (every file it names is missing).
+pub fn scene(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let Ok(table) = text.parse::<toml::Table>() else {
+        return;
+    };
+    let source = crate::render::scene::Source {
+        origin: nowhere("fuzz.toml"),
+        inline: Some(table),
+        dir: nowhere(""),
+        outputs: Default::default(),
+    };
+    let _ = crate::render::scene::load_source(&source);
+}
+
+/// A build manifest's text, parsed and checked.
+pub fn manifest(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let _ =
+        crate::build::manifest::parse(text, &nowhere("vtex.toml"), &nowhere(""), &nowhere("out"));
+}
+
+/// A mesh file (OBJ when it does not look like glTF), and when it loads, voxelized at 8^3 and
+/// mapped (bounded work whatever the mesh).
+pub fn mesh(data: &[u8]) {
+    let name = if data.starts_with(b"glTF") {
+        "fuzz.glb"
+    } else if data.first() == Some(&b'{') {
+        "fuzz.gltf"
+    } else {
+        "fuzz.obj"
+    };
+    let Ok(mesh) = crate::mesh::from_bytes(&nowhere(name), data) else {
+        return;
+    };
+    let options = crate::voxelize::VoxelizeOptions {
+        resolution: 8,
+        ..Default::default()
+    };
+    let _ = crate::voxelize::voxelize(&mesh, &options, &crate::progress::Silent);
+    if mesh.faces.len() <= 10_000 {
+        let _ = crate::map::build_patches(&mesh, &Default::default());
+    }
+}
+
+/// A fuzz entry point.
+pub type Target = fn(&[u8]);
+
+/// Every entry point by name, for the harnesses.
+pub const TARGETS: [(&str, Target); 6] = [
+    ("leaves", leaves),
+    ("texel", texel),
+    ("patches", patches),
+    ("scene", scene),
+    ("manifest", manifest),
+    ("mesh", mesh),
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::Rng;
+
+    /// Small real files of each kind (containers uncompressed, as the fuzz corpus holds them).
+    fn seeds(target: &str) -> Vec<Vec<u8>> {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+        let lawn = crate::mesh::load(&root.join("samples/lawn.obj")).expect("fixture loads");
+        let options = crate::voxelize::VoxelizeOptions {
+            resolution: 8,
+            cyclic: true,
+            ..Default::default()
+        };
+        let raw = |bytes: Vec<u8>| {
+            crate::format::container::uncompressed(Path::new("seed"), &bytes).expect("reads")
+        };
+        match target {
+            "leaves" => {
+                let (l, _) = crate::voxelize::voxelize(&lawn, &options, &crate::progress::Silent)
+                    .expect("voxelizes");
+                vec![raw(crate::format::leaves::encode(&l).expect("encodes"))]
+            }
+            "texel" => {
+                let (octree, _) =
+                    crate::octree::bake(&lawn, &options, &Default::default()).expect("bakes");
+                let t = crate::format::vtex::Texel {
+                    octree,
+                    phong: Default::default(),
+                };
+                vec![raw(crate::format::vtex::encode(&t).expect("encodes"))]
+            }
+            "patches" => {
+                let plane = crate::mesh::load(&root.join("bases/cubes.obj")).expect("loads");
+                let (patches, _) =
+                    crate::map::build_patches(&plane, &Default::default()).expect("maps");
+                let set = crate::format::vpatch::PatchSet {
+                    patches,
+                    options: Default::default(),
+                    texel: crate::format::vpatch::TexelRef {
+                        path: "t.vtex".into(),
+                        hash: [1; 32],
+                    },
+                };
+                vec![raw(crate::format::vpatch::encode(&set).expect("encodes"))]
+            }
+            "scene" => vec![
+                std::fs::read(root.join("scenes/lawn.toml")).expect("read"),
+                b"[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[light]]\nkind = \"point\"\nposition = [0.0, 0.0, 2.0]\n".to_vec(),
+            ],
+            "manifest" => vec![
+                std::fs::read(root.join("pipelines/demo.toml")).expect("read"),
+                std::fs::read(root.join("pipelines/fig4.toml")).expect("read"),
+            ],
+            "mesh" => vec![
+                std::fs::read(root.join("samples/buildings.obj")).expect("read"),
+                b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/1\n".to_vec(),
+                // One triangle in a glTF with a base64 buffer.
+                br#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0,"children":[1]},{"mesh":0,"scale":[2,2,2]}],"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"buffers":[{"byteLength":36,"uri":"data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA"}],"bufferViews":[{"buffer":0,"byteLength":36}],"accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}]}"#.to_vec(),
+            ],
+            _ => unreachable!("a target in TARGETS"),
+        }
+    }
+
+    /// One random mutation: flip, overwrite with an edge value, insert, delete, truncate, or
+    /// splice a run of the input over another place.
+    fn mutate(rng: &mut Rng, data: &mut Vec<u8>) {
+        let pick = |rng: &mut Rng, n: usize| (rng.next_u64() % n.max(1) as u64) as usize;
+        match rng.next_u64() % 6 {
+            0 if !data.is_empty() => {
+                let at = pick(rng, data.len());
+                data[at] ^= 1 << (rng.next_u64() % 8);
+            }
+            1 if data.len() >= 4 => {
+                let at = pick(rng, data.len() - 3);
+                let edge = [0u32, 1, 0x7fff_ffff, 0xffff_ffff, 0x8000_0000, 512];
+                let v = edge[pick(rng, edge.len())];
+                data[at..at + 4].copy_from_slice(&v.to_le_bytes());
+            }
+            2 => {
+                let at = pick(rng, data.len() + 1);
+                let alphabet = b"0123456789.-e[]{}=,\"\n#@/";
+                let b = alphabet[pick(rng, alphabet.len())];
+                data.insert(at, b);
+            }
+            3 if !data.is_empty() => {
+                let at = pick(rng, data.len());
+                data.remove(at);
+            }
+            4 => {
+                let at = pick(rng, data.len() + 1);
+                data.truncate(at);
+            }
+            _ if data.len() > 8 => {
+                let (from, to) = (pick(rng, data.len() - 8), pick(rng, data.len() - 8));
+                let len = 1 + pick(rng, 8);
+                let run: Vec<u8> = data[from..from + len].to_vec();
+                data[to..to + len].copy_from_slice(&run);
+            }
+            _ => {}
+        }
+    }
+
+    /// Write the seeds as the fuzz corpus (`fuzz/corpus/TARGET/seed-K`): run by hand with
+    /// `cargo test --lib write_fuzz_corpus -- --ignored` when the formats change.
+    #[test]
+    #[ignore = "writes fuzz/corpus; run by hand"]
+    fn write_fuzz_corpus() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus");
+        for (name, _) in TARGETS {
+            let dir = root.join(name);
+            std::fs::create_dir_all(&dir).expect("mkdir");
+            for (k, s) in seeds(name).into_iter().enumerate() {
+                std::fs::write(dir.join(format!("seed-{k}")), s).expect("write");
+            }
+        }
+    }
+
+    /// A short seeded run of every target on the stable toolchain: mutated seeds (1 to 4
+    /// mutations each, checksums resealed) must give an answer, never a panic. The long
+    /// coverage-guided runs are `fuzz/` (see the README).
+    #[test]
+    fn every_reader_survives_seeded_mutations() {
+        let runs: usize = 2000;
+        for (name, target) in TARGETS {
+            let mut rng = Rng::new(0xf022 + name.len() as u64);
+            for seed in seeds(name) {
+                target(&seed);
+                for _ in 0..runs {
+                    let mut data = seed.clone();
+                    for _ in 0..1 + rng.next_u64() % 4 {
+                        mutate(&mut rng, &mut data);
+                    }
+                    crate::format::container::reseal(&mut data);
+                    target(&data);
+                }
+            }
+        }
+    }
+}

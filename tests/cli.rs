@@ -1311,6 +1311,20 @@ mod hardening {
             &vtex(d, &["render", "s.toml", "-o", "x.png"]),
             "section TEXC",
         );
+        // 8100 coincident copies of one shell.
+        let mut forged = set.clone();
+        let p = &mut forged.patches;
+        for _ in 0..8100 {
+            p.patches.push(p.patches[0]);
+            p.faces.push(p.faces[0]);
+            p.flags.push(p.flags[0]);
+        }
+        let bytes = vtex::format::vpatch::encode(&forged).expect("encodes");
+        std::fs::write(d.join("p.vpatch"), bytes).expect("write");
+        assert_refused(
+            &vtex(d, &["render", "s.toml", "-o", "x.png"]),
+            "patches have the same corners",
+        );
         // 16384 x 16384 at 65536 spp would never finish: refused, unless the limit is raised.
         std::fs::write(
             d.join("e.toml"),

@@ -16,6 +16,8 @@ pub const HISTORY: &str = "1 = patches-1, the first";
 pub const FIXED_BYTES: usize = 96;
 
 pub const FLAG_UVS: u32 = 1;
+/// The most patches with the same four corners a patch set may hold.
+pub const MAX_COINCIDENT: u32 = 16;
 pub const FLAG_COMB: u32 = 2;
 
 const POSITIONS: [u8; 4] = *b"POSN";
@@ -227,6 +229,20 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
             h,
             st,
         });
+    }
+    // Coincident shells multiply the work of every ray through them (8100 copies of one patch
+    // made a 24 x 24 render take 24 s): more than a few copies is not a surface.
+    let mut copies: std::collections::HashMap<[u32; 12], u32> = std::collections::HashMap::new();
+    for (i, p) in patches.iter().enumerate() {
+        let key: [u32; 12] = std::array::from_fn(|k| (p.p[k / 3][k % 3] as f32).to_bits());
+        let c = copies.entry(key).or_insert(0);
+        *c += 1;
+        if *c > MAX_COINCIDENT {
+            return Err(r.section_error(
+                &POSITIONS,
+                format!("patch {i}: more than {MAX_COINCIDENT} patches have the same corners"),
+            ));
+        }
     }
     let mut hash = [0u8; 32];
     hash.copy_from_slice(&texel[..32]);

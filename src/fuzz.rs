@@ -92,69 +92,68 @@ pub const TARGETS: [(&str, Target); 6] = [
     ("mesh", mesh),
 ];
 
+/// Small real files for `target`, made from the committed fixtures in `fixtures` (containers
+/// stored uncompressed): the seed corpus of `fuzz/` (its `seed_corpus` program writes them) and
+/// of the seeded run in the tests.
+pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
+    let read = |rel: &str| crate::io::read_input(&fixtures.join(rel));
+    let raw = |bytes: Vec<u8>| crate::format::container::uncompressed(Path::new("seed"), &bytes);
+    let options = crate::voxelize::VoxelizeOptions {
+        resolution: 8,
+        cyclic: true,
+        ..Default::default()
+    };
+    let lawn = || crate::mesh::load(&fixtures.join("samples/lawn.obj"));
+    Ok(match target {
+        "leaves" => {
+            let (l, _) = crate::voxelize::voxelize(&lawn()?, &options, &crate::progress::Silent)?;
+            vec![raw(crate::format::leaves::encode(&l)?)?]
+        }
+        "texel" => {
+            let (octree, _) = crate::octree::bake(&lawn()?, &options, &Default::default())?;
+            let t = crate::format::vtex::Texel {
+                octree,
+                phong: Default::default(),
+            };
+            vec![raw(crate::format::vtex::encode(&t)?)?]
+        }
+        "patches" => {
+            let cubes = crate::mesh::load(&fixtures.join("bases/cubes.obj"))?;
+            let (patches, _) = crate::map::build_patches(&cubes, &Default::default())?;
+            let set = crate::format::vpatch::PatchSet {
+                patches,
+                options: Default::default(),
+                texel: crate::format::vpatch::TexelRef {
+                    path: "t.vtex".into(),
+                    hash: [1; 32],
+                },
+            };
+            vec![raw(crate::format::vpatch::encode(&set)?)?]
+        }
+        "scene" => vec![
+            read("scenes/lawn.toml")?,
+            b"[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[light]]\nkind = \"point\"\nposition = [0.0, 0.0, 2.0]\n".to_vec(),
+        ],
+        "manifest" => vec![read("pipelines/demo.toml")?, read("pipelines/fig4.toml")?],
+        "mesh" => vec![
+            read("samples/buildings.obj")?,
+            b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/1\n".to_vec(),
+            // One triangle in a glTF with a base64 buffer, placed twice.
+            br#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0,"children":[1]},{"mesh":0,"scale":[2,2,2]}],"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"buffers":[{"byteLength":36,"uri":"data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA"}],"bufferViews":[{"buffer":0,"byteLength":36}],"accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}]}"#.to_vec(),
+        ],
+        other => {
+            return Err(crate::Error::usage(format!(
+                "no fuzz target {:?}",
+                crate::io::shown_str(other)
+            )));
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::math::Rng;
-
-    /// Small real files of each kind (containers uncompressed, as the fuzz corpus holds them).
-    fn seeds(target: &str) -> Vec<Vec<u8>> {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
-        let lawn = crate::mesh::load(&root.join("samples/lawn.obj")).expect("fixture loads");
-        let options = crate::voxelize::VoxelizeOptions {
-            resolution: 8,
-            cyclic: true,
-            ..Default::default()
-        };
-        let raw = |bytes: Vec<u8>| {
-            crate::format::container::uncompressed(Path::new("seed"), &bytes).expect("reads")
-        };
-        match target {
-            "leaves" => {
-                let (l, _) = crate::voxelize::voxelize(&lawn, &options, &crate::progress::Silent)
-                    .expect("voxelizes");
-                vec![raw(crate::format::leaves::encode(&l).expect("encodes"))]
-            }
-            "texel" => {
-                let (octree, _) =
-                    crate::octree::bake(&lawn, &options, &Default::default()).expect("bakes");
-                let t = crate::format::vtex::Texel {
-                    octree,
-                    phong: Default::default(),
-                };
-                vec![raw(crate::format::vtex::encode(&t).expect("encodes"))]
-            }
-            "patches" => {
-                let plane = crate::mesh::load(&root.join("bases/cubes.obj")).expect("loads");
-                let (patches, _) =
-                    crate::map::build_patches(&plane, &Default::default()).expect("maps");
-                let set = crate::format::vpatch::PatchSet {
-                    patches,
-                    options: Default::default(),
-                    texel: crate::format::vpatch::TexelRef {
-                        path: "t.vtex".into(),
-                        hash: [1; 32],
-                    },
-                };
-                vec![raw(crate::format::vpatch::encode(&set).expect("encodes"))]
-            }
-            "scene" => vec![
-                std::fs::read(root.join("scenes/lawn.toml")).expect("read"),
-                b"[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[light]]\nkind = \"point\"\nposition = [0.0, 0.0, 2.0]\n".to_vec(),
-            ],
-            "manifest" => vec![
-                std::fs::read(root.join("pipelines/demo.toml")).expect("read"),
-                std::fs::read(root.join("pipelines/fig4.toml")).expect("read"),
-            ],
-            "mesh" => vec![
-                std::fs::read(root.join("samples/buildings.obj")).expect("read"),
-                b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/1\n".to_vec(),
-                // One triangle in a glTF with a base64 buffer.
-                br#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0,"children":[1]},{"mesh":0,"scale":[2,2,2]}],"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"buffers":[{"byteLength":36,"uri":"data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA"}],"bufferViews":[{"buffer":0,"byteLength":36}],"accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}]}"#.to_vec(),
-            ],
-            _ => unreachable!("a target in TARGETS"),
-        }
-    }
 
     /// One random mutation: flip, overwrite with an edge value, insert, delete, truncate, or
     /// splice a run of the input over another place.
@@ -195,21 +194,6 @@ mod tests {
         }
     }
 
-    /// Write the seeds as the fuzz corpus (`fuzz/corpus/TARGET/seed-K`): run by hand with
-    /// `cargo test --lib write_fuzz_corpus -- --ignored` when the formats change.
-    #[test]
-    #[ignore = "writes fuzz/corpus; run by hand"]
-    fn write_fuzz_corpus() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus");
-        for (name, _) in TARGETS {
-            let dir = root.join(name);
-            std::fs::create_dir_all(&dir).expect("mkdir");
-            for (k, s) in seeds(name).into_iter().enumerate() {
-                std::fs::write(dir.join(format!("seed-{k}")), s).expect("write");
-            }
-        }
-    }
-
     /// A short seeded run of every target on the stable toolchain: mutated seeds (1 to 4
     /// mutations each, checksums resealed) must give an answer, never a panic. The long
     /// coverage-guided runs are `fuzz/` (see the README).
@@ -218,7 +202,8 @@ mod tests {
         let runs: usize = 2000;
         for (name, target) in TARGETS {
             let mut rng = Rng::new(0xf022 + name.len() as u64);
-            for seed in seeds(name) {
+            let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+            for seed in seeds(&fixtures, name).expect("seeds") {
                 target(&seed);
                 for _ in 0..runs {
                     let mut data = seed.clone();

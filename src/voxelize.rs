@@ -33,8 +33,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Largest leaf resolution accepted.
 pub const MAX_RESOLUTION: u32 = 1024;
-/// Default cap on stored leaves (and on clipped pieces held at once): about 3 GiB of memory.
-pub const DEFAULT_MAX_VOXELS: u64 = 64 << 20;
+/// Default cap on stored leaves (and on clipped pieces held at once). A bake peaks at about
+/// 170 bytes per leaf (measured: spot at 512^3 `--solid`, 35.7 M leaves, 6.1 GB), so 40 M
+/// leaves stay under 7 GB: two jobs fit this project's 24 GB machines with room to spare.
+pub const DEFAULT_MAX_VOXELS: u64 = 40_000_000;
 /// Coverage at which `DensityMode::Coverage` stops raising the density (transmittance 1%).
 pub const MAX_COVERAGE: f64 = 0.99;
 

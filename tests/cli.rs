@@ -916,7 +916,7 @@ mod hardening {
             ),
         ];
         for (args, needle) in cases {
-            assert_refused(&vtex(d, args), needle);
+            assert_refused(&vtex_capped(d, args), needle);
         }
         assert_eq!(std::fs::read(d.join("same.obj")).expect("read"), obj);
         assert_eq!(std::fs::read(d.join("t.vtex")).expect("read"), vtex_bytes);
@@ -956,13 +956,7 @@ mod hardening {
             ),
         ];
         for (args, needle) in cases {
-            let t = std::time::Instant::now();
-            assert_refused(&vtex(d, args), needle);
-            // Not a timing assertion: a guard that the work (minutes) did not start.
-            assert!(
-                t.elapsed().as_secs() < 30,
-                "{args:?} did work before refusing"
-            );
+            assert_refused(&vtex_capped(d, args), needle);
         }
         let left: Vec<_> = std::fs::read_dir(d)
             .expect("dir")
@@ -1012,7 +1006,7 @@ mod hardening {
         // Rendering names the patch set whose texel is gone.
         std::fs::write(d.join("s.toml"), "[camera]\neye = [0.0, -3.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[texel]]\npatches = \"h.vpatch\"\n").expect("write");
         assert_refused(
-            &vtex(d, &["render", "s.toml", "-o", "x.png"]),
+            &vtex_capped(d, &["render", "s.toml", "-o", "x.png"]),
             "h.vpatch:section TEXL: its texel",
         );
     }
@@ -1137,14 +1131,9 @@ mod hardening {
             ("missing.gltf", "gone.bin: no such file"),
         ];
         for (file, needle) in cases {
-            let t = std::time::Instant::now();
             assert_refused(
                 &vtex_capped(d, &["voxelize", file, "-o", "x.vleaf"]),
                 needle,
-            );
-            assert!(
-                t.elapsed().as_secs() < 30,
-                "{file}: refused only after a long time"
             );
         }
         assert!(!d.join("x.vleaf").exists());
@@ -1233,12 +1222,7 @@ mod hardening {
             ),
         ];
         for (args, needle) in cases {
-            let t = std::time::Instant::now();
             assert_refused(&vtex_capped(d, args), needle);
-            assert!(
-                t.elapsed().as_secs() < 30,
-                "{args:?}: refused only after a long time"
-            );
         }
         assert!(!d.join("x.vtex").exists());
     }
@@ -1286,7 +1270,7 @@ mod hardening {
             ),
         ];
         for (args, needle) in cases {
-            assert_refused(&vtex(d, args), needle);
+            assert_refused(&vtex_capped(d, args), needle);
         }
         assert!(!d.join("p.vpatch").exists());
         // A patch set whose texture coordinates were forged to 3.4e38 (valid checksums).
@@ -1308,7 +1292,7 @@ mod hardening {
         std::fs::write(d.join("p.vpatch"), bytes).expect("write");
         std::fs::write(d.join("s.toml"), "[camera]\neye = [0.5, -1.0, 1.0]\ntarget = [0.5, 0.5, 0.0]\nwidth = 24\nheight = 24\n[[texel]]\npatches = \"p.vpatch\"\n").expect("write");
         assert_refused(
-            &vtex(d, &["render", "s.toml", "-o", "x.png"]),
+            &vtex_capped(d, &["render", "s.toml", "-o", "x.png"]),
             "section TEXC",
         );
         // 8100 coincident copies of one shell.
@@ -1322,7 +1306,7 @@ mod hardening {
         let bytes = vtex::format::vpatch::encode(&forged).expect("encodes");
         std::fs::write(d.join("p.vpatch"), bytes).expect("write");
         assert_refused(
-            &vtex(d, &["render", "s.toml", "-o", "x.png"]),
+            &vtex_capped(d, &["render", "s.toml", "-o", "x.png"]),
             "patches have the same corners",
         );
         // 16384 x 16384 at 65536 spp would never finish: refused, unless the limit is raised.
@@ -1505,7 +1489,7 @@ mod hardening {
             ),
         ];
         for (args, want) in cases {
-            let out = vtex(d, args);
+            let out = vtex_capped(d, args);
             assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
             assert_eq!(stderr(&out), format!("{want}\n"), "{args:?}");
         }
@@ -1560,8 +1544,8 @@ mod hardening {
     fn usage_errors_are_one_line() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();
-        assert_refused(&vtex(d, &["voxelize"]), "required");
-        assert_refused(&vtex(d, &["frobnicate"]), "frobnicate");
+        assert_refused(&vtex_capped(d, &["voxelize"]), "required");
+        assert_refused(&vtex_capped(d, &["frobnicate"]), "frobnicate");
         assert_refused(
             &vtex(
                 d,

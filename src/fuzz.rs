@@ -194,6 +194,110 @@ mod tests {
         }
     }
 
+    /// Structure-aware corruption of every container format: truncation at and around every
+    /// section boundary, each table field forged with valid checksums, and a flipped byte in
+    /// the header, the table and every payload without resealing. Each is refused with the
+    /// section or header offset it concerns; none panics.
+    #[test]
+    fn corrupt_containers_are_refused_with_their_place() {
+        use crate::format::container::{PREAMBLE_BYTES, SECTION_ENTRY_BYTES, reseal};
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+        let u32_at = |b: &[u8], at: usize| u32::from_le_bytes(b[at..at + 4].try_into().unwrap());
+        let u64_at = |b: &[u8], at: usize| u64::from_le_bytes(b[at..at + 8].try_into().unwrap());
+        for (name, target) in [
+            ("leaves", leaves as Target),
+            ("texel", texel),
+            ("patches", patches),
+        ] {
+            let decode = |b: &[u8]| -> crate::Result<()> {
+                let p = Path::new("x");
+                match name {
+                    "leaves" => crate::format::leaves::decode(p, b).map(|_| ()),
+                    "texel" => crate::format::vtex::decode(p, b).map(|_| ()),
+                    _ => crate::format::vpatch::decode(p, b).map(|_| ()),
+                }
+            };
+            let file = seeds(&fixtures, name).expect("seeds").remove(0);
+            decode(&file).expect("the seed decodes");
+            let count = u32_at(&file, 20) as usize;
+            let table = PREAMBLE_BYTES + u32_at(&file, 24) as usize;
+            let header = u32_at(&file, 12) as usize;
+            let entries: Vec<usize> = (0..count)
+                .map(|i| table + i * SECTION_ENTRY_BYTES)
+                .collect();
+            let mut cuts = vec![8, PREAMBLE_BYTES, table, header - 16, header];
+            for &e in &entries {
+                let (off, len) = (
+                    u64_at(&file, e + 8) as usize,
+                    u64_at(&file, e + 16) as usize,
+                );
+                cuts.extend([e, off, off + len / 2, off + len]);
+            }
+            for cut in cuts {
+                for at in [cut.saturating_sub(1), cut, cut + 1] {
+                    if at >= file.len() {
+                        continue;
+                    }
+                    let e = decode(&file[..at]).expect_err("a truncated file decodes");
+                    assert!(
+                        e.to_string().contains("offset") || e.to_string().contains("section"),
+                        "{name} cut at {at}: {e}"
+                    );
+                    target(&file[..at]);
+                }
+            }
+            for &e in &entries {
+                let id = String::from_utf8_lossy(&file[e..e + 4])
+                    .trim_end()
+                    .to_string();
+                // offset, stored length and raw length forged, checksums valid.
+                for (field, value) in [
+                    (8, 1u64 << 40),
+                    (8, 1),
+                    (16, 1 << 40),
+                    (16, 0),
+                    (24, 1 << 33),
+                    (24, 3),
+                ] {
+                    let mut b = file.clone();
+                    b[e + field..e + field + 8].copy_from_slice(&value.to_le_bytes());
+                    reseal(&mut b);
+                    let err = decode(&b).expect_err("a forged table decodes");
+                    let msg = err.to_string();
+                    assert!(
+                        msg.contains(&format!("section {id}"))
+                            || msg.contains("section ")
+                            || msg.contains("offset"),
+                        "{name} {id} field {field} = {value}: {msg}"
+                    );
+                    target(&b);
+                }
+                // A payload byte flipped, not resealed: that section's checksum.
+                let off = u64_at(&file, e + 8) as usize;
+                let mut b = file.clone();
+                b[off] ^= 0x10;
+                let msg = decode(&b)
+                    .expect_err("a flipped payload decodes")
+                    .to_string();
+                assert!(
+                    msg.contains(&format!("section {id}")) && msg.contains("checksum"),
+                    "{name} {id}: {msg}"
+                );
+            }
+            for at in [0, 9, 13, 21, 25, table + 1, header - 1] {
+                let mut b = file.clone();
+                b[at] ^= 0x04;
+                let msg = decode(&b)
+                    .expect_err("a flipped header decodes")
+                    .to_string();
+                assert!(
+                    msg.contains("header, offset"),
+                    "{name} header flip at {at}: {msg}"
+                );
+            }
+        }
+    }
+
     /// A short seeded run of every target on the stable toolchain: mutated seeds (1 to 4
     /// mutations each, checksums resealed) must give an answer, never a panic. The long
     /// coverage-guided runs are `fuzz/` (see the README).

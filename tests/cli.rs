@@ -1035,6 +1035,50 @@ mod hardening {
             &vtex_capped(d, &["render", "zero.toml", "-o", "x.png"]),
             "not a regular file",
         );
+        // A patch set whose texel path names a device.
+        let plane = fixture("bases/plane.obj");
+        let lawn = fixture("samples/lawn.obj");
+        assert!(
+            vtex(
+                d,
+                &["bake", lawn.to_str().unwrap(), "-r", "8", "-o", "t.vtex"]
+            )
+            .status
+            .success()
+        );
+        assert!(
+            vtex(
+                d,
+                &[
+                    "map",
+                    plane.to_str().unwrap(),
+                    "--texel",
+                    "t.vtex",
+                    "--height",
+                    "0.1",
+                    "-o",
+                    "p.vpatch"
+                ]
+            )
+            .status
+            .success()
+        );
+        let mut set = vtex::format::vpatch::decode(
+            Path::new("p"),
+            &std::fs::read(d.join("p.vpatch")).expect("read"),
+        )
+        .expect("decodes");
+        set.texel.path = "/dev/zero".into();
+        std::fs::write(
+            d.join("p.vpatch"),
+            vtex::format::vpatch::encode(&set).expect("encodes"),
+        )
+        .expect("write");
+        std::fs::write(d.join("s.toml"), "[camera]\neye = [0.5, -1.0, 1.0]\ntarget = [0.5, 0.5, 0.0]\n[[texel]]\npatches = \"p.vpatch\"\n").expect("write");
+        assert_refused(
+            &vtex_capped(d, &["render", "s.toml", "-o", "x.png"]),
+            "p.vpatch:section TEXL: its texel: /dev/zero: not a regular file",
+        );
         // An OBJ whose material library is a device: a warning, the default colours, no hang.
         std::fs::write(
             d.join("m.obj"),
@@ -1493,6 +1537,24 @@ mod hardening {
             assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
             assert_eq!(stderr(&out), format!("{want}\n"), "{args:?}");
         }
+        // A path from a file with a terminal escape and 1 MiB long: escaped, and shortened.
+        let long = format!("\u{1b}[31m{}.vpatch", "x".repeat(1 << 20));
+        write(
+            "long.toml",
+            &format!(
+                "[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\n[[texel]]\npatches = \"{}\"\n",
+                long.replace('\u{1b}', "\\u001b")
+            ),
+        );
+        let out = vtex_capped(d, &["render", "long.toml", "-o", "x.png"]);
+        assert_eq!(out.status.code(), Some(2));
+        let err = stderr(&out);
+        assert_eq!(err.lines().count(), 1);
+        assert!(err.len() < 600, "{} bytes", err.len());
+        assert!(
+            !err.contains('\u{1b}') && err.contains("\\u{1b}[31m"),
+            "{err}"
+        );
         // A box that misses the mesh: a warning, and a zero area printed as 0, not -0.
         let out = vtex(
             d,

@@ -1131,6 +1131,14 @@ mod hardening {
         nodes.push(r#"{"mesh":0}"#.into());
         let bomb = format!("[{}]", nodes.join(","));
         std::fs::write(d.join("bomb.gltf"), gltf(&bomb, "[0]", TRIANGLE, 0)).expect("write");
+        // 3000 children of one node, each with the same 3000 children: 9 M placed nodes.
+        let wide = |to: usize| format!("[{}]", vec![to.to_string(); 3000].join(","));
+        let nodes = format!(
+            r#"[{{"children":{}}},{{"children":{}}},{{"mesh":0}}]"#,
+            wide(1),
+            wide(2)
+        );
+        std::fs::write(d.join("wide.gltf"), gltf(&nodes, "[0]", TRIANGLE, 0)).expect("write");
         std::fs::write(
             d.join("index.gltf"),
             gltf(r#"[{"mesh":0}]"#, "[0]", TRIANGLE, 7),
@@ -1164,6 +1172,7 @@ mod hardening {
         .expect("write");
         let cases: &[(&str, &str)] = &[
             ("bomb.gltf", "more than the limits"),
+            ("wide.gltf", "places 9003001 nodes"),
             (
                 "index.gltf",
                 "mesh 0 primitive 0: POSITION accessor 7 does not exist",

@@ -16,8 +16,8 @@ use std::path::{Path, PathBuf};
 /// At most this many triangles and node instances may be placed from one glTF file: a file
 /// that lists the same child many times over expands exponentially, so the count is taken over
 /// the node graph (memoised per node) before anything is placed.
-pub const MAX_PLACED_TRIANGLES: u64 = 50_000_000;
-pub const MAX_PLACED_NODES: u64 = 10_000_000;
+pub const MAX_PLACED_TRIANGLES: u64 = 20_000_000;
+pub const MAX_PLACED_NODES: u64 = 1_000_000;
 
 /// Parse the glTF or GLB `bytes` of `path` (its buffers resolve from `path`'s folder).
 pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Result<Mesh> {

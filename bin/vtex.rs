@@ -323,10 +323,9 @@ impl vtex::build::Observer for BuildLines {
             bar.finish_and_clear();
         }
         use vtex::build::Status;
+        // Lines go above the spinners: stderr for diagnostics, stdout for the step lines.
         let say = |line: String| match &self.multi {
-            Some(m) => {
-                let _ = m.println(line);
-            }
+            Some(m) => m.suspend(|| eprintln!("{line}")),
             None => eprintln!("{line}"),
         };
         if self.explain {
@@ -356,9 +355,7 @@ impl vtex::build::Observer for BuildLines {
                 Status::Failed | Status::NotRun => return,
             };
             match &self.multi {
-                Some(m) => {
-                    let _ = m.println(text);
-                }
+                Some(m) => m.suspend(|| emit(&text)),
                 None => emit(&text),
             }
         }

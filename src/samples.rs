@@ -171,6 +171,14 @@ fn mtl(materials: &[(&str, [f64; 3])]) -> String {
     text
 }
 
+/// A point on the ground of grid cell `(i, j)` of an `n x n` grid over the unit tile, at a
+/// random fraction in `[lo, hi)` of the cell along each axis (x drawn first, then y).
+fn cell_point(rng: &mut Rng, i: f64, j: f64, n: f64, lo: f64, hi: f64) -> DVec3 {
+    let x = (i + rng.range(lo, hi)) / n;
+    let y = (j + rng.range(lo, hi)) / n;
+    DVec3::new(x, y, 0.0)
+}
+
 /// 16 grass blades with a V section, jittered on a 4x4 grid of the tile, bent, crossing sides.
 pub fn lawn() -> String {
     let mut o = Obj::new(
@@ -181,11 +189,7 @@ pub fn lawn() -> String {
     let mut rng = Rng::new(0x1a1e);
     for b in 0..16 {
         let (i, j) = ((b % 4) as f64, (b / 4) as f64);
-        let base = DVec3::new(
-            (i + rng.range(0.1, 0.9)) / 4.0,
-            (j + rng.range(0.1, 0.9)) / 4.0,
-            0.0,
-        );
+        let base = cell_point(&mut rng, i, j, 4.0, 0.1, 0.9);
         let height = rng.range(0.6, 0.95);
         let width = rng.range(0.035, 0.055);
         let facing = rng.range(0.0, TAU);
@@ -232,11 +236,7 @@ pub fn hair() -> String {
     let mut rng = Rng::new(0x0a12);
     for h in 0..64 {
         let (i, j) = ((h % 8) as f64, (h / 8) as f64);
-        let base = DVec3::new(
-            (i + rng.range(0.0, 1.0)) / 8.0,
-            (j + rng.range(0.0, 1.0)) / 8.0,
-            0.0,
-        );
+        let base = cell_point(&mut rng, i, j, 8.0, 0.0, 1.0);
         let lean = rng.range(0.0, TAU);
         let amount = rng.range(0.05, 0.2);
         let height = rng.range(0.8, 0.95);
@@ -264,11 +264,7 @@ pub fn velvet() -> String {
     for h in 0..64 {
         let (i, j) = ((h % 8) as f64, (h / 8) as f64);
         // Kept 0.02 off the sides so no fibre crosses the tile's border.
-        let base = DVec3::new(
-            (i + rng.range(0.2, 0.8)) / 8.0,
-            (j + rng.range(0.2, 0.8)) / 8.0,
-            0.0,
-        );
+        let base = cell_point(&mut rng, i, j, 8.0, 0.2, 0.8);
         let height = rng.range(0.85, 0.95);
         o.line(&format!("g fibre{h:02}"));
         o.tube(&[base, base + DVec3::Z * height], 6, |_| 0.01);
@@ -286,11 +282,7 @@ pub fn forest() -> String {
     let mut rng = Rng::new(0xf0e5);
     for t in 0..9 {
         let (i, j) = ((t % 3) as f64, (t / 3) as f64);
-        let base = DVec3::new(
-            (i + rng.range(0.35, 0.65)) / 3.0,
-            (j + rng.range(0.35, 0.65)) / 3.0,
-            0.0,
-        );
+        let base = cell_point(&mut rng, i, j, 3.0, 0.35, 0.65);
         let height = rng.range(0.75, 0.95);
         o.line(&format!("g trunk{t}"));
         o.line("usemtl bark");

@@ -40,6 +40,10 @@ struct Common {
     /// a bigger file is refused before it is decoded.
     #[arg(long, global = true, default_value_t = vtex::limits::DEFAULT_MAX_MEMORY >> 20)]
     max_memory: u64,
+    /// Worker threads for the parallel stages (default: the cores, or RAYON_NUM_THREADS).
+    /// Outputs are byte-identical at any count. (`vtex build -j` is the steps run at once.)
+    #[arg(long, global = true)]
+    threads: Option<usize>,
     /// The most samples (width x height x spp) one render may take.
     #[arg(long, global = true, default_value_t = vtex::limits::DEFAULT_MAX_SAMPLES)]
     max_samples: u64,
@@ -98,6 +102,23 @@ enum Command {
         /// Add the per-level table.
         #[arg(short = 'l', long = "levels")]
         levels: bool,
+    },
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell) on stdout.
+    #[command(
+        after_help = "Example:\n  vtex completions bash > /etc/bash_completion.d/vtex\n  vtex completions zsh > ~/.zfunc/_vtex"
+    )]
+    Completions {
+        #[arg(value_enum)]
+        shell: clap_complete::Shell,
+    },
+    /// Print the man page (roff) on stdout, or write one page per subcommand into a folder.
+    #[command(
+        after_help = "Example:\n  vtex man | man -l -\n  vtex man -o /usr/local/share/man/man1"
+    )]
+    Man {
+        /// Write `vtex.1` and `vtex-SUBCOMMAND.1` into this folder instead.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
     },
     /// Write the paper's sample meshes and base meshes (the committed fixtures) into a folder.
     #[command(after_help = "Example:\n  vtex samples -o fixtures")]
@@ -422,6 +443,32 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
     Ok(())
 }
 
+/// The man pages, generated from the same clap definitions as `--help`.
+fn man(output: Option<&std::path::Path>) -> Result<()> {
+    let cmd = <Cli as clap::CommandFactory>::command();
+    let page = |c: &clap::Command| -> Result<Vec<u8>> {
+        let mut out = Vec::new();
+        clap_mangen::Man::new(c.clone())
+            .render(&mut out)
+            .map_err(|e| Error::failure(format!("man page: {e}")))?;
+        Ok(out)
+    };
+    let Some(dir) = output else {
+        emit(String::from_utf8_lossy(&page(&cmd)?).trim_end());
+        return Ok(());
+    };
+    if !dir.is_dir() {
+        return Err(Error::input(dir, None, "is not a folder"));
+    }
+    vtex::io::write_atomic(&dir.join("vtex.1"), &page(&cmd)?)?;
+    for sub in cmd.get_subcommands() {
+        let name = format!("vtex-{}", sub.get_name());
+        let sub = sub.clone().name(name.clone());
+        vtex::io::write_atomic(&dir.join(format!("{name}.1")), &page(&sub)?)?;
+    }
+    Ok(())
+}
+
 fn render(args: &RenderArgs, common: &Common) -> Result<()> {
     if let Some(d) = &args.depfile {
         vtex::io::check_output(d, "--depfile", &["d", "dep"], &[&args.scene, &args.output])?;
@@ -454,6 +501,15 @@ fn run(cli: Cli) -> Result<()> {
     let common = cli.common.clone();
     vtex::limits::set_max_memory(common.max_memory.saturating_mul(1 << 20));
     vtex::limits::set_max_samples(common.max_samples);
+    if let Some(n) = common.threads {
+        if n == 0 {
+            return Err(Error::usage("--threads 0: expected at least 1"));
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .map_err(|e| Error::failure(format!("--threads {n}: {e}")))?;
+    }
     match cli.command {
         Command::Voxelize(a) => {
             let o = steps::voxelize(&a.input, &a.output, &a.voxel, &Bar::new(&common))?;
@@ -475,6 +531,14 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Render(args) => render(&args, &common),
         Command::Build(args) => build(&args, &common),
+        Command::Completions { shell } => {
+            let mut cmd = <Cli as clap::CommandFactory>::command();
+            let mut out = Vec::new();
+            clap_complete::generate(shell, &mut cmd, "vtex", &mut out);
+            emit(String::from_utf8_lossy(&out).trim_end());
+            Ok(())
+        }
+        Command::Man { output } => man(output.as_deref()),
         Command::Compare { a, b, diff, params } => {
             report(&common, &steps::compare(&a, &b, diff.as_deref(), &params)?);
             Ok(())

@@ -352,11 +352,24 @@ pub struct CompareParams {
     #[arg(long, default_value_t = 4.0, allow_hyphen_values = true)]
     #[serde(default = "default_diff_scale")]
     pub diff_scale: f64,
+    /// Fail (exit code 1) when the RMSE exceeds this: a build step that fails on a visual
+    /// regression.
+    #[arg(long)]
+    #[serde(default)]
+    pub max_rmse: Option<f64>,
+    /// Fail (exit code 1) when the mean FLIP exceeds this.
+    #[arg(long)]
+    #[serde(default)]
+    pub max_flip: Option<f64>,
 }
 
 impl Default for CompareParams {
     fn default() -> Self {
-        CompareParams { diff_scale: 4.0 }
+        CompareParams {
+            diff_scale: 4.0,
+            max_rmse: None,
+            max_flip: None,
+        }
     }
 }
 
@@ -646,6 +659,13 @@ pub fn render(
 
 /// Compare two images; with `diff`, also write the difference map.
 pub fn compare(a: &Path, b: &Path, diff: Option<&Path>, params: &CompareParams) -> Result<Outcome> {
+    for (flag, v) in [("max-rmse", params.max_rmse), ("max-flip", params.max_flip)] {
+        if let Some(v) = v.filter(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(Error::usage(format!(
+                "--{flag} {v}: expected a finite number >= 0"
+            )));
+        }
+    }
     if let Some(d) = diff {
         crate::io::check_output(d, "--diff", IMAGE_EXT, &[a, b])?;
         if !(params.diff_scale.is_finite() && params.diff_scale > 0.0) {
@@ -670,6 +690,19 @@ pub fn compare(a: &Path, b: &Path, diff: Option<&Path>, params: &CompareParams) 
         "rmse {:.6}  psnr {:.2} dB  mae {:.6}  flip {:.4}  mean {:.4?} vs {:.4?}  ({}x{})",
         c.rmse, c.psnr, c.mae, c.flip, c.mean_a, c.mean_b, c.width, c.height
     );
+    // The difference map is written first: it is what one looks at when the limit fails.
+    for (what, got, limit) in [
+        ("rmse", c.rmse, params.max_rmse),
+        ("flip", c.flip, params.max_flip),
+    ] {
+        if let Some(limit) = limit.filter(|l| got > *l) {
+            return Err(Error::failure(format!(
+                "{} vs {}: {what} {got:.6} exceeds --max-{what} {limit} ({line})",
+                crate::io::shown(a),
+                crate::io::shown(b)
+            )));
+        }
+    }
     let writes: Vec<&Path> = diff.into_iter().collect();
     Ok(outcome(
         json,

@@ -102,6 +102,13 @@ enum Command {
         /// Add the per-level table.
         #[arg(short = 'l', long = "levels")]
         levels: bool,
+        /// For a texel: also write this image (.png or .exr) of the texel rendered at each
+        /// octree level side by side, labelled with level, resolution and stored nodes.
+        #[arg(long)]
+        preview: Option<PathBuf>,
+        /// The side of each preview panel, in pixels.
+        #[arg(long, default_value_t = 160)]
+        preview_size: u32,
     },
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell) on stdout.
     #[command(
@@ -543,7 +550,24 @@ fn run(cli: Cli) -> Result<()> {
             report(&common, &steps::compare(&a, &b, diff.as_deref(), &params)?);
             Ok(())
         }
-        Command::Inspect { file, levels } => inspect(&file, levels, &common),
+        Command::Inspect {
+            file,
+            levels,
+            preview,
+            preview_size,
+        } => {
+            if let Some(p) = &preview {
+                steps::check_preview(&file, p, preview_size)?;
+            }
+            inspect(&file, levels, &common)?;
+            if let Some(p) = &preview {
+                let o = steps::preview(&file, p, preview_size)?;
+                if !common.quiet && !common.json {
+                    emit(&o.line);
+                }
+            }
+            Ok(())
+        }
         Command::Samples { output } => {
             let written = vtex::samples::write_all(&output)?;
             if common.json {

@@ -742,3 +742,110 @@ pub fn depfile(target: &Path, deps: &[PathBuf]) -> String {
     text.push('\n');
     text
 }
+
+/// The checks of `preview`, before any work.
+pub fn check_preview(texel: &Path, output: &Path, size: u32) -> Result<()> {
+    crate::io::check_output(output, "--preview", IMAGE_EXT, &[texel])?;
+    if !(16..=2048).contains(&size) {
+        return Err(Error::usage(format!(
+            "--preview-size {size}: expected 16..2048 pixels"
+        )));
+    }
+    Ok(())
+}
+
+/// The texel rendered at each octree level side by side (the leaves, then every coarser level
+/// down to 4^3), each panel `size` pixels square and labelled with its level, resolution and
+/// stored nodes: the paper's figure 4 row, for `vtex inspect --preview`.
+pub fn preview(texel: &Path, output: &Path, size: u32) -> Result<Outcome> {
+    check_preview(texel, output, size)?;
+    let bytes = crate::io::read_input(texel)?;
+    let t = crate::format::vtex::decode(texel, &bytes)?;
+    let octree = &t.octree;
+    // The unit square the texel stands on, as the loader reads base meshes.
+    let tmp = tempfile::tempdir().map_err(|e| Error::failure(format!("temporary folder: {e}")))?;
+    let plane = tmp.path().join("plane.obj");
+    std::fs::write(
+        &plane,
+        "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nf 1/1 2/2 3/3 4/4\n",
+    )
+    .map_err(|e| Error::failure(format!("temporary plane: {e}")))?;
+    let absolute = std::path::absolute(texel).map_err(|e| Error::input(texel, None, e))?;
+    let table: toml::Table = toml::toml! {
+        background = [0.55, 0.7, 0.9]
+        ambient = [0.12, 0.14, 0.18]
+        [camera]
+        eye = [0.5, -1.3, 1.1]
+        target = [0.5, 0.5, 0.3]
+        fov = 40.0
+        [[light]]
+        kind = "directional"
+        direction = [-0.4, 0.6, -1.0]
+        color = [1.0, 0.97, 0.9]
+        intensity = 2.5
+    };
+    let mut table = table;
+    let mut desc = toml::Table::new();
+    desc.insert("mesh".into(), plane.display().to_string().into());
+    desc.insert("texel".into(), absolute.display().to_string().into());
+    desc.insert("height".into(), 1.0.into());
+    desc.insert(
+        "base_color".into(),
+        toml::Value::Array(vec![0.2.into(), 0.15.into(), 0.08.into()]),
+    );
+    table.insert(
+        "texel".into(),
+        toml::Value::Array(vec![toml::Value::Table(desc)]),
+    );
+    let source = crate::render::scene::Source {
+        origin: texel.to_path_buf(),
+        inline: Some(table),
+        dir: tmp.path().to_path_buf(),
+        outputs: Default::default(),
+    };
+    let mut loaded = crate::render::scene::load_source(&source)?;
+    let depth = octree.levels() as u32 - 1;
+    let options = crate::render::trace::RenderOptions {
+        width: Some(size),
+        height: Some(size),
+        spp: Some(1),
+        mode: crate::render::trace::Mode::Volume,
+    };
+    let mut panels = Vec::new();
+    for level in (depth.min(2)..=depth).rev() {
+        loaded.scene.max_level = level as f64;
+        let (mut img, _) =
+            crate::render::trace::render(&loaded.scene, &options, &crate::progress::Silent)?;
+        let res = 1u64 << level;
+        let lines = [
+            format!("L{level}"),
+            format!("{res}^3"),
+            octree.level_counts[level as usize].to_string(),
+        ];
+        crate::render::image::draw_label(&mut img, 4, 4, &lines, (size / 80).max(1));
+        panels.push(img);
+    }
+    let image = crate::render::image::montage(&panels)?;
+    let written = crate::render::image::write(output, &image)?;
+    let json = json!({
+        "preview": output.display().to_string(),
+        "levels": panels.len(),
+        "width": image.width,
+        "height": image.height,
+        "file_bytes": written,
+    });
+    let line = format!(
+        "{}: {} levels side by side, {}x{}",
+        output.display(),
+        panels.len(),
+        image.width,
+        image.height
+    );
+    Ok(Outcome {
+        json,
+        line,
+        warnings: Vec::new(),
+        reads: vec![texel.to_path_buf()],
+        writes: vec![output.to_path_buf()],
+    })
+}

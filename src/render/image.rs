@@ -90,6 +90,66 @@ fn extension(path: &Path) -> Option<String> {
         .map(|e| e.to_ascii_lowercase())
 }
 
+/// 3 x 5 pixel glyphs (rows top to bottom, 3 bits each, high bit left) for labels: digits,
+/// `L`, `^`, `x` and space.
+fn glyph(c: char) -> [u8; 5] {
+    match c {
+        '0' => [7, 5, 5, 5, 7],
+        '1' => [2, 6, 2, 2, 7],
+        '2' => [7, 1, 7, 4, 7],
+        '3' => [7, 1, 7, 1, 7],
+        '4' => [5, 5, 7, 1, 1],
+        '5' => [7, 4, 7, 1, 7],
+        '6' => [7, 4, 7, 5, 7],
+        '7' => [7, 1, 1, 1, 1],
+        '8' => [7, 5, 7, 5, 7],
+        '9' => [7, 5, 7, 1, 7],
+        'L' => [4, 4, 4, 4, 7],
+        '^' => [2, 5, 0, 0, 0],
+        'x' => [0, 5, 2, 5, 0],
+        _ => [0; 5],
+    }
+}
+
+/// Write `lines` into the image from `(x, y)` (top left), white on a black outline, each glyph
+/// pixel `scale` pixels wide; characters without a glyph are blanks.
+pub fn draw_label(img: &mut Image, x: u32, y: u32, lines: &[String], scale: u32) {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let mut put = |px: i64, py: i64, v: f32| {
+        if (0..w).contains(&px) && (0..h).contains(&py) {
+            img.pixels[(py * w + px) as usize] = [v; 3];
+        }
+    };
+    for pass in 0..2 {
+        for (row, line) in lines.iter().enumerate() {
+            for (col, c) in line.chars().enumerate() {
+                let g = glyph(c);
+                for (gy, bits) in g.iter().enumerate() {
+                    for gx in 0..3 {
+                        if bits & (4 >> gx) == 0 {
+                            continue;
+                        }
+                        let x0 = x as i64 + (col as i64 * 4 + gx) * scale as i64;
+                        let y0 = y as i64 + (row as i64 * 7 + gy as i64) * scale as i64;
+                        for dy in 0..scale as i64 {
+                            for dx in 0..scale as i64 {
+                                if pass == 0 {
+                                    // The outline: the glyph's pixels spread by one.
+                                    for (ox, oy) in [(-1, 0), (1, 0), (0, -1), (0, 1)] {
+                                        put(x0 + dx + ox, y0 + dy + oy, 0.0);
+                                    }
+                                } else {
+                                    put(x0 + dx, y0 + dy, 1.0);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Images side by side, left to right, on a common height (shorter ones padded with black at
 /// the bottom): one picture of several renders, as the paper's figure 4 shows its levels.
 pub fn montage(images: &[Image]) -> Result<Image> {

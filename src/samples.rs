@@ -76,6 +76,18 @@ impl Obj {
     }
 
     /// A closed axis-aligned box from `lo` to `hi`, faces outward.
+    /// The quads of an `(nx + 1) x (ny + 1)` grid of vertices (and texture coordinates of the
+    /// same index) written row by row as the first of the file.
+    fn grid_quads(&mut self, nx: u32, ny: u32) {
+        for j in 0..ny {
+            for i in 0..nx {
+                let a = j * (nx + 1) + i + 1;
+                let q = [a, a + 1, a + nx + 2, a + nx + 1];
+                self.f_uv(&q.map(|k| (k, k)));
+            }
+        }
+    }
+
     fn cuboid(&mut self, lo: DVec3, hi: DVec3) {
         let c = |x: bool, y: bool, z: bool| {
             DVec3::new(
@@ -443,13 +455,7 @@ pub fn hill() -> String {
             o.vt(x, y);
         }
     }
-    for j in 0..ny {
-        for i in 0..nx {
-            let a = j * (nx + 1) + i + 1;
-            let q = [a, a + 1, a + nx + 2, a + nx + 1];
-            o.f_uv(&q.map(|k| (k, k)));
-        }
-    }
+    o.grid_quads(nx, ny);
     o.text
 }
 
@@ -470,13 +476,7 @@ pub fn field() -> String {
             o.vt(x, y);
         }
     }
-    for j in 0..ny {
-        for i in 0..nx {
-            let a = j * (nx + 1) + i + 1;
-            let q = [a, a + 1, a + nx + 2, a + nx + 1];
-            o.f_uv(&q.map(|k| (k, k)));
-        }
-    }
+    o.grid_quads(nx, ny);
     o.text
 }
 

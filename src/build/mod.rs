@@ -78,6 +78,23 @@ pub struct StepReport {
     pub error: Option<String>,
 }
 
+impl StepReport {
+    /// The report of a step that did not run (`status`: not-run or would-run).
+    fn unrun(step: &Step, status: Status, reason: String) -> StepReport {
+        StepReport {
+            name: step.name.clone(),
+            kind: step.kind.name(),
+            status,
+            reason,
+            seconds: 0.0,
+            line: String::new(),
+            stats: Value::Null,
+            warnings: Vec::new(),
+            error: None,
+        }
+    }
+}
+
 /// What a build did.
 #[derive(Debug, Clone)]
 pub struct Report {
@@ -504,17 +521,11 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                 .find(|&&d| reports[d].status == Status::WouldRun)
                 .map(|&d| m.steps[d].name.clone());
             let r = match upstream {
-                Some(d) => StepReport {
-                    name: m.steps[i].name.clone(),
-                    kind: m.steps[i].kind.name(),
-                    status: Status::WouldRun,
-                    reason: format!("input @{d} would be rebuilt"),
-                    seconds: 0.0,
-                    line: String::new(),
-                    stats: Value::Null,
-                    warnings: Vec::new(),
-                    error: None,
-                },
+                Some(d) => StepReport::unrun(
+                    &m.steps[i],
+                    Status::WouldRun,
+                    format!("input @{d} would be rebuilt"),
+                ),
                 None => process(i),
             };
             reports.push(r);
@@ -551,7 +562,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                                 if s.taken[i] {
                                     continue;
                                 }
-                                let states: Vec<Option<Status>> = deps[i]
+                                let states: Vec<Option<Status>> = needs
                                     .iter()
                                     .map(|&d| s.reports[d].as_ref().map(|r| r.status))
                                     .collect();
@@ -560,17 +571,11 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                                 }) {
                                     let d = &m.steps[needs[pos]].name;
                                     s.taken[i] = true;
-                                    let r = StepReport {
-                                        name: m.steps[i].name.clone(),
-                                        kind: m.steps[i].kind.name(),
-                                        status: Status::NotRun,
-                                        reason: format!("needs @{d}, which failed"),
-                                        seconds: 0.0,
-                                        line: String::new(),
-                                        stats: Value::Null,
-                                        warnings: Vec::new(),
-                                        error: None,
-                                    };
+                                    let r = StepReport::unrun(
+                                        &m.steps[i],
+                                        Status::NotRun,
+                                        format!("needs @{d}, which failed"),
+                                    );
                                     observer.finished(&r);
                                     s.reports[i] = Some(r);
                                     wake.notify_all();

@@ -818,6 +818,23 @@ mod render {
     }
 }
 
+/// Bake the lawn sample at `resolution` (and `extra` flags) into `d/t.vtex`.
+fn bake_lawn(d: &Path, resolution: &str, extra: &[&str]) -> PathBuf {
+    let lawn = fixture("samples/lawn.obj");
+    let mut args = vec![
+        "bake",
+        lawn.to_str().unwrap(),
+        "-r",
+        resolution,
+        "-o",
+        "t.vtex",
+    ];
+    args.extend_from_slice(extra);
+    let out = vtex(d, &args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    d.join("t.vtex")
+}
+
 /// Run vtex under a 2 GiB address-space cap: a memory bomb fails instead of taking the machine.
 fn vtex_capped(dir: &Path, args: &[&str]) -> Output {
     Command::new("sh")
@@ -843,21 +860,7 @@ mod hardening {
     use super::*;
 
     fn lawn_texel(d: &Path) -> PathBuf {
-        let lawn = fixture("samples/lawn.obj");
-        let out = vtex(
-            d,
-            &[
-                "bake",
-                lawn.to_str().unwrap(),
-                "-r",
-                "16",
-                "--cyclic",
-                "-o",
-                "t.vtex",
-            ],
-        );
-        assert!(out.status.success(), "{}", stderr(&out));
-        d.join("t.vtex")
+        bake_lawn(d, "16", &["--cyclic"])
     }
 
     #[test]
@@ -1037,15 +1040,7 @@ mod hardening {
         );
         // A patch set whose texel path names a device.
         let plane = fixture("bases/plane.obj");
-        let lawn = fixture("samples/lawn.obj");
-        assert!(
-            vtex(
-                d,
-                &["bake", lawn.to_str().unwrap(), "-r", "8", "-o", "t.vtex"]
-            )
-            .status
-            .success()
-        );
+        bake_lawn(d, "8", &[]);
         assert!(
             vtex(
                 d,
@@ -1192,13 +1187,6 @@ mod hardening {
         assert!(!d.join("x.vleaf").exists());
     }
 
-    /// Recompute a container's header checksum after its fixed fields were forged.
-    fn reseal(bytes: &mut [u8]) {
-        let header = u32::from_le_bytes(bytes[12..16].try_into().expect("4 bytes")) as usize;
-        let sum = blake3::hash(&bytes[..header - 16]);
-        bytes[header - 16..header].copy_from_slice(&sum.as_bytes()[..16]);
-    }
-
     #[test]
     fn forged_counts_and_decompression_bombs_are_refused_before_allocating() {
         let dir = tempfile::tempdir().expect("tempdir");
@@ -1216,25 +1204,21 @@ mod hardening {
             ],
         );
         assert!(out.status.success(), "{}", stderr(&out));
-        let out = vtex(
-            d,
-            &["bake", lawn.to_str().unwrap(), "-r", "16", "-o", "t.vtex"],
-        );
-        assert!(out.status.success(), "{}", stderr(&out));
+        bake_lawn(d, "16", &[]);
         let leaves = std::fs::read(d.join("l.vleaf")).expect("read");
         let texel = std::fs::read(d.join("t.vtex")).expect("read");
         // A checksum-valid 512^3 leaves file claiming every voxel (134 M leaves, ~15 GiB).
         let mut forged = leaves.clone();
         forged[28..32].copy_from_slice(&512u32.to_le_bytes());
         forged[32..40].copy_from_slice(&(512u64 * 512 * 512).to_le_bytes());
-        reseal(&mut forged);
+        vtex::format::container::reseal(&mut forged);
         std::fs::write(d.join("full.vleaf"), &forged).expect("write");
         // A checksum-valid 512^3 texel claiming a full octree.
         let mut forged = texel.clone();
         forged[28..32].copy_from_slice(&512u32.to_le_bytes());
         forged[32..36].copy_from_slice(&10u32.to_le_bytes());
         forged[36..44].copy_from_slice(&(512u64 * 512 * 512).to_le_bytes());
-        reseal(&mut forged);
+        vtex::format::container::reseal(&mut forged);
         std::fs::write(d.join("full.vtex"), &forged).expect("write");
         // A zstd bomb: 256 MiB of zeros (a few KiB stored) as the key section of 10 leaves.
         let zeros = vec![0u8; 256 << 20];
@@ -1284,14 +1268,9 @@ mod hardening {
     fn cpu_bombs_are_refused() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();
-        let lawn = fixture("samples/lawn.obj");
         let plane = fixture("bases/plane.obj");
         let plane = plane.to_str().unwrap();
-        let out = vtex(
-            d,
-            &["bake", lawn.to_str().unwrap(), "-r", "8", "-o", "t.vtex"],
-        );
-        assert!(out.status.success(), "{}", stderr(&out));
+        bake_lawn(d, "8", &[]);
         let cases: &[(&[&str], &str)] = &[
             (
                 &[
@@ -2138,20 +2117,7 @@ mod preview {
     fn inspect_preview_shows_every_level_down_to_4_cubed_labelled() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();
-        let lawn = fixture("samples/lawn.obj");
-        let o = vtex(
-            d,
-            &[
-                "bake",
-                lawn.to_str().unwrap(),
-                "-r",
-                "32",
-                "--cyclic",
-                "-o",
-                "t.vtex",
-            ],
-        );
-        assert!(o.status.success(), "{}", stderr(&o));
+        bake_lawn(d, "32", &["--cyclic"]);
         let o = vtex(
             d,
             &[

@@ -1743,6 +1743,12 @@ mod build {
         assert!(ran.is_empty());
         assert_eq!(v["steps_would_run"], 7, "{v}");
         assert!(!d.join("out").exists() && !d.join(".vtex-build").exists());
+        let (_, ran) = build(d, &["-n", "--out", "elsewhere"]);
+        assert!(ran.is_empty());
+        assert!(
+            !d.join("elsewhere").exists(),
+            "a dry run makes no output folder"
+        );
         build(d, &[]);
         pipeline(d, 32);
         let (v, _) = build(d, &["--dry-run"]);

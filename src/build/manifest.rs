@@ -221,19 +221,15 @@ fn line_of(text: &str, kind: &str, name: &str, key: Option<&str>) -> usize {
 /// Read and check a manifest. `out`: the output folder (default: the manifest's folder).
 pub fn load(path: &Path, out: Option<&Path>) -> Result<Manifest> {
     let text = crate::io::read_input_text(path)?;
-    // Refuse a bad manifest before the output folder is made.
-    toml::from_str::<RawManifest>(&text).map_err(|e| toml_error(path, &text, &e))?;
     let dir = crate::io::parent_dir(path)
         .canonicalize()
         .map_err(|e| Error::input(path, None, format!("its folder: {e}")))?;
+    // The output folder need not exist yet (`vtex build` makes it when it runs a step).
     let out = match out {
-        Some(o) => {
-            std::fs::create_dir_all(o).map_err(|e| {
-                Error::input(o, None, format!("cannot create the output folder: {e}"))
-            })?;
-            o.canonicalize()
-                .map_err(|e| Error::input(o, None, format!("output folder: {e}")))?
-        }
+        Some(o) => o
+            .canonicalize()
+            .or_else(|_| std::path::absolute(o))
+            .map_err(|e| Error::input(o, None, format!("output folder: {e}")))?,
         None => dir.clone(),
     };
     parse(&text, path, &dir, &out)

@@ -539,6 +539,13 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         });
     }
 
+    std::fs::create_dir_all(&m.out).map_err(|e| {
+        Error::input(
+            &m.out,
+            None,
+            format!("cannot create the output folder: {e}"),
+        )
+    })?;
     let jobs = if options.jobs == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {

@@ -604,9 +604,8 @@ pub fn render(
     let start = Instant::now();
     crate::io::check_output(output, "output", IMAGE_EXT, &[source.origin()])?;
     let loaded = crate::render::scene::load_source(source)?;
-    for f in &loaded.files {
-        crate::io::same_as_input(output, "output", &[f.as_path()])?;
-    }
+    let read: Vec<&Path> = loaded.files.iter().map(|f| f.as_path()).collect();
+    crate::io::same_as_input(output, "output", &read)?;
     let scene = &loaded.scene;
     let load_seconds = start.elapsed().as_secs_f64();
     let options = crate::render::trace::RenderOptions {

@@ -194,11 +194,9 @@ const FILTER_KEYS: &[&str] = &["rule", "tolerance", "kd", "ks", "shininess"];
 
 /// The line of `key` inside the table `[kind.name]` (the header's line when not found).
 fn line_of(text: &str, kind: &str, name: &str, key: Option<&str>) -> usize {
-    let header = format!("[{kind}.{name}]");
     let lines: Vec<&str> = text.lines().collect();
-    let Some(h) = lines
-        .iter()
-        .position(|l| l.trim().replace(' ', "") == header)
+    let Some(h) =
+        crate::error::toml_table_line(text, &format!("{kind}.{name}"), None).map(|line| line - 1)
     else {
         return 1;
     };

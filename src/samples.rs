@@ -491,6 +491,23 @@ pub fn strip() -> String {
     o.text
 }
 
+/// A standing 0.23 x 0.21 quad in the x-z plane (u along x, v up along z, its normal towards
+/// -y): the base a glTF asset (y up) stands on, its depth along the normal.
+pub fn wall() -> String {
+    let mut o = Obj::new("wall: one standing 0.23 x 0.21 quad, facing -y", None);
+    for (x, z, u, v) in [
+        (0.0, 0.0, 0.0, 0.0),
+        (0.23, 0.0, 1.0, 0.0),
+        (0.23, 0.21, 1.0, 1.0),
+        (0.0, 0.21, 0.0, 1.0),
+    ] {
+        o.v(DVec3::new(x, 0.0, z));
+        o.vt(u, v);
+    }
+    o.f_uv(&[(1, 1), (2, 2), (3, 3), (4, 4)]);
+    o.text
+}
+
 /// A torus of 24 x 10 = 240 quads, major radius 1, minor 0.35, with seamed UVs (fig. 9).
 pub fn torus() -> String {
     let mut o = Obj::new(
@@ -600,6 +617,7 @@ pub fn all() -> Vec<(&'static str, String)> {
         ("bases/hill.obj", hill()),
         ("bases/field.obj", field()),
         ("bases/strip.obj", strip()),
+        ("bases/wall.obj", wall()),
         ("bases/torus.obj", torus()),
         ("bases/cubes.obj", cubes()),
     ]

@@ -139,6 +139,11 @@ pub struct VoxelParams {
     #[arg(long, default_value_t = crate::voxelize::DEFAULT_MAX_VOXELS)]
     #[serde(default = "default_max_voxels")]
     pub max_voxels: u64,
+    /// Treat every material as opaque: texture alpha, `alphaMode` and OBJ `d`/`map_d` do not
+    /// cut the surface (textures still give the colour).
+    #[arg(long)]
+    #[serde(default)]
+    pub ignore_alpha: bool,
 }
 
 fn coverage() -> DensityArg {
@@ -154,6 +159,7 @@ impl Default for VoxelParams {
             cyclic: false,
             density: DensityArg::Coverage,
             max_voxels: crate::voxelize::DEFAULT_MAX_VOXELS,
+            ignore_alpha: false,
         }
     }
 }
@@ -182,6 +188,7 @@ impl VoxelParams {
                 DensityArg::Area => crate::voxelize::DensityMode::Area,
             },
             max_voxels: self.max_voxels,
+            ignore_alpha: self.ignore_alpha,
         })
     }
 }
@@ -417,6 +424,7 @@ pub fn voxelize(
         "solid_voxels": stats.solid_voxels,
         "pieces": stats.pieces,
         "area": stats.area + 0.0,
+        "geometric_area": stats.geometric_area + 0.0,
         "resolution": options.resolution,
         "bounds": [leaves.bounds.0.to_array(), leaves.bounds.1.to_array()],
         "file_bytes": bytes.len(),
@@ -533,6 +541,7 @@ pub fn bake(
         "triangles": stats.triangles,
         "voxels": stats.voxels,
         "area": stats.area + 0.0,
+        "geometric_area": stats.geometric_area + 0.0,
     });
     let (json, line) = filter_and_write(&leaves, filter, output, start, extra)?;
     let mut warnings = mesh.warnings;

@@ -10,7 +10,14 @@
 //!   eigenvectors are the ellipsoid's axes `e_i`,
 //! - the exact projected area per unit area along each axis, `p_i = sum a |n . e_i| / sum a`,
 //!   which sets the ellipsoid's lengths (its apparent surface along `e_i` is proportional to `p_i`),
-//! - the area-weighted albedo from the material colours.
+//! - the area-weighted albedo from the material colours, textures and vertex colours,
+//! - coverage from alpha: a piece counts only its covered part. Where a material varies (a base
+//!   colour or alpha texture, vertex colours), each piece is integrated by sub-sampling: its fan
+//!   triangles are cut into `k^2` equal sub-triangles, `k` chosen so that a sample covers about
+//!   one texel, and each centroid gives colour and coverage (`AlphaMode`: opaque 1, mask a step
+//!   at the cutoff, blend alpha). The piece's area and area vector are scaled by its covered
+//!   fraction (a piece is planar, so its moments scale the same way) and its albedo is the
+//!   coverage-weighted mean.
 //!
 //! Density (`rho`, per unit length of the reference volume) is chosen so that `rho sigma(w)` is the
 //! extinction of the pieces along `w`: `rho = A / V * mean(p_i)` (`DensityMode::Area`, the
@@ -25,7 +32,7 @@
 use crate::ellipsoid::{Ellipsoid, StoredEllipsoid};
 use crate::error::{Error, Result};
 use crate::math::Sym3;
-use crate::mesh::Mesh;
+use crate::mesh::{Corner, Material, Mesh, NONE};
 use crate::progress::Progress;
 use glam::{DVec3, Vec3};
 use rayon::prelude::*;
@@ -61,6 +68,8 @@ pub struct VoxelizeOptions {
     pub cyclic: bool,
     pub density: DensityMode,
     pub max_voxels: u64,
+    /// Every material opaque (alpha does not cut the surface).
+    pub ignore_alpha: bool,
 }
 
 impl Default for VoxelizeOptions {
@@ -72,6 +81,7 @@ impl Default for VoxelizeOptions {
             cyclic: false,
             density: DensityMode::Coverage,
             max_voxels: DEFAULT_MAX_VOXELS,
+            ignore_alpha: false,
         }
     }
 }
@@ -119,8 +129,10 @@ pub struct VoxelizeStats {
     pub voxels: usize,
     /// Voxels filled as inside by `--solid` without surface in them.
     pub solid_voxels: usize,
-    /// Total clipped area, input units.
+    /// Total clipped area that alpha covers, input units.
     pub area: f64,
+    /// Total clipped area of the triangles themselves (inside the box), input units.
+    pub geometric_area: f64,
     pub pieces: usize,
     pub warnings: Vec<String>,
 }
@@ -268,10 +280,179 @@ impl Poly {
 struct Piece {
     key: u32,
     triangle: u32,
-    /// Area in input units.
+    /// Covered area in input units.
     area_in: f32,
-    /// Area vector in texture units (its length is the area).
+    /// Covered area vector in texture units (its length is the area).
     area_vec: Vec3,
+    /// Linear albedo averaged over the covered part.
+    albedo: [f32; 3],
+}
+
+/// The covered fraction of a piece and the albedo over its covered part.
+#[derive(Clone, Copy)]
+struct Look {
+    coverage: f64,
+    albedo: [f32; 3],
+}
+
+/// How one triangle's surface is looked up over its pieces.
+struct Shader<'a> {
+    material: &'a Material,
+    images: &'a [crate::mesh::texture::Image],
+    /// Grid-space corners.
+    p: [DVec3; 3],
+    uv: Option<[glam::Vec2; 3]>,
+    vertex: [[f32; 4]; 3],
+    /// Texels per unit of UV area (the largest of the material's textures), for the sample count.
+    texel_density: f64,
+    /// The look of the whole triangle when nothing varies over it.
+    constant: Option<Look>,
+}
+
+/// Most sub-divisions of a fan triangle's sides when sampling a piece: 32^2 samples.
+const MAX_SUBDIVISION: usize = 32;
+
+impl<'a> Shader<'a> {
+    fn new(
+        mesh: &'a Mesh,
+        materials: &'a [Material],
+        corners: &[Corner; 3],
+        material: u32,
+        p: [DVec3; 3],
+    ) -> Shader<'a> {
+        let material = &materials[material as usize];
+        let uv = corners
+            .iter()
+            .all(|c| c.uv != NONE)
+            .then(|| corners.map(|c| mesh.uvs[c.uv as usize]));
+        let vertex = corners.map(|c| {
+            if c.color == NONE {
+                [1.0; 4]
+            } else {
+                mesh.colors[c.color as usize]
+            }
+        });
+        let textured = material.varies() && uv.is_some();
+        let coloured = vertex != [[1.0; 4]; 3];
+        let mut texel_density: f64 = 0.0;
+        for t in [&material.color_texture, &material.alpha_texture]
+            .into_iter()
+            .flatten()
+        {
+            let image = &mesh.images[t.image as usize];
+            let m = &t.transform;
+            let det = (m[0] * m[4] - m[1] * m[3]).abs() as f64;
+            texel_density = texel_density.max(image.width as f64 * image.height as f64 * det);
+        }
+        let constant = (!textured && !coloured).then(|| {
+            let (albedo, coverage) = material.at(&mesh.images, None, [1.0; 4]);
+            Look {
+                coverage: coverage as f64,
+                albedo,
+            }
+        });
+        Shader {
+            material,
+            images: &mesh.images,
+            p,
+            uv: if textured { uv } else { None },
+            vertex,
+            texel_density,
+            constant,
+        }
+    }
+
+    /// Barycentric coordinates of a point of the triangle's plane.
+    fn barycentric(&self, q: DVec3) -> DVec3 {
+        let [a, b, c] = self.p;
+        let (v0, v1, v2) = (b - a, c - a, q - a);
+        let (d00, d01, d11) = (v0.dot(v0), v0.dot(v1), v1.dot(v1));
+        let (d20, d21) = (v2.dot(v0), v2.dot(v1));
+        let denom = d00 * d11 - d01 * d01;
+        if denom.abs() <= f64::EPSILON * d00 * d11 || denom == 0.0 {
+            return DVec3::splat(1.0 / 3.0);
+        }
+        let l1 = (d11 * d20 - d01 * d21) / denom;
+        let l2 = (d00 * d21 - d01 * d20) / denom;
+        DVec3::new(1.0 - l1 - l2, l1, l2)
+    }
+
+    fn at(&self, l: DVec3) -> ([f32; 3], f32) {
+        let w = l.as_vec3();
+        let uv = self.uv.map(|t| t[0] * w.x + t[1] * w.y + t[2] * w.z);
+        let mut vertex = [0.0f32; 4];
+        for (k, v) in vertex.iter_mut().enumerate() {
+            *v = self.vertex[0][k] * w.x + self.vertex[1][k] * w.y + self.vertex[2][k] * w.z;
+        }
+        self.material.at(self.images, uv, vertex)
+    }
+
+    /// Coverage and albedo of a piece, integrated over its area.
+    fn look(&self, poly: &Poly) -> Look {
+        if let Some(c) = self.constant {
+            return c;
+        }
+        let mut bary = [DVec3::ZERO; 12];
+        for (b, &q) in bary.iter_mut().zip(&poly.v[..poly.n]) {
+            *b = self.barycentric(q);
+        }
+        let mut total = 0.0f64;
+        let mut covered = 0.0f64;
+        let mut colour = DVec3::ZERO;
+        for i in 1..poly.n - 1 {
+            let area = 0.5
+                * (poly.v[i] - poly.v[0])
+                    .cross(poly.v[i + 1] - poly.v[0])
+                    .length();
+            if area <= 0.0 {
+                continue;
+            }
+            let (l0, l1, l2) = (bary[0], bary[i], bary[i + 1]);
+            // The fan triangle's footprint in texels sets the subdivision.
+            let k = match self.uv {
+                Some(t) => {
+                    let uv = |l: DVec3| {
+                        t[0].as_dvec2() * l.x + t[1].as_dvec2() * l.y + t[2].as_dvec2() * l.z
+                    };
+                    let (a, b, c) = (uv(l0), uv(l1), uv(l2));
+                    let texels = 0.5 * (b - a).perp_dot(c - a).abs() * self.texel_density;
+                    (texels.sqrt().ceil() as usize).clamp(1, MAX_SUBDIVISION)
+                }
+                None => 4,
+            };
+            let (mut c_sum, mut w_sum) = (DVec3::ZERO, 0.0f64);
+            let kf = k as f64;
+            let mut sample = |s: f64, t: f64| {
+                let l = l0 * (1.0 - s - t) + l1 * s + l2 * t;
+                let (c, w) = self.at(l);
+                w_sum += w as f64;
+                c_sum += Vec3::from_array(c).as_dvec3() * w as f64;
+            };
+            for i in 0..k {
+                for j in 0..k - i {
+                    let (fi, fj) = (i as f64, j as f64);
+                    sample((fi + 1.0 / 3.0) / kf, (fj + 1.0 / 3.0) / kf);
+                    if i + j + 1 < k {
+                        sample((fi + 2.0 / 3.0) / kf, (fj + 2.0 / 3.0) / kf);
+                    }
+                }
+            }
+            let samples = kf * kf;
+            total += area;
+            covered += area * w_sum / samples;
+            colour += c_sum * (area / samples);
+        }
+        if covered <= 0.0 || total <= 0.0 {
+            return Look {
+                coverage: 0.0,
+                albedo: self.material.color,
+            };
+        }
+        Look {
+            coverage: (covered / total).min(1.0),
+            albedo: (colour / covered).as_vec3().to_array(),
+        }
+    }
 }
 
 /// Pieces of area below this (grid units, a voxel face is 1) are rounding noise from cuts
@@ -316,12 +497,14 @@ impl Grid {
         (lo, hi)
     }
 
-    /// Cut one triangle (grid coordinates) into per-voxel pieces.
-    fn clip(&self, tri: [DVec3; 3], index: u32, out: &mut Vec<Piece>) {
+    /// Cut one triangle (grid coordinates) into per-voxel pieces, each scaled to its covered
+    /// part; returns the triangle's clipped area inside the box (input units) before coverage.
+    fn clip(&self, shader: &Shader, index: u32, out: &mut Vec<Piece>) -> f64 {
         let mut poly = Poly::EMPTY;
-        for p in tri {
+        for p in shader.p {
             poly.push(p);
         }
+        let mut geometric = 0.0f64;
         let n2 = (self.n as f64) * (self.n as f64);
         let cof = DVec3::new(
             self.ext.y * self.ext.z,
@@ -333,13 +516,22 @@ impl Grid {
             if a.length() < MIN_PIECE_AREA {
                 return;
             }
+            let area_in = (a * cof).length();
+            geometric += area_in;
+            let look = shader.look(piece);
+            let f = look.coverage;
+            if f <= 0.0 || f * a.length() < MIN_PIECE_AREA {
+                return;
+            }
             out.push(Piece {
                 key: morton_encode(cell[0], cell[1], cell[2]),
                 triangle: index,
-                area_in: (a * cof).length() as f32,
-                area_vec: (a / n2).as_vec3(),
+                area_in: (area_in * f) as f32,
+                area_vec: (a * (f / n2)).as_vec3(),
+                albedo: look.albedo,
             });
         });
+        geometric
     }
 
     fn for_each_cell(
@@ -389,33 +581,55 @@ pub fn voxelize(
         ext: hi - lo,
         cyclic: options.cyclic,
     };
-    let triangles = mesh.triangles();
+    let corners = mesh.triangle_corners();
+    let mut materials = mesh.materials.clone();
+    if options.ignore_alpha {
+        for m in &mut materials {
+            m.alpha_mode = crate::mesh::AlphaMode::Opaque;
+        }
+    }
+    let triangles: Vec<([u32; 3], u32)> = corners
+        .iter()
+        .map(|(c, m)| (c.map(|c| c.position), *m))
+        .collect();
 
-    // Cut every triangle into pieces, in parallel, keeping the chunks in order.
+    // Cut every triangle into pieces, in parallel, keeping the chunks in order. Each triangle
+    // also gets the albedo of its covered part, for the source triangles.
     const CHUNK: usize = 256;
     progress.start("clipping", triangles.len() as u64);
     let held = AtomicU64::new(0);
-    let chunks: Vec<Result<Vec<Piece>>> = triangles
+    type Chunk = (Vec<Piece>, Vec<[f32; 3]>, f64);
+    let chunks: Vec<Result<Chunk>> = corners
         .par_chunks(CHUNK)
         .enumerate()
         .map(|(c, tris)| {
             let mut out = Vec::new();
-            for (k, (t, _)) in tris.iter().enumerate() {
-                let p = t.map(|i| grid.to_grid(mesh.positions[i as usize].as_dvec3()));
-                grid.clip(p, (c * CHUNK + k) as u32, &mut out);
+            let mut albedo = Vec::with_capacity(tris.len());
+            let mut geometric = 0.0;
+            for (k, (t, material)) in tris.iter().enumerate() {
+                let p = t.map(|c| grid.to_grid(mesh.positions[c.position as usize].as_dvec3()));
+                let shader = Shader::new(mesh, &materials, t, *material, p);
+                let first = out.len();
+                geometric += grid.clip(&shader, (c * CHUNK + k) as u32, &mut out);
+                albedo.push(mean_albedo(&out[first..], shader.material.color));
             }
             let total = held.fetch_add(out.len() as u64, Ordering::Relaxed) + out.len() as u64;
             progress.advance(tris.len() as u64);
             if total > options.max_voxels {
                 return Err(too_many(total, options.max_voxels));
             }
-            Ok(out)
+            Ok((out, albedo, geometric))
         })
         .collect();
     progress.finish();
     let mut pieces = Vec::with_capacity(held.load(Ordering::Relaxed) as usize);
+    let mut source_albedo = Vec::with_capacity(triangles.len());
+    let mut geometric_area = 0.0;
     for c in chunks {
-        pieces.extend(c?);
+        let (p, a, g) = c?;
+        pieces.extend(p);
+        source_albedo.extend(a);
+        geometric_area += g;
     }
     let piece_count = pieces.len();
 
@@ -425,7 +639,7 @@ pub fn voxelize(
     let colors: Vec<[f32; 3]> = mesh.materials.iter().map(|m| m.color).collect();
     let mut leaves: Vec<Leaf> = pieces
         .par_chunk_by(|a, b| a.key == b.key)
-        .map(|group| surface_leaf(group, &triangles, &colors, n, options.density))
+        .map(|group| surface_leaf(group, n, options.density))
         .collect();
     drop(pieces);
     let area: f64 = leaves.iter().map(|l| l.area as f64).sum();
@@ -450,6 +664,7 @@ pub fn voxelize(
         voxels: leaves.len(),
         solid_voxels,
         area,
+        geometric_area,
         pieces: piece_count,
         warnings,
     };
@@ -464,13 +679,14 @@ pub fn voxelize(
             leaves,
             source: triangles
                 .iter()
-                .map(|(t, m)| SourceTriangle {
+                .zip(source_albedo)
+                .map(|((t, _), albedo)| SourceTriangle {
                     v: t.map(|i| {
                         (grid.to_grid(mesh.positions[i as usize].as_dvec3()) / grid.n as f64)
                             .as_vec3()
                             .to_array()
                     }),
-                    albedo: colors[*m as usize],
+                    albedo,
                 })
                 .collect(),
         },
@@ -484,14 +700,24 @@ fn too_many(count: u64, cap: u64) -> Error {
     ))
 }
 
+/// The covered-area-weighted albedo of a triangle's pieces (`fallback` when none is covered).
+fn mean_albedo(pieces: &[Piece], fallback: [f32; 3]) -> [f32; 3] {
+    let mut sum = DVec3::ZERO;
+    let mut area = 0.0f64;
+    for p in pieces {
+        let a = p.area_in as f64;
+        sum += Vec3::from_array(p.albedo).as_dvec3() * a;
+        area += a;
+    }
+    if area > 0.0 {
+        (sum / area).as_vec3().to_array()
+    } else {
+        fallback
+    }
+}
+
 /// The leaf of one voxel from its pieces (all with the same key, sorted by triangle).
-fn surface_leaf(
-    group: &[Piece],
-    triangles: &[([u32; 3], u32)],
-    colors: &[[f32; 3]],
-    n: f64,
-    density: DensityMode,
-) -> Leaf {
+fn surface_leaf(group: &[Piece], n: f64, density: DensityMode) -> Leaf {
     let mut area_t = 0.0f64;
     let mut area_in = 0.0f64;
     let mut moment = Sym3::ZERO;
@@ -503,8 +729,7 @@ fn surface_leaf(
         area_in += p.area_in as f64;
         // a n n^T = (a_vec a_vec^T) / |a_vec|
         moment.add_scaled(&Sym3::outer(a), 1.0 / len);
-        let c = colors[triangles[p.triangle as usize].1 as usize];
-        albedo += Vec3::from_array(c).as_dvec3() * len;
+        albedo += Vec3::from_array(p.albedo).as_dvec3() * len;
     }
     let (_, basis) = moment.eigen();
     // Exact projected area per unit area along each principal axis (two-sided pieces).
@@ -1040,5 +1265,240 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// The faces of `mesh` with material `m` whose corners satisfy `keep`, as a mesh of their own.
+    fn select(mesh: &Mesh, m: u32, keep: impl Fn(Vec3) -> bool) -> Mesh {
+        let mut out = mesh.clone();
+        out.faces.retain(|f| {
+            f.material == m
+                && mesh.corners[f.first as usize..(f.first + f.count) as usize]
+                    .iter()
+                    .all(|c| keep(mesh.positions[c.position as usize]))
+        });
+        out
+    }
+
+    /// Brute-force reference, independent of the voxelizer's clipping and sub-sampling: every
+    /// triangle sampled on a fine barycentric grid, nearest-texel lookup, sRGB by its formula;
+    /// returns per voxel of an `n^3` grid over `box_` the covered area and the
+    /// covered-area-weighted colour sum.
+    fn reference(
+        mesh: &Mesh,
+        box_: (DVec3, DVec3),
+        n: u32,
+        grid: usize,
+    ) -> std::collections::HashMap<u32, (f64, DVec3)> {
+        let mut out = std::collections::HashMap::new();
+        let srgb = |c: u8| {
+            let c = c as f64 / 255.0;
+            if c <= 0.04045 {
+                c / 12.92
+            } else {
+                ((c + 0.055) / 1.055).powf(2.4)
+            }
+        };
+        for (c, m) in mesh.triangle_corners() {
+            let mat = &mesh.materials[m as usize];
+            let p = c.map(|c| mesh.positions[c.position as usize].as_dvec3());
+            let uv = c.map(|c| mesh.uvs[c.uv as usize].as_dvec2());
+            let area = 0.5 * (p[1] - p[0]).cross(p[2] - p[0]).length();
+            let per = area / (grid * grid) as f64;
+            for i in 0..grid {
+                for j in 0..grid - i {
+                    for (a, b) in [(1.0 / 3.0, 1.0 / 3.0), (2.0 / 3.0, 2.0 / 3.0)] {
+                        if a > 0.5 && i + j + 1 >= grid {
+                            continue;
+                        }
+                        let (s, t) = ((i as f64 + a) / grid as f64, (j as f64 + b) / grid as f64);
+                        let q = p[0] * (1.0 - s - t) + p[1] * s + p[2] * t;
+                        let w = uv[0] * (1.0 - s - t) + uv[1] * s + uv[2] * t;
+                        let tex = mat.color_texture.as_ref().expect("a textured material");
+                        let img = &mesh.images[tex.image as usize];
+                        let mut v = w.y;
+                        if tex.v_up {
+                            v = 1.0 - v;
+                        }
+                        let x = ((w.x * img.width as f64).floor() as i64)
+                            .rem_euclid(img.width as i64) as usize;
+                        let y = ((v * img.height as f64).floor() as i64)
+                            .rem_euclid(img.height as i64) as usize;
+                        let px = img.texels[y * img.width as usize + x];
+                        let cov = match mat.alpha_mode {
+                            crate::mesh::AlphaMode::Opaque => 1.0,
+                            crate::mesh::AlphaMode::Blend => px[3] as f64 / 255.0,
+                            crate::mesh::AlphaMode::Mask(c) => {
+                                ((px[3] as f32 / 255.0) >= c) as u8 as f64
+                            }
+                        };
+                        let cell = ((q - box_.0) / (box_.1 - box_.0) * n as f64)
+                            .floor()
+                            .clamp(DVec3::ZERO, DVec3::splat(n as f64 - 1.0));
+                        let key = morton_encode(cell.x as u32, cell.y as u32, cell.z as u32);
+                        let colour = DVec3::new(srgb(px[0]), srgb(px[1]), srgb(px[2]))
+                            * DVec3::from_array(mat.color.map(f64::from));
+                        let e = out.entry(key).or_insert((0.0, DVec3::ZERO));
+                        e.0 += per * cov;
+                        e.1 += colour * per * cov;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// `AlphaBlendModeTest.glb`: five quads with the same alpha ramp, OPAQUE, BLEND and MASK at
+    /// 0.25, 0.5, 0.75. Each quad's covered area, voxel by voxel, matches the brute-force
+    /// reference; the totals follow the modes (OPAQUE all of it, BLEND the mean alpha, MASK
+    /// less as the cutoff rises).
+    #[test]
+    fn alpha_modes_cover_what_the_texture_says() {
+        let mesh = crate::mesh::load(&crate::mesh::shared_asset("AlphaBlendModeTest.glb"))
+            .expect("the asset imports");
+        let mut fractions = std::collections::HashMap::new();
+        for name in [
+            "MatOpaque",
+            "MatBlend",
+            "MatCutoff25",
+            "MatCutoffDefault",
+            "MatCutoff75",
+        ] {
+            let m = mesh
+                .materials
+                .iter()
+                .position(|m| m.name == name)
+                .expect(name) as u32;
+            // The test quads stand at z = 0, y >= 0.1 (the arrows and decals lie elsewhere).
+            let quad = select(&mesh, m, |p| p.z == 0.0 && p.y > 0.05);
+            assert_eq!(quad.faces.len(), 2, "{name}: one quad");
+            let (lo, hi) = quad.bounds().unwrap();
+            let box_ = (
+                lo - DVec3::new(0.0, 0.0, 0.5),
+                hi + DVec3::new(0.0, 0.0, 0.5),
+            );
+            let n = 16;
+            let (leaves, stats) = run(
+                &quad,
+                &VoxelizeOptions {
+                    resolution: n,
+                    bounds: Some(box_),
+                    ..Default::default()
+                },
+            );
+            let want = reference(&quad, box_, n, 1500);
+            let geometric = quad.area();
+            assert!((stats.geometric_area - geometric).abs() < 1e-6 * geometric);
+            let covered_ref: f64 = want.values().map(|v| v.0).sum();
+            let mut diff = 0.0;
+            for l in &leaves.leaves {
+                diff += (l.area as f64 - want.get(&l.key).map_or(0.0, |v| v.0)).abs();
+            }
+            for (k, v) in &want {
+                if leaves.leaves.binary_search_by_key(k, |l| l.key).is_err() {
+                    diff += v.0;
+                }
+            }
+            // Bilinear against nearest-texel lookups differ within half a texel of each alpha
+            // edge: about 1% of the quad here (the ramp's steps and the labels' outlines).
+            assert!(
+                diff <= 0.015 * geometric,
+                "{name}: per-voxel covered area off by {diff} of {geometric}"
+            );
+            let f = stats.area / stats.geometric_area;
+            assert!(
+                (f - covered_ref / geometric).abs() < 0.01,
+                "{name}: covered fraction {f}, reference {}",
+                covered_ref / geometric
+            );
+            fractions.insert(name, f);
+        }
+        assert!((fractions["MatOpaque"] - 1.0).abs() < 1e-6);
+        assert!(fractions["MatBlend"] < 0.9 && fractions["MatBlend"] > 0.3);
+        assert!(fractions["MatCutoff25"] > fractions["MatCutoffDefault"] + 0.05);
+        assert!(fractions["MatCutoffDefault"] > fractions["MatCutoff75"] + 0.05);
+    }
+
+    /// `GlassVaseFlowers.glb`: the flower and leaf cards (alpha MASK) cover what the
+    /// brute-force reference says, less than their own area; `ignore_alpha` gives the whole
+    /// cards back.
+    #[test]
+    fn alpha_masked_cards_cover_less_than_their_area() {
+        let mesh = crate::mesh::load(&crate::mesh::shared_asset("GlassVaseFlowers.glb"))
+            .expect("the asset imports");
+        let m = mesh
+            .materials
+            .iter()
+            .position(|m| m.name == "Flowers")
+            .unwrap() as u32;
+        let flowers = select(&mesh, m, |_| true);
+        let options = VoxelizeOptions {
+            resolution: 64,
+            ..Default::default()
+        };
+        let (_, masked) = run(&flowers, &options);
+        let (_, whole) = run(
+            &flowers,
+            &VoxelizeOptions {
+                ignore_alpha: true,
+                ..options.clone()
+            },
+        );
+        let f = masked.area / masked.geometric_area;
+        let box_ = reference_box(&flowers, None).unwrap();
+        let r: f64 = reference(&flowers, box_, 64, 40)
+            .values()
+            .map(|v| v.0)
+            .sum();
+        let want = r / flowers.area();
+        assert!(
+            (f - want).abs() < 0.01,
+            "covered fraction {f}, reference {want}"
+        );
+        // The cards are cut close to the leaves' outlines: alpha trims about 5% more.
+        assert!(f < 0.97, "covered fraction {f}");
+        assert!((whole.area - whole.geometric_area).abs() < 1e-9 * whole.area);
+        assert!((whole.geometric_area - flowers.area()).abs() < 1e-4 * flowers.area());
+        assert!(masked.voxels < whole.voxels);
+    }
+
+    /// `animal-fox.obj`: the albedo comes from `map_Kd` (times `Kd` white), not from the
+    /// material's white: the area-weighted mean albedo matches the brute-force reference, and
+    /// the leaves' colours differ from one another.
+    #[test]
+    fn map_kd_gives_the_albedo() {
+        let mesh = crate::mesh::load(&crate::mesh::shared_asset("animal-fox.obj"))
+            .expect("the asset imports");
+        assert!(mesh.materials.iter().any(|m| m.color_texture.is_some()));
+        let box_ = crate::voxelize::reference_box(&mesh, None).unwrap();
+        let n = 32;
+        let (leaves, stats) = run(
+            &mesh,
+            &VoxelizeOptions {
+                resolution: n,
+                bounds: Some(box_),
+                ..Default::default()
+            },
+        );
+        let want = reference(&mesh, box_, n, 64);
+        let (a, c) = want
+            .values()
+            .fold((0.0, DVec3::ZERO), |(a, c), v| (a + v.0, c + v.1));
+        let want_mean = c / a;
+        let mut mean = DVec3::ZERO;
+        for l in &leaves.leaves {
+            mean += Vec3::from_array(l.albedo).as_dvec3() * l.area as f64;
+        }
+        mean /= stats.area;
+        assert!(
+            (mean - want_mean).abs().max_element() < 0.01,
+            "mean albedo {mean}, reference {want_mean}"
+        );
+        assert!(mean.max_element() < 0.9, "not the material's white: {mean}");
+        let spread = leaves
+            .leaves
+            .iter()
+            .map(|l| (Vec3::from_array(l.albedo).as_dvec3() - mean).length())
+            .fold(0.0, f64::max);
+        assert!(spread > 0.2, "the texture's colours vary: {spread}");
     }
 }

@@ -7,7 +7,8 @@
 //! Every accessor is bounds-checked here before the gltf crate reads it, because its readers
 //! index slices with unchecked arithmetic on counts from the file.
 
-use super::{Corner, Material, Mesh, NONE};
+use super::texture::{self, Image, Texture, Wrap};
+use super::{AlphaMode, Corner, Material, Mesh, NONE};
 use crate::error::{Error, Result};
 use glam::{DMat3, DMat4, Vec2};
 use gltf::mesh::Mode;
@@ -36,11 +37,33 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
     let buffers = load_buffers(path, base, &gltf, files)?;
 
     let mut mesh = Mesh::new();
+    let mut decoded: Vec<Option<u32>> = vec![None; gltf.document.images().len()];
     for m in gltf.document.materials() {
-        let c = m.pbr_metallic_roughness().base_color_factor();
+        let pbr = m.pbr_metallic_roughness();
+        let c = pbr.base_color_factor();
+        let color_texture = match pbr.base_color_texture() {
+            Some(info) => Some(texture_of(
+                path,
+                base,
+                &info,
+                &buffers,
+                &mut mesh,
+                &mut decoded,
+                files,
+            )?),
+            None => None,
+        };
         mesh.materials.push(Material {
             name: m.name().unwrap_or("").to_string(),
             color: [c[0], c[1], c[2]],
+            alpha: c[3],
+            alpha_mode: match m.alpha_mode() {
+                gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
+                gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
+                gltf::material::AlphaMode::Blend => AlphaMode::Blend,
+            },
+            color_texture,
+            alpha_texture: None,
         });
     }
 
@@ -92,6 +115,73 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
         ));
     }
     Ok(mesh)
+}
+
+/// The base colour texture of a material: its image decoded once (by the `image` crate, from
+/// bytes read here: a buffer view, a `data:` URI or a file inside the asset folder), its
+/// sampler's wrap modes and its `KHR_texture_transform`.
+fn texture_of(
+    path: &Path,
+    base: &Path,
+    info: &gltf::texture::Info,
+    buffers: &[Vec<u8>],
+    mesh: &mut Mesh,
+    decoded: &mut [Option<u32>],
+    files: &mut Vec<PathBuf>,
+) -> Result<Texture> {
+    let tex = info.texture();
+    let image = tex.source();
+    let place = format!("image {}", image.index());
+    let index = match decoded[image.index()] {
+        Some(i) => i,
+        None => {
+            let bad = |why: String| Error::input(path, Some(&place), why);
+            let bytes: Vec<u8> = match image.source() {
+                gltf::image::Source::View { view, .. } => {
+                    let data = &buffers[view.buffer().index()];
+                    let (start, len) = (view.offset(), view.length());
+                    data.get(start..start.saturating_add(len))
+                        .ok_or_else(|| {
+                            bad(format!(
+                                "its buffer view {} runs past the buffer's {} bytes",
+                                view.index(),
+                                data.len()
+                            ))
+                        })?
+                        .to_vec()
+                }
+                gltf::image::Source::Uri { uri, .. } => load_uri(path, &place, base, uri, files)?,
+            };
+            let decoded_image = Image::decode(path, Some(&place), &bytes)?;
+            mesh.images.push(decoded_image);
+            let i = (mesh.images.len() - 1) as u32;
+            decoded[image.index()] = Some(i);
+            i
+        }
+    };
+    let wrap = |w: gltf::texture::WrappingMode| match w {
+        gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+        gltf::texture::WrappingMode::ClampToEdge => Wrap::Clamp,
+        gltf::texture::WrappingMode::MirroredRepeat => Wrap::Mirror,
+    };
+    let sampler = tex.sampler();
+    let mut t = Texture::of(index);
+    t.wrap = [wrap(sampler.wrap_s()), wrap(sampler.wrap_t())];
+    if let Some(tt) = info.texture_transform() {
+        t.transform = texture::transform_from(tt.offset(), tt.rotation(), tt.scale());
+    }
+    Ok(t)
+}
+
+/// The UV set a material's base colour texture reads (`texCoord`, or the transform's override).
+fn uv_set(material: &gltf::Material) -> u32 {
+    match material.pbr_metallic_roughness().base_color_texture() {
+        Some(info) => info
+            .texture_transform()
+            .and_then(|t| t.tex_coord())
+            .unwrap_or(info.tex_coord()),
+        None => 0,
+    }
 }
 
 /// A GLB's declared length must cover its 12-byte header (the gltf crate subtracts unchecked).
@@ -195,10 +285,20 @@ fn add_primitive(
         }
         None => None,
     };
-    let uvs: Option<Vec<[f32; 2]>> = match prim.get(&gltf::Semantic::TexCoords(0)) {
+    let set = uv_set(&prim.material());
+    let uvs: Option<Vec<[f32; 2]>> = match prim.get(&gltf::Semantic::TexCoords(set)) {
         Some(acc) => {
             check_accessor(path, place, &acc, buffers)?;
-            reader.read_tex_coords(0).map(|it| it.into_f32().collect())
+            reader
+                .read_tex_coords(set)
+                .map(|it| it.into_f32().collect())
+        }
+        None => None,
+    };
+    let colors: Option<Vec<[f32; 4]>> = match prim.get(&gltf::Semantic::Colors(0)) {
+        Some(acc) => {
+            check_accessor(path, place, &acc, buffers)?;
+            reader.read_colors(0).map(|it| it.into_rgba_f32().collect())
         }
         None => None,
     };
@@ -221,6 +321,7 @@ fn add_primitive(
     }
     if normals.as_ref().is_some_and(|v| v.len() != positions.len())
         || uvs.as_ref().is_some_and(|v| v.len() != positions.len())
+        || colors.as_ref().is_some_and(|v| v.len() != positions.len())
     {
         return Err(bad("attribute counts differ from the POSITION count"));
     }
@@ -232,6 +333,13 @@ fn add_primitive(
     let pos_base = mesh.positions.len() as u32;
     let nrm_base = mesh.normals.len() as u32;
     let uv_base = mesh.uvs.len() as u32;
+    let color_base = mesh.colors.len() as u32;
+    if let Some(cs) = &colors {
+        if let Some(i) = cs.iter().position(|c| !c.iter().all(|x| x.is_finite())) {
+            return Err(bad(&format!("COLOR_0 {i} is not finite")));
+        }
+        mesh.colors.extend_from_slice(cs);
+    }
     for p in &positions {
         let p = world.transform_point3(glam::DVec3::from_array(p.map(f64::from)));
         mesh.positions.push(p.as_vec3());
@@ -253,6 +361,11 @@ fn add_primitive(
             NONE
         },
         uv: if uvs.is_some() { uv_base + i } else { NONE },
+        color: if colors.is_some() {
+            color_base + i
+        } else {
+            NONE
+        },
     };
     let material = prim.material().index().map(|i| i as u32 + 1).unwrap_or(0);
     let mut push = |a: u32, b: u32, c: u32| {
@@ -410,21 +523,7 @@ fn load_buffers(
                 .blob
                 .clone()
                 .ok_or_else(|| bad("refers to the GLB binary chunk, which is missing".into()))?,
-            gltf::buffer::Source::Uri(uri) => {
-                if let Some(rest) = uri.strip_prefix("data:") {
-                    let (_, payload) = rest
-                        .split_once(";base64,")
-                        .ok_or_else(|| bad("a data: URI that is not base64".into()))?;
-                    base64::decode(payload)
-                        .map_err(|e| bad(format!("invalid base64 in its data: URI: {e}")))?
-                } else {
-                    let file = resolve_uri(path, &place, base, uri)?;
-                    let bytes = crate::io::read_input(&file)
-                        .map_err(|e| bad(format!("cannot load: {e}")))?;
-                    files.push(file);
-                    bytes
-                }
-            }
+            gltf::buffer::Source::Uri(uri) => load_uri(path, &place, base, uri, files)?,
         };
         if data.len() < b.length() {
             return Err(bad(format!(
@@ -436,6 +535,29 @@ fn load_buffers(
         out.push(data);
     }
     Ok(out)
+}
+
+/// The bytes a buffer's or image's URI names: a base64 `data:` URI, or a file inside the asset
+/// folder (see `resolve_uri`), which joins `files`.
+fn load_uri(
+    path: &Path,
+    place: &str,
+    base: &Path,
+    uri: &str,
+    files: &mut Vec<PathBuf>,
+) -> Result<Vec<u8>> {
+    let bad = |why: String| Error::input(path, Some(place), why);
+    if let Some(rest) = uri.strip_prefix("data:") {
+        let (_, payload) = rest
+            .split_once(";base64,")
+            .ok_or_else(|| bad("a data: URI that is not base64".into()))?;
+        base64::decode(payload).map_err(|e| bad(format!("invalid base64 in its data: URI: {e}")))
+    } else {
+        let file = resolve_uri(path, place, base, uri)?;
+        let bytes = crate::io::read_input(&file).map_err(|e| bad(format!("cannot load: {e}")))?;
+        files.push(file);
+        Ok(bytes)
+    }
 }
 
 /// A relative URI (percent-decoded) as a path under `base`; absolute paths, other schemes and

@@ -8,6 +8,7 @@
 
 mod gltf_import;
 mod obj;
+pub mod texture;
 
 use crate::error::{Error, Result};
 use glam::{DVec3, Vec2, Vec3};
@@ -22,6 +23,8 @@ pub struct Corner {
     pub position: u32,
     pub normal: u32,
     pub uv: u32,
+    /// Index into `Mesh::colors` (glTF `COLOR_0`), or `NONE`.
+    pub color: u32,
 }
 
 /// A polygon: `count` corners from `first` in `Mesh::corners`, and its material.
@@ -32,11 +35,83 @@ pub struct Face {
     pub material: u32,
 }
 
-/// A material as far as vtex uses it: a name and a linear diffuse colour.
+/// A material as far as vtex uses it: a linear diffuse colour and alpha, optionally textured,
+/// and how alpha becomes coverage.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Material {
     pub name: String,
+    /// Linear base colour (glTF `baseColorFactor`, OBJ `Kd`); multiplies the texture.
     pub color: [f32; 3],
+    /// Alpha factor (glTF `baseColorFactor[3]`, OBJ `d`); multiplies the texture's alpha.
+    pub alpha: f32,
+    pub alpha_mode: AlphaMode,
+    /// Base colour texture (glTF `baseColorTexture`, OBJ `map_Kd`); its alpha is the coverage.
+    pub color_texture: Option<texture::Texture>,
+    /// A separate alpha texture (OBJ `map_d`: its alpha channel, or its first channel when the
+    /// image is opaque).
+    pub alpha_texture: Option<texture::Texture>,
+}
+
+/// How a surface's alpha becomes the covered fraction of its area.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AlphaMode {
+    /// Alpha is ignored: the surface covers all of its area.
+    Opaque,
+    /// Covered where alpha is at or above the cutoff (glTF `MASK`, `alphaCutoff`, default 0.5).
+    Mask(f32),
+    /// Covered in proportion to alpha (glTF `BLEND`; OBJ `d` and `map_d`).
+    Blend,
+}
+
+impl AlphaMode {
+    /// The covered fraction of a surface element of alpha `a`.
+    pub fn coverage(self, a: f32) -> f32 {
+        match self {
+            AlphaMode::Opaque => 1.0,
+            AlphaMode::Mask(cutoff) => (a >= cutoff) as u8 as f32,
+            AlphaMode::Blend => a.clamp(0.0, 1.0),
+        }
+    }
+}
+
+impl Material {
+    /// Whether the material's colour or coverage varies over a surface (textures, or the mesh's
+    /// vertex colours), so that the voxelizer must sample it over each piece.
+    pub fn varies(&self) -> bool {
+        let alpha_matters = self.alpha_mode != AlphaMode::Opaque;
+        self.color_texture.is_some() || (alpha_matters && self.alpha_texture.is_some())
+    }
+
+    /// Linear colour and coverage at one point, given the UV there (if any) and the vertex
+    /// colour there (`[1; 4]` without one).
+    pub fn at(
+        &self,
+        images: &[texture::Image],
+        uv: Option<Vec2>,
+        vertex: [f32; 4],
+    ) -> ([f32; 3], f32) {
+        let mut c = [
+            self.color[0] * vertex[0],
+            self.color[1] * vertex[1],
+            self.color[2] * vertex[2],
+        ];
+        let mut a = self.alpha * vertex[3];
+        if let Some(uv) = uv {
+            if let Some(t) = &self.color_texture {
+                let s = t.sample(&images[t.image as usize], uv);
+                for k in 0..3 {
+                    c[k] *= s[k];
+                }
+                a *= s[3];
+            }
+            if let Some(t) = &self.alpha_texture {
+                let image = &images[t.image as usize];
+                let s = t.sample(image, uv);
+                a *= if image.opaque { s[0] } else { s[3] };
+            }
+        }
+        (c, self.alpha_mode.coverage(a))
+    }
 }
 
 /// A polygon mesh in world space.
@@ -45,10 +120,14 @@ pub struct Mesh {
     pub positions: Vec<Vec3>,
     pub normals: Vec<Vec3>,
     pub uvs: Vec<Vec2>,
+    /// Linear RGBA vertex colours (glTF `COLOR_0`).
+    pub colors: Vec<[f32; 4]>,
     pub corners: Vec<Corner>,
     pub faces: Vec<Face>,
     /// Always holds at least one material (index 0 is a neutral grey default where none is given).
     pub materials: Vec<Material>,
+    /// The decoded images the materials' textures look up.
+    pub images: Vec<texture::Image>,
     pub warnings: Vec<String>,
     /// Every file the import read, the mesh file first (material libraries, buffers): what a
     /// build hashes and `render --depfile` lists.
@@ -74,6 +153,7 @@ impl Mesh {
                     position: p,
                     normal: NONE,
                     uv: NONE,
+                    color: NONE,
                 })
                 .collect();
             mesh.push_face(&corners, 0);
@@ -99,6 +179,18 @@ impl Mesh {
                     [c[0].position, c[i].position, c[i + 1].position],
                     f.material,
                 ));
+            }
+        }
+        out
+    }
+
+    /// The fan-split triangles as their corners, with their material.
+    pub fn triangle_corners(&self) -> Vec<([Corner; 3], u32)> {
+        let mut out = Vec::with_capacity(self.triangle_count());
+        for f in &self.faces {
+            let c = &self.corners[f.first as usize..(f.first + f.count) as usize];
+            for i in 1..c.len().saturating_sub(1) {
+                out.push(([c[0], c[i], c[i + 1]], f.material));
             }
         }
         out
@@ -191,10 +283,28 @@ impl Mesh {
     }
 }
 
+/// A file of `../shared/assets` beside the checkout; a missing one fails the test that asks.
+#[cfg(test)]
+pub(crate) fn shared_asset(name: &str) -> std::path::PathBuf {
+    let p = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/assets")
+        .join(name);
+    assert!(
+        p.is_file(),
+        "missing test asset {} (the tests need ../shared/assets beside the checkout)",
+        p.display()
+    );
+    p
+}
+
 pub fn default_material() -> Material {
     Material {
         name: "default".into(),
         color: [0.8, 0.8, 0.8],
+        alpha: 1.0,
+        alpha_mode: AlphaMode::Opaque,
+        color_texture: None,
+        alpha_texture: None,
     }
 }
 
@@ -259,15 +369,7 @@ mod tests {
 
     /// A shared asset; missing, the test fails (the assets are `../shared/assets`).
     fn asset(name: &str) -> PathBuf {
-        let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("../shared/assets")
-            .join(name);
-        assert!(
-            p.is_file(),
-            "missing test asset {} (the tests need ../shared/assets beside the checkout)",
-            p.display()
-        );
-        p
+        super::shared_asset(name)
     }
 
     /// The triangle counts are those in `../shared/assets/LICENSES.md` ("scene tris").

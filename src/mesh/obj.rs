@@ -2,7 +2,8 @@
 //! reader is wrapped to count the lines it has consumed: the line number of an error is the line
 //! tobj was parsing when it failed.
 
-use super::{Corner, Material, Mesh, NONE};
+use super::texture::{Image, Texture, Wrap};
+use super::{AlphaMode, Corner, Material, Mesh, NONE};
 use crate::error::{Error, Result};
 use glam::{Vec2, Vec3};
 use std::cell::Cell;
@@ -62,9 +63,12 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
         // Read through the same rules as every input (a regular file, bounded), then parse.
         let r = match crate::io::read_input(&mtl_path) {
             Ok(bytes) => {
-                mtl_files.borrow_mut().push(mtl_path.clone());
-                tobj::load_mtl_buf(&mut BufReader::new(std::io::Cursor::new(bytes)))
-                    .map_err(|e| e.to_string())
+                let r = tobj::load_mtl_buf(&mut BufReader::new(std::io::Cursor::new(bytes)))
+                    .map_err(|e| e.to_string());
+                if let Ok((m, _)) = &r {
+                    mtl_files.borrow_mut().push((mtl_path.clone(), m.len()));
+                }
+                r
             }
             Err(e) => Err(e.to_string()),
         };
@@ -77,7 +81,8 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
             tobj::LoadError::OpenFileFailed
         })
     });
-    files.extend(mtl_files.into_inner());
+    let libraries = mtl_files.into_inner();
+    files.extend(libraries.iter().map(|(p, _)| p.clone()));
     let (models, materials) = match result {
         Ok(r) => r,
         Err(tobj::LoadError::ReadError) => {
@@ -98,11 +103,14 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
     mesh.warnings = mtl_warnings.into_inner();
     let materials = materials.unwrap_or_default();
     let material_base = mesh.materials.len() as u32;
+    // Each material's library, for its texture paths (libraries hand out materials in order).
+    let mut library = libraries
+        .iter()
+        .flat_map(|(p, n)| std::iter::repeat_n(p, *n));
     for m in &materials {
-        mesh.materials.push(Material {
-            name: m.name.clone(),
-            color: m.diffuse.unwrap_or(super::default_material().color),
-        });
+        let lib = library.next().map(|p| p.as_path()).unwrap_or(path);
+        mesh.materials
+            .push(material(lib, m, &mut mesh.images, files)?);
     }
     for model in &models {
         let m = &model.mesh;
@@ -171,6 +179,7 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
                     } else {
                         NONE
                     },
+                    color: NONE,
                 });
             }
             mesh.push_face(&corners, material);
@@ -178,4 +187,126 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
         }
     }
     Ok(mesh)
+}
+
+/// One MTL material: `Kd` and `map_Kd` (sRGB), `d` (or `Tr`) and `map_d` (linear) as coverage
+/// by alpha; texture paths resolve from the library's folder.
+fn material(
+    lib: &Path,
+    m: &tobj::Material,
+    images: &mut Vec<Image>,
+    files: &mut Vec<PathBuf>,
+) -> Result<Material> {
+    let place = format!("material {}", crate::io::shown_str(&m.name));
+    let mut load = |statement: &str, srgb: bool| -> Result<Texture> {
+        let (name, mut t) =
+            texture_statement(statement).map_err(|why| Error::input(lib, Some(&place), why))?;
+        let file = lib.parent().unwrap_or(Path::new(".")).join(&name);
+        let bytes = crate::io::read_input(&file)
+            .map_err(|e| Error::input(lib, Some(&place), format!("texture: {e}")))?;
+        images.push(Image::decode(&file, None, &bytes)?);
+        files.push(file);
+        t.image = (images.len() - 1) as u32;
+        t.srgb = srgb;
+        Ok(t)
+    };
+    let color_texture = match &m.diffuse_texture {
+        Some(s) => Some(load(s, true)?),
+        None => None,
+    };
+    let alpha_texture = match &m.dissolve_texture {
+        Some(s) => Some(load(s, false)?),
+        None => None,
+    };
+    let transparency = m
+        .unknown_param
+        .get("Tr")
+        .and_then(|v| v.trim().parse::<f32>().ok())
+        .map(|tr| 1.0 - tr);
+    let alpha = m.dissolve.or(transparency).unwrap_or(1.0);
+    if !alpha.is_finite() || !(0.0..=1.0).contains(&alpha) {
+        return Err(Error::input(
+            lib,
+            Some(&place),
+            format!("d {alpha} is outside 0..1"),
+        ));
+    }
+    let blended = alpha < 1.0 || alpha_texture.is_some();
+    Ok(Material {
+        name: m.name.clone(),
+        color: m.diffuse.unwrap_or(super::default_material().color),
+        alpha,
+        alpha_mode: if blended {
+            AlphaMode::Blend
+        } else {
+            AlphaMode::Opaque
+        },
+        color_texture,
+        alpha_texture,
+    })
+}
+
+/// A texture statement's file name and options (`-clamp on|off`, `-o`, `-s`; the others
+/// skipped with their arguments), as MTL writes them before the name.
+fn texture_statement(s: &str) -> std::result::Result<(String, Texture), String> {
+    let mut t = Texture::of(0);
+    t.v_up = true;
+    let words: Vec<&str> = s.split_whitespace().collect();
+    let mut i = 0;
+    let numbers = |i: &mut usize, most: usize| -> Vec<f32> {
+        let mut v = Vec::new();
+        while v.len() < most {
+            match words.get(*i).and_then(|w| w.parse::<f32>().ok()) {
+                Some(x) if x.is_finite() => {
+                    v.push(x);
+                    *i += 1;
+                }
+                _ => break,
+            }
+        }
+        v
+    };
+    let (mut offset, mut scale) = ([0.0f32; 2], [1.0f32; 2]);
+    while i < words.len() && words[i].starts_with('-') {
+        let option = words[i];
+        i += 1;
+        match option {
+            "-clamp" => {
+                let on = words.get(i) == Some(&"on");
+                i += 1;
+                t.wrap = [if on { Wrap::Clamp } else { Wrap::Repeat }; 2];
+            }
+            "-o" | "-s" => {
+                let v = numbers(&mut i, 3);
+                if v.is_empty() {
+                    return Err(format!("{option} needs a number"));
+                }
+                let uv = [v[0], *v.get(1).unwrap_or(&v[0])];
+                if option == "-o" {
+                    offset = uv;
+                } else {
+                    scale = uv;
+                }
+            }
+            "-blendu" | "-blendv" | "-cc" | "-imfchan" | "-type" | "-texres" | "-bm" | "-boost" => {
+                i += 1
+            }
+            "-mm" => i += 2,
+            "-t" => {
+                numbers(&mut i, 3);
+            }
+            _ => {
+                return Err(format!(
+                    "unknown texture option {}",
+                    crate::io::shown_str(option)
+                ));
+            }
+        }
+    }
+    let name = words.get(i..).unwrap_or(&[]).join(" ");
+    if name.is_empty() {
+        return Err("a texture statement without a file name".into());
+    }
+    t.transform = [scale[0], 0.0, offset[0], 0.0, scale[1], offset[1]];
+    Ok((name, t))
 }

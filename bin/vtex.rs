@@ -110,6 +110,13 @@ enum Command {
         #[arg(long, default_value_t = 160)]
         preview_size: u32,
     },
+    /// Export one octree level of a texel for other renderers: an OpenVDB file (density, the
+    /// six SGGX components, albedo) or a Mitsuba 3 folder (.vol grids and a scene.xml that
+    /// renders them). See formats/vdb.md and formats/mitsuba.md.
+    #[command(
+        after_help = "Example:\n  vtex export bush.vtex --to vdb -o bush.vdb --level 6\n  vtex export bush.vtex --to mitsuba -o bush-mitsuba --level 6 && mitsuba bush-mitsuba/scene.xml"
+    )]
+    Export(ExportArgs),
     /// Print a shell completion script (bash, zsh, fish, elvish, powershell) on stdout.
     #[command(
         after_help = "Example:\n  vtex completions bash > /etc/bash_completion.d/vtex\n  vtex completions zsh > ~/.zfunc/_vtex"
@@ -215,6 +222,17 @@ struct MapArgs {
     output: PathBuf,
     #[command(flatten)]
     map: MapParams,
+}
+
+#[derive(Args)]
+struct ExportArgs {
+    /// The texel (.vtex).
+    texel: PathBuf,
+    /// Output: a .vdb file (--to vdb) or a folder (--to mitsuba).
+    #[arg(short, long)]
+    output: PathBuf,
+    #[command(flatten)]
+    export: steps::ExportParams,
 }
 
 #[derive(Args)]
@@ -537,6 +555,10 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Render(args) => render(&args, &common),
+        Command::Export(a) => {
+            report(&common, &steps::export(&a.texel, &a.output, &a.export)?);
+            Ok(())
+        }
         Command::Build(args) => build(&args, &common),
         Command::Completions { shell } => {
             let mut cmd = <Cli as clap::CommandFactory>::command();

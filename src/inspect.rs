@@ -48,6 +48,8 @@ pub struct Report {
     pub source_bytes: u64,
     pub source_triangles: u64,
     pub leaf_count: u64,
+    /// The box of the input mapped to the unit reference volume, `[[x0, y0, z0], [x1, y1, z1]]`.
+    pub bounds: [[f64; 3]; 2],
     pub cyclic: bool,
     pub solid: bool,
     /// The filter rule (texels only).
@@ -268,6 +270,7 @@ fn texel_report(path: &Path, bytes: &[u8]) -> Result<Report> {
             source_bytes,
             source_triangles: l.source.len() as u64,
             leaf_count: n,
+            bounds: [l.bounds.0.to_array(), l.bounds.1.to_array()],
             cyclic: l.cyclic,
             solid: l.solid,
             rule: None,
@@ -295,6 +298,7 @@ fn texel_report(path: &Path, bytes: &[u8]) -> Result<Report> {
             source_bytes,
             source_triangles: t.source.len() as u64,
             leaf_count: t.leaf_count,
+            bounds: [t.bounds.0.to_array(), t.bounds.1.to_array()],
             cyclic: t.cyclic,
             solid: t.solid,
             rule: Some(t.rule.name()),

@@ -8,6 +8,7 @@ pub mod bench;
 pub mod build;
 pub mod ellipsoid;
 pub mod error;
+pub mod export;
 pub mod format;
 pub mod fuzz;
 pub mod inspect;

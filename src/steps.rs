@@ -857,3 +857,152 @@ pub fn preview(texel: &Path, output: &Path, size: u32) -> Result<Outcome> {
         writes: vec![output.to_path_buf()],
     })
 }
+
+/// What `vtex export` writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ExportTo {
+    /// One OpenVDB file (.vdb): float grids `density`, `sggx_xx` ... `sggx_yz`, vec3 `albedo`.
+    Vdb,
+    /// A folder: Mitsuba 3 grids `density.vol`, `albedo.vol`, `sggx.vol` and `scene.xml`.
+    Mitsuba,
+}
+
+/// The export parameters (`vtex export`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields)]
+pub struct ExportParams {
+    /// The format: `vdb` (a .vdb file) or `mitsuba` (a folder of .vol grids and scene.xml).
+    #[arg(long = "to", value_enum)]
+    pub to: ExportTo,
+    /// The octree level to export, 0 (the root, 1^3) to the leaves (the default).
+    #[arg(long)]
+    #[serde(default)]
+    pub level: Option<usize>,
+    /// Refuse a level holding more voxels than this (merged regions count every voxel).
+    #[arg(long, default_value_t = crate::voxelize::DEFAULT_MAX_VOXELS)]
+    #[serde(default = "default_max_voxels")]
+    pub max_voxels: u64,
+    /// Mitsuba: samples per pixel in the scene's sampler.
+    #[arg(long, default_value_t = 64)]
+    #[serde(default = "default_export_spp")]
+    pub spp: u32,
+    /// Mitsuba: the scene's image side in pixels.
+    #[arg(long, default_value_t = 256)]
+    #[serde(default = "default_export_size")]
+    pub size: u32,
+}
+
+fn default_export_spp() -> u32 {
+    64
+}
+
+fn default_export_size() -> u32 {
+    256
+}
+
+/// The files `vtex export --to mitsuba` writes into its folder.
+pub const MITSUBA_FILES: [&str; 4] = ["density.vol", "albedo.vol", "sggx.vol", "scene.xml"];
+
+/// Export one level of a texel to OpenVDB or Mitsuba 3.
+pub fn export(texel: &Path, output: &Path, params: &ExportParams) -> Result<Outcome> {
+    let start = Instant::now();
+    match params.to {
+        ExportTo::Vdb => crate::io::check_output(output, "output", &["vdb"], &[texel])?,
+        ExportTo::Mitsuba => {
+            if output.exists() && !output.is_dir() {
+                return Err(Error::input(
+                    output,
+                    None,
+                    "--to mitsuba writes a folder, and this is a file",
+                ));
+            }
+            if !crate::io::parent_dir(output).is_dir() {
+                return Err(Error::input(
+                    output,
+                    None,
+                    format!(
+                        "output's folder {} does not exist",
+                        crate::io::shown(crate::io::parent_dir(output))
+                    ),
+                ));
+            }
+            for f in MITSUBA_FILES {
+                crate::io::same_as_input(&output.join(f), "output", &[texel])?;
+            }
+            if !(1..=1 << 16).contains(&params.spp) || !(1..=8192).contains(&params.size) {
+                return Err(Error::usage(format!(
+                    "--spp {} --size {}: expected 1..65536 samples and 1..8192 pixels",
+                    params.spp, params.size
+                )));
+            }
+        }
+    }
+    let bytes = crate::io::read_input(texel)?;
+    let t = crate::format::vtex::decode(texel, &bytes)?;
+    let level_index = params.level.unwrap_or(t.octree.levels() - 1);
+    if params.to == ExportTo::Mitsuba && level_index < t.octree.levels() {
+        // Dense grids: 10 floats per voxel of the level.
+        let dense = 1u64 << (3 * level_index as u64);
+        if let Some(why) = crate::limits::memory_exceeded("dense Mitsuba voxels", dense, 80) {
+            return Err(Error::usage(format!("--level {level_index}: {why}")));
+        }
+    }
+    let level = crate::export::level(&t, level_index, params.max_voxels)?;
+    let mut files = Vec::new();
+    let mut written = 0usize;
+    match params.to {
+        ExportTo::Vdb => {
+            let out = crate::export::vdb_bytes(&level, &bytes);
+            crate::io::write_atomic(output, &out)?;
+            written += out.len();
+            files.push(output.to_path_buf());
+        }
+        ExportTo::Mitsuba => {
+            if !output.is_dir() {
+                std::fs::create_dir(output).map_err(|e| Error::input(output, None, e))?;
+            }
+            for (name, data) in crate::export::mitsuba_grids(&level) {
+                crate::io::write_atomic(&output.join(name), &data)?;
+                written += data.len();
+                files.push(output.join(name));
+            }
+            let xml = crate::export::mitsuba_scene(&level, params.spp, params.size);
+            crate::io::write_atomic(&output.join("scene.xml"), xml.as_bytes())?;
+            written += xml.len();
+            files.push(output.join("scene.xml"));
+        }
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let to = match params.to {
+        ExportTo::Vdb => "vdb",
+        ExportTo::Mitsuba => "mitsuba",
+    };
+    let json = json!({
+        "input": texel.display().to_string(),
+        "output": output.display().to_string(),
+        "to": to,
+        "level": level.level,
+        "resolution": level.resolution,
+        "voxels": level.voxels.len(),
+        "voxel_size": level.voxel_size().to_array(),
+        "files": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "bytes": written,
+        "seconds": seconds,
+    });
+    let line = format!(
+        "{}: level {} ({}^3), {} voxels -> {to}, {written} bytes in {seconds:.3} s",
+        output.display(),
+        level.level,
+        level.resolution,
+        level.voxels.len(),
+    );
+    let writes: Vec<&Path> = files.iter().map(|p| p.as_path()).collect();
+    Ok(outcome(
+        json,
+        line,
+        Vec::new(),
+        vec![texel.to_path_buf()],
+        &writes,
+    ))
+}

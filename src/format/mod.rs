@@ -7,6 +7,8 @@
 pub mod columns;
 pub mod container;
 pub mod leaves;
+pub mod vdb;
+pub mod vol;
 pub mod vpatch;
 pub mod vtex;
 

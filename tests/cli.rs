@@ -2432,6 +2432,10 @@ mod export {
             }
         }
 
+        // vdb-rs 0.6 reads a root's background as 4 bytes whatever the value type, so it
+        // cannot read vec3 grids; `albedo` is read back by OpenVDB itself in .ci/run
+        // (scripts/openvdb-check.sh).
+
         // The same bytes for the same texel at any thread count; bad requests refused.
         let again = vtex_in(
             d,

@@ -110,6 +110,19 @@ enum Command {
         #[arg(long, default_value_t = 160)]
         preview_size: u32,
     },
+    /// Join the bands of `vtex render --tile K/N` (EXR parts, any order) into one image,
+    /// byte-identical to the unsplit render.
+    #[command(
+        after_help = "Example:\n  for k in 1 2 3; do vtex render scene.toml --tile $k/3 -o part.$k.exr; done\n  vtex merge part.*.exr -o full.exr"
+    )]
+    Merge {
+        /// The parts (.exr), each a band of the same image.
+        #[arg(required = true)]
+        parts: Vec<PathBuf>,
+        /// The whole image (.exr or .png).
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Export one octree level of a texel for other renderers: an OpenVDB file (density, the
     /// six SGGX components, albedo) or a Mitsuba 3 folder (.vol grids and a scene.xml that
     /// renders them). See formats/vdb.md and formats/mitsuba.md.
@@ -555,6 +568,10 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Render(args) => render(&args, &common),
+        Command::Merge { parts, output } => {
+            report(&common, &steps::merge(&parts, &output)?);
+            Ok(())
+        }
         Command::Export(a) => {
             report(&common, &steps::export(&a.texel, &a.output, &a.export)?);
             Ok(())

@@ -43,6 +43,7 @@ pub fn scene(data: &[u8]) {
         inline: Some(table),
         dir: nowhere(""),
         outputs: Default::default(),
+        frame: None,
     };
     let _ = crate::render::scene::load_source(&source);
 }

@@ -73,6 +73,116 @@ impl<'de, const K: usize> Deserialize<'de> for Floats<K> {
     }
 }
 
+/// Band `k` (1-based) of `n` horizontal bands of an image: `--tile K/N`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Tile {
+    pub k: u32,
+    pub n: u32,
+}
+
+impl Tile {
+    /// Rows `start..end` of an image `height` rows tall: `floor((k-1) h / n) .. floor(k h / n)`.
+    pub fn rows(&self, height: u32) -> (u32, u32) {
+        let h = height as u64;
+        (
+            ((self.k as u64 - 1) * h / self.n as u64) as u32,
+            (self.k as u64 * h / self.n as u64) as u32,
+        )
+    }
+}
+
+impl std::str::FromStr for Tile {
+    type Err = String;
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        let (k, n) = text
+            .split_once('/')
+            .ok_or_else(|| format!("{text:?}: expected K/N, e.g. 2/7"))?;
+        let parse = |t: &str| {
+            t.trim()
+                .parse::<u32>()
+                .map_err(|_| format!("{text:?}: expected K/N, e.g. 2/7"))
+        };
+        let (k, n) = (parse(k)?, parse(n)?);
+        if n == 0 || k == 0 || k > n {
+            return Err(format!("{text:?}: expected 1 <= K <= N"));
+        }
+        Ok(Tile { k, n })
+    }
+}
+
+/// An inclusive frame range `A..B` (`--frames 1..240`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameRange {
+    pub first: i64,
+    pub last: i64,
+}
+
+/// The most frames one `--frames` range may name.
+pub const MAX_FRAMES: i64 = 1_000_000;
+
+impl std::str::FromStr for FrameRange {
+    type Err = String;
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        let bad = || format!("{text:?}: expected A..B, e.g. 1..240");
+        let (a, b) = text.split_once("..").ok_or_else(bad)?;
+        let first = a.trim().parse::<i64>().map_err(|_| bad())?;
+        let last = b.trim().parse::<i64>().map_err(|_| bad())?;
+        if last < first {
+            return Err(format!("{text:?}: the last frame comes before the first"));
+        }
+        if last - first >= MAX_FRAMES {
+            return Err(format!("{text:?}: more than {MAX_FRAMES} frames"));
+        }
+        Ok(FrameRange { first, last })
+    }
+}
+
+/// Both serialize as the text the command line takes.
+macro_rules! text_serde {
+    ($t:ty, $fmt:expr) => {
+        impl Serialize for $t {
+            fn serialize<S: serde::Serializer>(
+                &self,
+                s: S,
+            ) -> std::result::Result<S::Ok, S::Error> {
+                let f: fn(&$t) -> String = $fmt;
+                f(self).serialize(s)
+            }
+        }
+        impl<'de> Deserialize<'de> for $t {
+            fn deserialize<D: serde::Deserializer<'de>>(
+                d: D,
+            ) -> std::result::Result<Self, D::Error> {
+                String::deserialize(d)?
+                    .parse()
+                    .map_err(serde::de::Error::custom)
+            }
+        }
+    };
+}
+text_serde!(Tile, |t| format!("{}/{}", t.k, t.n));
+text_serde!(FrameRange, |r| format!("{}..{}", r.first, r.last));
+
+/// `path` with its last run of `#` replaced by `frame`, zero-padded to the run's length (the
+/// render farm convention: `out.####.exr` and frame 7 give `out.0007.exr`).
+pub fn frame_path(path: &Path, frame: i64) -> Option<PathBuf> {
+    let text = path.to_str()?;
+    let end = text.rfind('#')? + 1;
+    let start = text[..end].rfind(|c| c != '#').map_or(0, |i| i + 1);
+    let width = end - start;
+    let number = if frame < 0 {
+        format!("-{:0width$}", -frame, width = width.saturating_sub(1))
+    } else {
+        format!("{frame:0width$}")
+    };
+    Some(PathBuf::from(format!(
+        "{}{}{}",
+        &text[..start],
+        number,
+        &text[end..]
+    )))
+}
+
 fn default_resolution() -> u32 {
     64
 }
@@ -349,6 +459,20 @@ pub struct RenderParams {
     #[arg(long)]
     #[serde(default)]
     pub reference: bool,
+    /// Render only band K of N horizontal bands (1-based) into an .exr part whose data window
+    /// is the band; `vtex merge` joins the parts into the image an unsplit render gives.
+    #[arg(long)]
+    #[serde(default)]
+    pub tile: Option<Tile>,
+    /// Render frame F: keyframed camera and light values at F, and F's own sampling seed.
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "frames")]
+    #[serde(default)]
+    pub frame: Option<i64>,
+    /// Render frames A..B (inclusive) into the output pattern, whose last run of `#` is the
+    /// zero-padded frame number (`out.####.exr`); each frame as `--frame F` renders it.
+    #[arg(long, allow_hyphen_values = true)]
+    #[serde(default)]
+    pub frames: Option<FrameRange>,
 }
 
 /// The comparison parameters (`vtex compare`).
@@ -610,13 +734,91 @@ pub fn render(
     params: &RenderParams,
     progress: &dyn Progress,
 ) -> Result<Outcome> {
+    let Some(range) = params.frames else {
+        let mut source = source.clone();
+        source.frame = params.frame.or(source.frame);
+        return render_one(&source, output, params, progress);
+    };
+    // A frame range: every output checked before the first frame renders.
+    let frames: Vec<(i64, PathBuf)> = (range.first..=range.last)
+        .map(|f| {
+            frame_path(output, f).map(|p| (f, p)).ok_or_else(|| {
+                Error::input(
+                    output,
+                    None,
+                    "--frames needs an output pattern with a run of # for the frame number (out.####.exr)",
+                )
+            })
+        })
+        .collect::<Result<_>>()?;
+    for (_, p) in &frames {
+        crate::io::check_output(p, "output", IMAGE_EXT, &[source.origin()])?;
+    }
     let start = Instant::now();
-    crate::io::check_output(output, "output", IMAGE_EXT, &[source.origin()])?;
+    let mut reads: Vec<PathBuf> = Vec::new();
+    let mut per_frame = Vec::new();
+    let mut writes = Vec::new();
+    for (f, p) in &frames {
+        let mut s = source.clone();
+        s.frame = Some(*f);
+        let o = render_one(&s, p, params, progress)?;
+        for r in o.reads {
+            if !reads.contains(&r) {
+                reads.push(r);
+            }
+        }
+        per_frame.push(o.json);
+        writes.push(p.clone());
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let json = json!({
+        "scene": source.origin().display().to_string(),
+        "output": output.display().to_string(),
+        "frames": per_frame,
+        "seconds": seconds,
+    });
+    let line = format!(
+        "{}: frames {}..{} ({} images) in {seconds:.3} s",
+        output.display(),
+        range.first,
+        range.last,
+        frames.len()
+    );
+    let w: Vec<&Path> = writes.iter().map(|p| p.as_path()).collect();
+    Ok(outcome(json, line, Vec::new(), reads, &w))
+}
+
+/// One image, one frame (or the scene as it stands), whole or one band.
+fn render_one(
+    source: &crate::render::scene::Source,
+    output: &Path,
+    params: &RenderParams,
+    progress: &dyn Progress,
+) -> Result<Outcome> {
+    let start = Instant::now();
+    let exts: &[&str] = if params.tile.is_some() {
+        &["exr"]
+    } else {
+        IMAGE_EXT
+    };
+    crate::io::check_output(output, "output", exts, &[source.origin()])?;
     let loaded = crate::render::scene::load_source(source)?;
     let read: Vec<&Path> = loaded.files.iter().map(|f| f.as_path()).collect();
     crate::io::same_as_input(output, "output", &read)?;
     let scene = &loaded.scene;
     let load_seconds = start.elapsed().as_secs_f64();
+    let full_height = params.height.unwrap_or(scene.camera.height);
+    let full_width = params.width.unwrap_or(scene.camera.width);
+    let rows = match params.tile {
+        Some(t) if t.n > full_height => {
+            return Err(Error::usage(format!(
+                "--tile {}/{}: the image has only {full_height} rows",
+                t.k, t.n
+            )));
+        }
+        Some(t) => Some(t.rows(full_height)),
+        None => None,
+    };
     let options = crate::render::trace::RenderOptions {
         width: params.width,
         height: params.height,
@@ -626,19 +828,35 @@ pub fn render(
         } else {
             crate::render::trace::Mode::Volume
         },
+        rows,
     };
     let t0 = Instant::now();
     let (image, stats) = crate::render::trace::render(scene, &options, progress)?;
     let render_seconds = t0.elapsed().as_secs_f64();
-    let bytes = crate::render::image::write(output, &image)?;
+    let bytes = match rows {
+        Some((y0, _)) => {
+            let band = crate::render::image::Band {
+                image,
+                y0,
+                full: (full_width, full_height),
+            };
+            let b = crate::render::image::encode_exr_band(&band)?;
+            crate::io::write_atomic(output, &b)?;
+            b.len()
+        }
+        None => crate::render::image::write(output, &image)?,
+    };
     let seconds = start.elapsed().as_secs_f64();
     let spp = options.spp.unwrap_or(scene.spp);
     let json = json!({
         "scene": source.origin().display().to_string(),
         "output": output.display().to_string(),
         "mode": if params.reference { "reference" } else { "volume" },
-        "width": image.width,
-        "height": image.height,
+        "width": full_width,
+        "height": full_height,
+        "rows": rows.map(|(a, b)| [a, b]),
+        "tile": params.tile.map(|t| [t.k, t.n]),
+        "frame": source.frame,
         "spp": spp,
         "seconds": seconds,
         "load_seconds": load_seconds,
@@ -651,11 +869,16 @@ pub fn render(
         "file_bytes": bytes,
         "peak_rss_bytes": crate::bench::peak_rss_bytes(),
     });
+    let what = match (rows, source.frame) {
+        (Some((a, b)), _) => format!(" rows {a}..{b}"),
+        (None, Some(f)) => format!(" frame {f}"),
+        _ => String::new(),
+    };
     let line = format!(
-        "{}: {}x{} at {} spp, {} primary and {} shadow rays, {} voxel steps, {:.3} s",
+        "{}: {}x{}{what} at {} spp, {} primary and {} shadow rays, {} voxel steps, {:.3} s",
         output.display(),
-        image.width,
-        image.height,
+        full_width,
+        full_height,
         spp,
         stats.primary_rays,
         stats.shadow_rays,
@@ -663,6 +886,37 @@ pub fn render(
         seconds
     );
     Ok(outcome(json, line, Vec::new(), loaded.files, &[output]))
+}
+
+/// Join the bands of `vtex render --tile` into one image (any order; they must cover it
+/// exactly once): byte-identical to the unsplit render.
+pub fn merge(parts: &[PathBuf], output: &Path) -> Result<Outcome> {
+    let start = Instant::now();
+    let inputs: Vec<&Path> = parts.iter().map(|p| p.as_path()).collect();
+    crate::io::check_output(output, "output", IMAGE_EXT, &inputs)?;
+    let mut bands = Vec::with_capacity(parts.len());
+    for p in parts {
+        bands.push((p.clone(), crate::render::image::read_band(p)?));
+    }
+    let image = crate::render::image::merge(&bands)?;
+    let bytes = crate::render::image::write(output, &image)?;
+    let seconds = start.elapsed().as_secs_f64();
+    let json = json!({
+        "output": output.display().to_string(),
+        "parts": parts.len(),
+        "width": image.width,
+        "height": image.height,
+        "file_bytes": bytes,
+        "seconds": seconds,
+    });
+    let line = format!(
+        "{}: {} parts -> {}x{}, {bytes} bytes in {seconds:.3} s",
+        output.display(),
+        parts.len(),
+        image.width,
+        image.height
+    );
+    Ok(outcome(json, line, Vec::new(), parts.to_vec(), &[output]))
 }
 
 /// Compare two images; with `diff`, also write the difference map.
@@ -810,6 +1064,7 @@ pub fn preview(texel: &Path, output: &Path, size: u32) -> Result<Outcome> {
         inline: Some(table),
         dir: tmp.path().to_path_buf(),
         outputs: Default::default(),
+        frame: None,
     };
     let mut loaded = crate::render::scene::load_source(&source)?;
     let depth = octree.levels() as u32 - 1;
@@ -818,6 +1073,7 @@ pub fn preview(texel: &Path, output: &Path, size: u32) -> Result<Outcome> {
         height: Some(size),
         spp: Some(1),
         mode: crate::render::trace::Mode::Volume,
+        rows: None,
     };
     let mut panels = Vec::new();
     for level in (depth.min(2)..=depth).rev() {
@@ -1005,4 +1261,44 @@ pub fn export(texel: &Path, output: &Path, params: &ExportParams) -> Result<Outc
         vec![texel.to_path_buf()],
         &writes,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_paths_and_tile_rows_follow_the_farm_conventions() {
+        let p = |s: &str, f| frame_path(Path::new(s), f).map(|p| p.display().to_string());
+        assert_eq!(p("out.####.exr", 7).as_deref(), Some("out.0007.exr"));
+        assert_eq!(
+            p("shot#/out.##.exr", 123).as_deref(),
+            Some("shot#/out.123.exr")
+        );
+        assert_eq!(p("out.#.png", 42).as_deref(), Some("out.42.png"));
+        assert_eq!(p("out.####.exr", -3).as_deref(), Some("out.-003.exr"));
+        assert_eq!(p("out.exr", 1), None);
+        // Bands cover every row once, at any N.
+        for h in [1u32, 37, 444] {
+            for n in 1..=h.min(9) {
+                let mut next = 0;
+                for k in 1..=n {
+                    let (a, b) = Tile { k, n }.rows(h);
+                    assert_eq!(a, next);
+                    assert!(b > a);
+                    next = b;
+                }
+                assert_eq!(next, h);
+            }
+        }
+        assert!("0/3".parse::<Tile>().is_err() && "2/1".parse::<Tile>().is_err());
+        assert_eq!(
+            "1..240".parse::<FrameRange>(),
+            Ok(FrameRange {
+                first: 1,
+                last: 240
+            })
+        );
+        assert!("5..1".parse::<FrameRange>().is_err());
+    }
 }

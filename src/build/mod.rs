@@ -298,6 +298,7 @@ fn execute(m: &Manifest, index: &BTreeMap<&str, &Step>, step: &Step) -> Result<O
                     inline: Some(table.clone()),
                     dir: m.dir.clone(),
                     outputs,
+                    frame: None,
                 },
                 None => {
                     let file = input("scene");

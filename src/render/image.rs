@@ -67,6 +67,133 @@ pub fn encode_exr(img: &Image) -> Result<Vec<u8>> {
     Ok(cursor.into_inner())
 }
 
+/// A horizontal band of a larger image: rows `y0 .. y0 + band.height` of a `width x height`
+/// image (`vtex render --tile`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Band {
+    pub image: Image,
+    pub y0: u32,
+    /// The whole image's size (the EXR display window).
+    pub full: (u32, u32),
+}
+
+/// The bytes of a band as an OpenEXR whose data window is the band and whose display window
+/// is the whole image: what compositors and `vtex merge` read as a part of a frame.
+pub fn encode_exr_band(band: &Band) -> Result<Vec<u8>> {
+    use exr::prelude::{
+        Encoding, IntegerBounds, Layer, LayerAttributes, SpecificChannels, Vec2, WritableImage,
+    };
+    let img = &band.image;
+    let w = img.width as usize;
+    let channels = SpecificChannels::rgb(|Vec2(x, y): Vec2<usize>| {
+        let p = img.pixels[y * w + x];
+        (p[0], p[1], p[2])
+    });
+    let attributes = LayerAttributes {
+        layer_position: Vec2(0, band.y0 as i32),
+        ..LayerAttributes::default()
+    };
+    let layer = Layer::new(
+        (w, img.height as usize),
+        attributes,
+        Encoding::default(),
+        channels,
+    );
+    let mut image = exr::image::Image::from_layer(layer);
+    image.attributes.display_window =
+        IntegerBounds::new((0, 0), (band.full.0 as usize, band.full.1 as usize));
+    let mut cursor = Cursor::new(Vec::new());
+    image
+        .write()
+        .non_parallel()
+        .to_buffered(&mut cursor)
+        .map_err(|e| Error::failure(format!("exr: {e}")))?;
+    Ok(cursor.into_inner())
+}
+
+/// Read an EXR as a band: its data window's rows within its display window.
+pub fn read_band(path: &Path) -> Result<Band> {
+    let bytes = crate::io::read_input(path)?;
+    let (w, h, pixels, position, display) = exr_io::read_rgb_placed(&bytes)
+        .map_err(|e| Error::input(path, None, format!("exr: {e}")))?;
+    let bad = |why: String| Error::input(path, None, why);
+    if display.0 != (0, 0) {
+        return Err(bad(format!(
+            "display window starts at {:?}, expected (0, 0)",
+            display.0
+        )));
+    }
+    let (fw, fh) = display.1;
+    if position.0 != 0 || w != fw {
+        return Err(bad(format!(
+            "data window {w} wide at x {}: a band spans the full width {fw}",
+            position.0
+        )));
+    }
+    if position.1 < 0 || position.1 as u64 + h as u64 > fh as u64 {
+        return Err(bad(format!(
+            "rows {}..{} outside the {fw}x{fh} display window",
+            position.1,
+            position.1 as i64 + h as i64
+        )));
+    }
+    Ok(Band {
+        image: Image {
+            width: w as u32,
+            height: h as u32,
+            pixels,
+        },
+        y0: position.1 as u32,
+        full: (fw as u32, fh as u32),
+    })
+}
+
+/// Join bands that cover an image exactly once (any order): the whole image.
+pub fn merge(parts: &[(std::path::PathBuf, Band)]) -> Result<Image> {
+    let Some((first_path, first)) = parts.first() else {
+        return Err(Error::usage("merge: no parts given"));
+    };
+    let (w, h) = first.full;
+    let mut order: Vec<&(std::path::PathBuf, Band)> = parts.iter().collect();
+    order.sort_by_key(|(_, b)| b.y0);
+    let mut next = 0u32;
+    let mut pixels = Vec::with_capacity(w as usize * h as usize);
+    for (path, b) in order {
+        if b.full != (w, h) {
+            return Err(Error::input(
+                path,
+                None,
+                format!(
+                    "a part of a {}x{} image; {} is a part of {w}x{h}",
+                    b.full.0,
+                    b.full.1,
+                    crate::io::shown(first_path)
+                ),
+            ));
+        }
+        if b.y0 != next {
+            let why = if b.y0 < next {
+                format!("rows {}.. overlap rows already given", b.y0)
+            } else {
+                format!("rows {next}..{} are in no part", b.y0)
+            };
+            return Err(Error::input(path, None, why));
+        }
+        pixels.extend_from_slice(&b.image.pixels);
+        next += b.image.height;
+    }
+    if next != h {
+        return Err(Error::usage(format!(
+            "merge: rows {next}..{h} of the {w}x{h} image are in no part"
+        )));
+    }
+    Ok(Image {
+        width: w,
+        height: h,
+        pixels,
+    })
+}
+
 /// Write an image to `.png` or `.exr`, chosen by extension, atomically.
 pub fn write(path: &Path, img: &Image) -> Result<usize> {
     let bytes = match extension(path).as_deref() {
@@ -256,6 +383,19 @@ mod exr_io {
 
     /// The first RGB(A) layer of an EXR as linear f32 RGB.
     pub fn read_rgb(bytes: &[u8]) -> std::result::Result<(usize, usize, Vec<[f32; 3]>), String> {
+        let (w, h, pixels, _, _) = read_rgb_placed(bytes)?;
+        Ok((w, h, pixels))
+    }
+
+    /// The window corners `((x0, y0), (width, height))`.
+    pub type Window = ((i64, i64), (usize, usize));
+
+    /// The first RGB(A) layer with where it sits: its data window's position and the display
+    /// window.
+    #[allow(clippy::type_complexity)]
+    pub fn read_rgb_placed(
+        bytes: &[u8],
+    ) -> std::result::Result<(usize, usize, Vec<[f32; 3]>, (i64, i64), Window), String> {
         let image = read()
             .no_deep_data()
             .largest_resolution_level()
@@ -272,8 +412,19 @@ mod exr_io {
             .from_buffered(Cursor::new(bytes))
             .map_err(|e| e.to_string())?;
         let size = image.layer_data.size;
+        let p = image.layer_data.attributes.layer_position;
+        let d = image.attributes.display_window;
         let (_, pixels) = image.layer_data.channel_data.pixels;
-        Ok((size.width(), size.height(), pixels))
+        Ok((
+            size.width(),
+            size.height(),
+            pixels,
+            (p.x() as i64, p.y() as i64),
+            (
+                (d.position.x() as i64, d.position.y() as i64),
+                (d.size.width(), d.size.height()),
+            ),
+        ))
     }
 }
 

@@ -91,6 +91,7 @@ mod tests {
             height: None,
             spp: None,
             mode,
+            rows: None,
         };
         pool.install(|| render(&scene, &options, &crate::progress::Silent))
             .expect("renders")

@@ -46,6 +46,20 @@ struct CameraDesc {
     width: Option<u32>,
     height: Option<u32>,
     spp: Option<u32>,
+    /// Keyframes: at `frame`, these values (each interpolated linearly between the keys that
+    /// set it, held before the first and after the last).
+    #[serde(default)]
+    key: Vec<CameraKey>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CameraKey {
+    frame: f64,
+    eye: Option<[f64; 3]>,
+    target: Option<[f64; 3]>,
+    up: Option<[f64; 3]>,
+    fov: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -56,6 +70,108 @@ struct LightDesc {
     position: Option<[f64; 3]>,
     color: Option<[f64; 3]>,
     intensity: Option<f64>,
+    #[serde(default)]
+    key: Vec<LightKey>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LightKey {
+    frame: f64,
+    direction: Option<[f64; 3]>,
+    position: Option<[f64; 3]>,
+    color: Option<[f64; 3]>,
+    intensity: Option<f64>,
+}
+
+/// The value at `frame` of a field set by some keys: linear between the two keys around it,
+/// the nearest key's outside them, `base` where no key sets it.
+fn keyed<const K: usize>(
+    base: Option<[f64; K]>,
+    keys: &[(f64, Option<[f64; K]>)],
+    frame: f64,
+) -> Option<[f64; K]> {
+    let set: Vec<(f64, [f64; K])> = keys
+        .iter()
+        .filter_map(|(f, v)| v.map(|v| (*f, v)))
+        .collect();
+    let (first, last) = match (set.first(), set.last()) {
+        (Some(a), Some(b)) => (*a, *b),
+        _ => return base,
+    };
+    if frame <= first.0 {
+        return Some(first.1);
+    }
+    if frame >= last.0 {
+        return Some(last.1);
+    }
+    let i = set
+        .iter()
+        .position(|(f, _)| *f > frame)
+        .unwrap_or(set.len() - 1);
+    let ((f0, a), (f1, b)) = (set[i - 1], set[i]);
+    let t = (frame - f0) / (f1 - f0);
+    Some(std::array::from_fn(|k| a[k] + (b[k] - a[k]) * t))
+}
+
+/// Key frames must be finite and strictly increasing.
+fn check_keys(frames: &[f64]) -> std::result::Result<(), String> {
+    for (i, f) in frames.iter().enumerate() {
+        if !f.is_finite() {
+            return Err(format!("key {i}: frame {f} is not finite"));
+        }
+        if i > 0 && *f <= frames[i - 1] {
+            return Err(format!(
+                "key {i}: frame {f} does not follow frame {} (keys go in increasing frame order)",
+                frames[i - 1]
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The scene description at `frame`: keyed values replaced by their interpolation.
+fn at_frame(
+    desc: &mut SceneFile,
+    frame: f64,
+) -> std::result::Result<(), (String, Option<usize>, String)> {
+    let c = &mut desc.camera;
+    let frames: Vec<f64> = c.key.iter().map(|k| k.frame).collect();
+    check_keys(&frames).map_err(|e| ("camera".to_string(), None, format!("camera {e}")))?;
+    let k3 = |get: &dyn Fn(&CameraKey) -> Option<[f64; 3]>| -> Vec<(f64, Option<[f64; 3]>)> {
+        c.key.iter().map(|k| (k.frame, get(k))).collect()
+    };
+    let eye = keyed(Some(c.eye), &k3(&|k| k.eye), frame);
+    let target = keyed(Some(c.target), &k3(&|k| k.target), frame);
+    let up = keyed(c.up, &k3(&|k| k.up), frame);
+    let fovs: Vec<(f64, Option<[f64; 1]>)> = c
+        .key
+        .iter()
+        .map(|k| (k.frame, k.fov.map(|f| [f])))
+        .collect();
+    let fov = keyed(c.fov.map(|f| [f]), &fovs, frame);
+    c.eye = eye.unwrap_or(c.eye);
+    c.target = target.unwrap_or(c.target);
+    c.up = up;
+    c.fov = fov.map(|f| f[0]);
+    for (i, l) in desc.light.iter_mut().enumerate() {
+        let frames: Vec<f64> = l.key.iter().map(|k| k.frame).collect();
+        check_keys(&frames)
+            .map_err(|e| ("light".to_string(), Some(i), format!("light {i} {e}")))?;
+        let k3 = |get: &dyn Fn(&LightKey) -> Option<[f64; 3]>| -> Vec<(f64, Option<[f64; 3]>)> {
+            l.key.iter().map(|k| (k.frame, get(k))).collect()
+        };
+        l.direction = keyed(l.direction, &k3(&|k| k.direction), frame);
+        l.position = keyed(l.position, &k3(&|k| k.position), frame);
+        l.color = keyed(l.color, &k3(&|k| k.color), frame);
+        let ints: Vec<(f64, Option<[f64; 1]>)> = l
+            .key
+            .iter()
+            .map(|k| (k.frame, k.intensity.map(|f| [f])))
+            .collect();
+        l.intensity = keyed(l.intensity.map(|f| [f]), &ints, frame).map(|f| f[0]);
+    }
+    Ok(())
 }
 
 #[derive(Debug, Deserialize)]
@@ -243,6 +359,9 @@ pub struct Source {
     pub inline: Option<toml::Table>,
     pub dir: PathBuf,
     pub outputs: std::collections::BTreeMap<String, PathBuf>,
+    /// The frame to render: keyframed camera and light values are taken at it, and it joins
+    /// the sampling seed. `None`: the values the scene gives outside its keys.
+    pub frame: Option<i64>,
 }
 
 impl Source {
@@ -253,6 +372,7 @@ impl Source {
             inline: None,
             dir: crate::io::parent_dir(path).to_path_buf(),
             outputs: Default::default(),
+            frame: None,
         }
     }
 
@@ -327,7 +447,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let mut files = Vec::new();
     // The file's text, to give semantic errors a line (empty for an inline scene).
     let mut scene_text = String::new();
-    let desc: SceneFile = match &source.inline {
+    let mut desc: SceneFile = match &source.inline {
         Some(table) => SceneFile::deserialize(toml::Value::Table(table.clone()))
             .map_err(|e| Error::input(path, None, format!("scene: {}", e.message().trim())))?,
         None => {
@@ -344,6 +464,10 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         let line = crate::error::toml_table_line(&scene_text, table, index).map(|l| l.to_string());
         Error::input(path, line.as_deref(), why)
     };
+
+    if let Some(f) = source.frame {
+        at_frame(&mut desc, f as f64).map_err(|(table, index, why)| at(&table, index, why))?;
+    }
 
     // Camera.
     let c = &desc.camera;
@@ -682,7 +806,11 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let scene = Scene {
         camera,
         spp,
-        seed: desc.seed.unwrap_or(0),
+        // A frame gets its own noise, the same wherever and in whatever order it is rendered.
+        seed: match source.frame {
+            Some(f) => desc.seed.unwrap_or(0) ^ (f as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            None => desc.seed.unwrap_or(0),
+        },
         lights,
         background,
         ambient,
@@ -738,4 +866,33 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
         },
         mesh.files,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keyed_values_interpolate_between_keys_and_hold_outside() {
+        let keys = [
+            (1.0, Some([0.0, 10.0])),
+            (5.0, None),
+            (11.0, Some([6.0, 4.0])),
+        ];
+        assert_eq!(keyed(Some([9.0, 9.0]), &keys, -3.0), Some([0.0, 10.0]));
+        assert_eq!(keyed(Some([9.0, 9.0]), &keys, 1.0), Some([0.0, 10.0]));
+        // A key that leaves the field unset does not count for it: 1 -> 11 is linear.
+        assert_eq!(keyed(Some([9.0, 9.0]), &keys, 6.0), Some([3.0, 7.0]));
+        assert_eq!(keyed(Some([9.0, 9.0]), &keys, 11.0), Some([6.0, 4.0]));
+        assert_eq!(keyed(Some([9.0, 9.0]), &keys, 99.0), Some([6.0, 4.0]));
+        // No key sets it: the base value.
+        assert_eq!(
+            keyed(Some([9.0, 9.0]), &[(1.0, None)], 3.0),
+            Some([9.0, 9.0])
+        );
+        assert_eq!(keyed::<1>(None, &[], 3.0), None);
+        assert!(check_keys(&[1.0, 2.0, 2.0]).is_err());
+        assert!(check_keys(&[1.0, f64::NAN]).is_err());
+        assert!(check_keys(&[-4.0, 0.5, 7.0]).is_ok());
+    }
 }

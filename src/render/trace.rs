@@ -62,6 +62,9 @@ pub struct RenderOptions {
     pub height: Option<u32>,
     pub spp: Option<u32>,
     pub mode: Mode,
+    /// Render only rows `start..end` of the image (a farm's band); every pixel's samples are
+    /// seeded by its position in the whole image, so bands join into the unsplit image.
+    pub rows: Option<(u32, u32)>,
 }
 
 /// A linear RGB image, rows top to bottom.
@@ -884,7 +887,13 @@ pub fn render(
     if spp == 0 || spp > 65536 {
         return Err(Error::usage(format!("spp {spp}: expected 1..65536")));
     }
-    let samples = width as u64 * height as u64 * spp as u64;
+    let (y0, y1) = options.rows.unwrap_or((0, height));
+    if y0 >= y1 || y1 > height {
+        return Err(Error::usage(format!(
+            "rows {y0}..{y1}: outside the image's {height} rows"
+        )));
+    }
+    let samples = width as u64 * (y1 - y0) as u64 * spp as u64;
     if samples > crate::limits::max_samples() {
         return Err(Error::usage(format!(
             "{width}x{height} at {spp} spp is {samples} samples, more than the limit of {} (raise it with --max-samples N)",
@@ -897,8 +906,8 @@ pub fn render(
         Mode::Volume => camera.pixel_half_angle() / (spp as f64).sqrt(),
         Mode::Reference => 0.0,
     };
-    progress.start("render", height as u64);
-    let rows: Vec<(Vec<[f32; 3]>, RenderStats)> = (0..height)
+    progress.start("render", (y1 - y0) as u64);
+    let rows: Vec<(Vec<[f32; 3]>, RenderStats)> = (y0..y1)
         .into_par_iter()
         .map_init(
             || Scratch {
@@ -941,7 +950,7 @@ pub fn render(
         .collect();
     progress.finish();
     let mut stats = RenderStats::default();
-    let mut pixels = Vec::with_capacity((width * height) as usize);
+    let mut pixels = Vec::with_capacity((width * (y1 - y0)) as usize);
     for (row, s) in rows {
         pixels.extend(row);
         stats.add(&s);
@@ -949,7 +958,7 @@ pub fn render(
     Ok((
         Image {
             width,
-            height,
+            height: y1 - y0,
             pixels,
         },
         stats,

@@ -22,6 +22,7 @@ pub enum Kind {
     Render,
     Compare,
     Montage,
+    Merge,
 }
 
 impl Kind {
@@ -34,6 +35,7 @@ impl Kind {
             Kind::Render => "render",
             Kind::Compare => "compare",
             Kind::Montage => "montage",
+            Kind::Merge => "merge",
         }
     }
 
@@ -43,7 +45,7 @@ impl Kind {
             Kind::Voxelize => crate::steps::LEAVES_EXT,
             Kind::Filter | Kind::Bake => crate::steps::TEXEL_EXT,
             Kind::Map => crate::steps::PATCHES_EXT,
-            Kind::Render | Kind::Montage => crate::steps::IMAGE_EXT,
+            Kind::Render | Kind::Montage | Kind::Merge => crate::steps::IMAGE_EXT,
             Kind::Compare => &["json"],
         }
     }
@@ -55,7 +57,7 @@ impl Kind {
             Kind::Map => &["input", "texel", "output"],
             Kind::Render => &["scene", "output"],
             Kind::Compare => &["a", "b", "output", "diff"],
-            Kind::Montage => &["inputs", "output"],
+            Kind::Montage | Kind::Merge => &["inputs", "output"],
         }
     }
 }
@@ -80,6 +82,8 @@ pub enum Params {
     Render(RenderParams, Option<toml::Table>),
     Compare(CompareParams),
     Montage,
+    /// Join render bands (`vtex merge`).
+    Merge,
 }
 
 impl Params {
@@ -109,7 +113,7 @@ impl Params {
                 m
             }
             Params::Compare(p) => v(p),
-            Params::Montage => json!({}),
+            Params::Montage | Params::Merge => json!({}),
         }
     }
 }
@@ -188,6 +192,8 @@ struct RawManifest {
     compare: BTreeMap<String, toml::Table>,
     #[serde(default)]
     montage: BTreeMap<String, toml::Table>,
+    #[serde(default)]
+    merge: BTreeMap<String, toml::Table>,
 }
 
 const FILTER_KEYS: &[&str] = &["rule", "tolerance", "kd", "ks", "shininess"];
@@ -246,16 +252,36 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
         (Kind::Render, raw.render),
         (Kind::Compare, raw.compare),
         (Kind::Montage, raw.montage),
+        (Kind::Merge, raw.merge),
     ];
     let mut steps: Vec<Step> = Vec::new();
     let mut names: BTreeMap<String, Kind> = BTreeMap::new();
-    for (kind, table) in tables {
+    for (declared_kind, table) in tables {
+        // A render with `frames` or `tiles` becomes one step per frame and band, and a merge
+        // step per frame joining its bands: each a step of its own (cached, re-run alone).
+        let mut entries: Vec<(String, String, Kind, toml::Table)> = Vec::new();
         for (name, t) in table {
-            let line = line_of(text, kind.name(), &name, None);
+            if declared_kind == Kind::Render {
+                let at = |key: Option<&str>, why: String| {
+                    Error::input(
+                        path,
+                        Some(&line_of(text, "render", &name, key).to_string()),
+                        format!("step {:?}: {why}", crate::io::shown_str(&name)),
+                    )
+                };
+                for (sub, kind, t) in expand_render(&name, t, &at)? {
+                    entries.push((name.clone(), sub, kind, t));
+                }
+            } else {
+                entries.push((name.clone(), name, declared_kind, t));
+            }
+        }
+        for (declared, name, kind, t) in entries {
+            let line = line_of(text, declared_kind.name(), &declared, None);
             let at = |key: Option<&str>, why: String| {
                 Error::input(
                     path,
-                    Some(&line_of(text, kind.name(), &name, key).to_string()),
+                    Some(&line_of(text, declared_kind.name(), &declared, key).to_string()),
                     format!("step {:?}: {why}", crate::io::shown_str(&name)),
                 )
             };
@@ -408,7 +434,7 @@ fn parse_step(
             inputs.push(("a".to_string(), input("a", required("a")?)?));
             inputs.push(("b".to_string(), input("b", required("b")?)?));
         }
-        Kind::Montage => {
+        Kind::Montage | Kind::Merge => {
             let list = required("inputs")?
                 .as_array()
                 .filter(|a| !a.is_empty())
@@ -510,7 +536,7 @@ fn parse_step(
                 Kind::Map => alone::<MapParams>(&original, k, &["height"]),
                 Kind::Render => alone::<RenderParams>(&original, k, &[]),
                 Kind::Compare => alone::<CompareParams>(&original, k, &[]),
-                Kind::Montage => None,
+                Kind::Montage | Kind::Merge => None,
             }
         };
         bad(msg, &probe)
@@ -540,14 +566,18 @@ fn parse_step(
         Kind::Compare => {
             Params::Compare(CompareParams::deserialize(params_of(t)?).map_err(bad_key)?)
         }
-        Kind::Montage => {
+        Kind::Montage | Kind::Merge => {
             if let Some(k) = t.keys().next() {
                 return Err(at(
                     Some(k),
                     format!("unknown field `{k}`, expected `inputs` or `output`"),
                 ));
             }
-            Params::Montage
+            if kind == Kind::Merge {
+                Params::Merge
+            } else {
+                Params::Montage
+            }
         }
     };
     Ok(Step {
@@ -558,6 +588,113 @@ fn parse_step(
         params,
         line,
     })
+}
+
+/// The most steps one render table may expand into (frames x bands).
+pub const MAX_EXPANDED_STEPS: u64 = 100_000;
+
+/// A render table as the steps it stands for: itself, or with `frames = "A..B"` one step per
+/// frame `NAME-F` (its output the `#` pattern numbered), and with `tiles = N` one step per band
+/// `NAME-tileK` (or `NAME-F-tileK`; output `STEM.tileKofN.exr`) and a merge step `NAME` (or
+/// `NAME-F`) writing the declared output.
+fn expand_render(
+    name: &str,
+    mut t: toml::Table,
+    at: &dyn Fn(Option<&str>, String) -> Error,
+) -> Result<Vec<(String, Kind, toml::Table)>> {
+    let frames = match t.remove("frames") {
+        None => None,
+        Some(v) => {
+            let text = v
+                .as_str()
+                .ok_or_else(|| at(Some("frames"), "`frames` must be a string \"A..B\"".into()))?;
+            Some(
+                text.parse::<crate::steps::FrameRange>()
+                    .map_err(|e| at(Some("frames"), format!("frames {e}")))?,
+            )
+        }
+    };
+    let tiles = match t.remove("tiles") {
+        None => None,
+        Some(v) => match v.as_integer() {
+            Some(n) if (1..=4096).contains(&n) => Some(n as u32),
+            _ => {
+                return Err(at(
+                    Some("tiles"),
+                    "`tiles` must be a band count, 1 to 4096".into(),
+                ));
+            }
+        },
+    };
+    if frames.is_none() && tiles.is_none() {
+        return Ok(vec![(name.to_string(), Kind::Render, t)]);
+    }
+    if t.contains_key("tile") || (frames.is_some() && t.contains_key("frame")) {
+        return Err(at(
+            None,
+            "give `frames`/`tiles` or `frame`/`tile`, not both".into(),
+        ));
+    }
+    let output = t
+        .get("output")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| at(None, "a render step needs `output`".into()))?
+        .to_string();
+    let count = frames.map_or(1, |r| (r.last - r.first + 1) as u64) * tiles.unwrap_or(1) as u64;
+    if count > MAX_EXPANDED_STEPS {
+        return Err(at(
+            None,
+            format!("{count} steps from frames x tiles, more than {MAX_EXPANDED_STEPS}"),
+        ));
+    }
+    let list: Vec<(Option<i64>, String, String)> = match frames {
+        None => vec![(None, name.to_string(), output.clone())],
+        Some(r) => (r.first..=r.last)
+            .map(|f| {
+                let out = crate::steps::frame_path(Path::new(&output), f)
+                    .ok_or_else(|| {
+                        at(
+                            Some("output"),
+                            "with `frames`, the output needs a run of # for the frame number (out.####.exr)".into(),
+                        )
+                    })?
+                    .display()
+                    .to_string();
+                Ok((Some(f), format!("{name}-{f}"), out))
+            })
+            .collect::<Result<_>>()?,
+    };
+    let mut steps = Vec::new();
+    for (frame, step, out) in list {
+        let mut one = t.clone();
+        if let Some(f) = frame {
+            one.insert("frame".into(), toml::Value::Integer(f));
+        }
+        match tiles {
+            None => {
+                one.insert("output".into(), toml::Value::String(out));
+                steps.push((step, Kind::Render, one));
+            }
+            Some(n) => {
+                let stem = Path::new(&out).with_extension("");
+                let mut parts = Vec::new();
+                for k in 1..=n {
+                    let mut band = one.clone();
+                    band.insert("tile".into(), toml::Value::String(format!("{k}/{n}")));
+                    let part = format!("{}.tile{k}of{n}.exr", stem.display());
+                    band.insert("output".into(), toml::Value::String(part));
+                    let band_name = format!("{step}-tile{k}");
+                    parts.push(toml::Value::String(format!("@{band_name}")));
+                    steps.push((band_name, Kind::Render, band));
+                }
+                let mut merge = toml::Table::new();
+                merge.insert("inputs".into(), toml::Value::Array(parts));
+                merge.insert("output".into(), toml::Value::String(out));
+                steps.push((step, Kind::Merge, merge));
+            }
+        }
+    }
+    Ok(steps)
 }
 
 /// The steps ordered so that each comes after the steps it needs (ties by manifest order), or

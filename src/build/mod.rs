@@ -319,6 +319,14 @@ fn execute(m: &Manifest, index: &BTreeMap<&str, &Step>, step: &Step) -> Result<O
             o.writes.push(out.clone());
             Ok(o)
         }
+        Params::Merge => {
+            let paths: Vec<PathBuf> = step
+                .inputs
+                .iter()
+                .map(|(_, i)| resolve(m, index, i))
+                .collect();
+            crate::steps::merge(&paths, out)
+        }
         Params::Montage => {
             let paths: Vec<PathBuf> = step
                 .inputs

@@ -134,7 +134,7 @@ pub fn read_band(path: &Path) -> Result<Band> {
         return Err(bad(format!(
             "rows {}..{} outside the {fw}x{fh} display window",
             position.1,
-            position.1 as i64 + h as i64
+            position.1 + h as i64
         )));
     }
     Ok(Band {

@@ -268,6 +268,14 @@ struct BuildArgs {
     /// Folder for outputs and build state (default: the manifest's folder).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// A shared cache speaking Bazel's HTTP remote-cache protocol (bazel-remote, nginx with
+    /// WebDAV): steps found there are downloaded (every blob checked), steps run here are
+    /// uploaded. Overrides VTEX_CACHE and the manifest's `cache`.
+    #[arg(long, value_name = "URL", conflicts_with = "no_cache")]
+    cache: Option<String>,
+    /// Use no shared cache, whatever VTEX_CACHE or the manifest say.
+    #[arg(long)]
+    no_cache: bool,
 }
 
 #[derive(Args)]
@@ -391,6 +399,7 @@ impl vtex::build::Observer for BuildLines {
             let verb = match r.status {
                 Status::UpToDate => "skipped",
                 Status::NotRun => "not run",
+                Status::Cached => "from the cache",
                 _ => "runs",
             };
             say(format!("vtex: explain: {}: {verb}: {}", r.name, r.reason));
@@ -410,6 +419,7 @@ impl vtex::build::Observer for BuildLines {
             let text = match r.status {
                 Status::Ran => format!("{}: ran in {:.2} s: {}", r.name, r.seconds, r.line),
                 Status::UpToDate => format!("{}: up to date: {}", r.name, r.line),
+                Status::Cached => format!("{}: from the cache: {}", r.name, r.line),
                 Status::WouldRun => format!("{}: would run: {}", r.name, r.reason),
                 Status::Failed | Status::NotRun => return,
             };
@@ -440,10 +450,18 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
         );
         return Ok(());
     }
+    let cache = if args.no_cache {
+        Some(String::new())
+    } else {
+        args.cache
+            .clone()
+            .or_else(|| std::env::var("VTEX_CACHE").ok().filter(|u| !u.is_empty()))
+    };
     let options = vtex::build::Options {
         jobs: args.jobs,
         dry_run: args.dry_run,
         out: args.out.clone(),
+        cache,
     };
     let lines = BuildLines {
         multi: (!common.quiet && std::io::stderr().is_terminal())
@@ -459,7 +477,7 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
     use vtex::build::Status;
     print_json_or(common, report.to_json(), || {
         format!(
-            "build: {} run, {} up to date, {} failed, {} not run{} in {:.3} s",
+            "build: {} run, {} up to date, {} failed, {} not run{}{} in {:.3} s",
             report.count(Status::Ran),
             report.count(Status::UpToDate),
             report.count(Status::Failed),
@@ -468,6 +486,12 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
                 format!(", {} would run", report.count(Status::WouldRun))
             } else {
                 String::new()
+            },
+            match &report.cache {
+                Some((_, hits, uploads, errors)) => {
+                    format!(", cache: {hits} hits, {uploads} uploads, {errors} errors")
+                }
+                None => String::new(),
             },
             report.seconds
         )

@@ -173,11 +173,16 @@ pub struct Manifest {
     pub out: PathBuf,
     /// Steps in topological order (every step after the steps it needs).
     pub steps: Vec<Step>,
+    /// The shared cache the manifest names (`cache = "http://..."`), if any.
+    pub cache: Option<String>,
 }
 
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawManifest {
+    /// A shared build cache (`vtex build --cache` and `VTEX_CACHE` take precedence).
+    #[serde(default)]
+    cache: Option<String>,
     #[serde(default)]
     voxelize: BTreeMap<String, toml::Table>,
     #[serde(default)]
@@ -361,6 +366,7 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
         dir,
         out,
         steps,
+        cache: raw.cache,
     })
 }
 

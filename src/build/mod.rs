@@ -12,6 +12,7 @@
 //! `-n` runs the same planner with nothing executed; `--clean` removes what the state says the
 //! build wrote, and the state.
 
+pub mod cache;
 pub mod manifest;
 pub mod state;
 
@@ -37,6 +38,8 @@ pub struct Options {
     pub dry_run: bool,
     /// Where outputs and state go (default: the manifest's folder).
     pub out: Option<PathBuf>,
+    /// A shared cache URL (over the manifest's `cache`); `Some("")` turns the cache off.
+    pub cache: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -48,6 +51,8 @@ pub enum Status {
     NotRun,
     /// `--dry-run`: it would run.
     WouldRun,
+    /// Its outputs came from the shared cache.
+    Cached,
 }
 
 impl Status {
@@ -58,6 +63,7 @@ impl Status {
             Status::Failed => "failed",
             Status::NotRun => "not-run",
             Status::WouldRun => "would-run",
+            Status::Cached => "cached",
         }
     }
 }
@@ -104,6 +110,8 @@ pub struct Report {
     pub seconds: f64,
     /// Why the old state was discarded, if it was.
     pub notice: Option<String>,
+    /// The shared cache used, and its hits, uploads and errors.
+    pub cache: Option<(String, u64, u64, u64)>,
 }
 
 impl Report {
@@ -124,6 +132,10 @@ impl Report {
             "steps_failed": self.count(Status::Failed),
             "steps_not_run": self.count(Status::NotRun),
             "steps_would_run": self.count(Status::WouldRun),
+            "cache": self.cache.as_ref().map(|c| c.0.clone()),
+            "cache_hits": self.cache.as_ref().map_or(0, |c| c.1),
+            "cache_uploads": self.cache.as_ref().map_or(0, |c| c.2),
+            "cache_errors": self.cache.as_ref().map_or(0, |c| c.3),
             "seconds": self.seconds,
             "steps": self.steps.iter().map(|r| json!({
                 "name": r.name,
@@ -187,13 +199,23 @@ fn hash_file(path: &Path) -> Option<String> {
     Some(hex(&h.finalize()))
 }
 
-fn key_of(step: &Step, params: &Value, inputs: &BTreeMap<String, (String, String)>) -> String {
+/// A step's key: vtex's version, the kind, the canonical parameters, the inputs' content
+/// hashes and the outputs' paths relative to the output folder (a `.vpatch` records its
+/// texel's path relative to itself, so where a step writes is part of what it makes).
+fn key_of(
+    m: &Manifest,
+    step: &Step,
+    params: &Value,
+    inputs: &BTreeMap<String, (String, String)>,
+) -> String {
     let hashes: BTreeMap<&String, &String> = inputs.iter().map(|(k, (_, h))| (k, h)).collect();
+    let outputs: Vec<String> = step.outputs.iter().map(|o| relative(&m.out, o)).collect();
     let text = json!({
         "vtex": VERSION,
         "kind": step.kind.name(),
         "params": params,
         "inputs": hashes,
+        "outputs": outputs,
     })
     .to_string();
     hex(&blake3::hash(text.as_bytes()))
@@ -269,6 +291,81 @@ fn resolve(m: &Manifest, index: &BTreeMap<&str, &Step>, i: &Input) -> PathBuf {
             .map(|s| s.outputs[0].clone())
             .unwrap_or_else(|| m.out.join(n)),
     }
+}
+
+/// `path` relative to the folder `base`, `/`-separated, with `..` where it lies outside it.
+fn relative(base: &Path, path: &Path) -> String {
+    let (b, p): (Vec<_>, Vec<_>) = (base.components().collect(), path.components().collect());
+    let common = b.iter().zip(&p).take_while(|(x, y)| x == y).count();
+    let mut parts: Vec<String> = vec!["..".to_string(); b.len() - common];
+    parts.extend(
+        p[common..]
+            .iter()
+            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+    );
+    parts.join("/")
+}
+
+/// The cache's record of a step: its line, statistics and the files it read (relative to the
+/// manifest's folder) with their hashes.
+fn cache_meta(m: &Manifest, record: &Record) -> Value {
+    let reads: BTreeMap<String, &String> = record
+        .reads
+        .iter()
+        .map(|(p, h)| (relative(&m.dir, Path::new(p)), h))
+        .collect();
+    json!({ "line": record.line, "stats": record.stats, "reads": reads })
+}
+
+/// A cache hit: the stats and line of the run that built it, and the files it read (absolute)
+/// with their hashes here.
+type CacheHit = (Value, String, BTreeMap<String, String>);
+
+/// A step's outputs from the cache, checked and installed: the record's stats, line and reads
+/// (absolute) on a hit; `Ok(None)` on a miss or a stale entry; `Err` for a cache that failed.
+fn from_cache(
+    c: &cache::Cache,
+    m: &Manifest,
+    step: &Step,
+    key: &str,
+    hashes: &Hashes,
+) -> std::result::Result<Option<CacheHit>, String> {
+    let Some(entry) = c.lookup(key)? else {
+        return Ok(None);
+    };
+    let mut want: Vec<String> = step.outputs.iter().map(|o| relative(&m.out, o)).collect();
+    let mut named: Vec<String> = entry.outputs.iter().map(|f| f.path.clone()).collect();
+    want.sort();
+    named.sort();
+    if want != named {
+        return Err(format!(
+            "cache entry ac/{key} names outputs {named:?}, the step writes {want:?}; ignored"
+        ));
+    }
+    // What it read beyond its inputs must be what is here now.
+    let mut reads = BTreeMap::new();
+    if let Some(r) = entry.meta["reads"].as_object() {
+        for (rel, h) in r {
+            let p = m.dir.join(rel);
+            let p = std::path::absolute(&p).unwrap_or(p);
+            let here = hashes.get(&p);
+            if here.as_deref() != h.as_str() {
+                return Ok(None);
+            }
+            reads.insert(p.display().to_string(), here.unwrap_or_default());
+        }
+    }
+    let mut blobs = Vec::with_capacity(entry.outputs.len());
+    for f in &entry.outputs {
+        blobs.push((m.out.join(&f.path), c.fetch(f)?));
+    }
+    for (p, b) in &blobs {
+        crate::io::write_atomic(p, b).map_err(|e| format!("installing a cached output: {e}"))?;
+        hashes.forget(p);
+    }
+    c.hits.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let line = entry.meta["line"].as_str().unwrap_or_default().to_string();
+    Ok(Some((entry.meta["stats"].clone(), line, reads)))
 }
 
 /// Run one step through the library function of its subcommand.
@@ -377,6 +474,12 @@ struct Sched {
 pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -> Result<Report> {
     let start = Instant::now();
     let m = manifest::load(manifest_path, options.out.as_deref())?;
+    let cache = match options.cache.clone().or(m.cache.clone()) {
+        Some(url) if !url.is_empty() => {
+            Some(cache::Cache::new(&url).map_err(|e| Error::input(&m.path, None, e))?)
+        }
+        _ => None,
+    };
     let (state, notice) = State::load(&m.out, &m.path);
     let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
     let pos: BTreeMap<&str, usize> = m
@@ -414,7 +517,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                 (role.clone(), (p.display().to_string(), h))
             })
             .collect();
-        let key = key_of(step, &params, &inputs);
+        let key = key_of(&m, step, &params, &inputs);
         let rec = sched
             .lock()
             .ok()
@@ -459,6 +562,48 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         for o in &step.outputs {
             hashes.forget(o);
         }
+        let mut cache_warnings = Vec::new();
+        if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
+            match from_cache(c, &m, step, &key, &hashes) {
+                Ok(Some((stats, line, reads))) => {
+                    let outputs: BTreeMap<String, String> = step
+                        .outputs
+                        .iter()
+                        .map(|o| (o.display().to_string(), hashes.get(o).unwrap_or_default()))
+                        .collect();
+                    let record = Record {
+                        kind: step.kind.name().into(),
+                        key,
+                        version: VERSION.into(),
+                        params,
+                        inputs,
+                        reads,
+                        outputs,
+                        stats: stats.clone(),
+                        line: line.clone(),
+                    };
+                    let mut r = base(Status::Cached, format!("{reason}; from the cache"));
+                    r.seconds = t0.elapsed().as_secs_f64();
+                    r.line = line;
+                    r.stats = stats;
+                    if let Ok(mut s) = sched.lock() {
+                        s.state.steps.insert(step.name.clone(), record);
+                        for d in made {
+                            let d = d.display().to_string();
+                            if !s.state.dirs.contains(&d) {
+                                s.state.dirs.push(d);
+                            }
+                        }
+                        if let Err(e) = s.state.save(&m.out, &m.path) {
+                            s.save_error = Some(e.to_string());
+                        }
+                    }
+                    return r;
+                }
+                Ok(None) => {}
+                Err(w) => cache_warnings.push(w),
+            }
+        }
         // A panic in a step is a bug in vtex: that step fails (the hook has printed where),
         // and the rest of the build goes on.
         let result =
@@ -496,6 +641,19 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                     stats: outcome.json.clone(),
                     line: outcome.line.clone(),
                 };
+                if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
+                    let files: std::io::Result<Vec<(String, Vec<u8>)>> = step
+                        .outputs
+                        .iter()
+                        .map(|o| Ok((relative(&m.out, o), std::fs::read(o)?)))
+                        .collect();
+                    let stored = files
+                        .map_err(|e| format!("cache upload: {e}"))
+                        .and_then(|f| c.store(&record.key, &f, cache_meta(&m, &record)));
+                    if let Err(w) = stored {
+                        cache_warnings.push(w);
+                    }
+                }
                 report.line = outcome.line;
                 report.stats = outcome.json;
                 report.warnings = outcome.warnings;
@@ -517,6 +675,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                 report.error = Some(e.to_string());
             }
         }
+        report.warnings.extend(cache_warnings);
         report
     };
 
@@ -545,6 +704,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
             steps: reports,
             seconds: start.elapsed().as_secs_f64(),
             notice,
+            cache: None,
         });
     }
 
@@ -645,6 +805,15 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         steps: s.reports.into_iter().flatten().collect(),
         seconds: start.elapsed().as_secs_f64(),
         notice,
+        cache: cache.as_ref().map(|c| {
+            use std::sync::atomic::Ordering::Relaxed;
+            (
+                c.url().to_string(),
+                c.hits.load(Relaxed),
+                c.uploads.load(Relaxed),
+                c.errors.load(Relaxed),
+            )
+        }),
     })
 }
 

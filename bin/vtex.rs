@@ -92,6 +92,21 @@ enum Command {
         after_help = "Exit codes: 0 built, 1 a step failed (the others still finish), 2 a bad manifest (nothing runs).\n\nExample:\n  vtex build fixtures/pipelines/demo.toml --explain\n  vtex build fixtures/pipelines/demo.toml --clean"
     )]
     Build(BuildArgs),
+    /// Run one step of a build manifest by itself, with no build state and no staleness check:
+    /// what the edges of `vtex build --emit ninja` run.
+    #[command(after_help = "Example:\n  vtex step fixtures/pipelines/demo.toml hill")]
+    Step {
+        /// The manifest (TOML).
+        manifest: PathBuf,
+        /// The step's name.
+        name: String,
+        /// Folder for outputs (as `vtex build --out`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also write, in Makefile syntax, every file the step read.
+        #[arg(long)]
+        depfile: Option<PathBuf>,
+    },
     /// Statistics of a .vleaf, .vtex or .vpatch file: one summary line, and for texels a
     /// per-level table with -l.
     /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
@@ -276,6 +291,15 @@ struct BuildArgs {
     /// Use no shared cache, whatever VTEX_CACHE or the manifest say.
     #[arg(long)]
     no_cache: bool,
+    /// Write the build graph for another build tool instead of building: `ninja` writes
+    /// build.ninja beside the manifest (each edge runs `vtex step`).
+    #[arg(long, value_enum, value_name = "TOOL")]
+    emit: Option<EmitTool>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum EmitTool {
+    Ninja,
 }
 
 #[derive(Args)]
@@ -432,6 +456,17 @@ impl vtex::build::Observer for BuildLines {
 }
 
 fn build(args: &BuildArgs, common: &Common) -> Result<()> {
+    if let Some(EmitTool::Ninja) = args.emit {
+        let exe = std::env::current_exe()
+            .map_err(|e| Error::failure(format!("the vtex binary's path: {e}")))?;
+        let (file, steps) = vtex::build::emit_ninja(&args.manifest, args.out.as_deref(), &exe)?;
+        print_json_or(
+            common,
+            json!({ "ninja": file.display().to_string(), "steps": steps }),
+            || format!("build: wrote {} ({steps} steps)", file.display()),
+        );
+        return Ok(());
+    }
     if args.clean {
         let c = vtex::build::clean(&args.manifest, args.out.as_deref())?;
         print_json_or(
@@ -601,6 +636,16 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Build(args) => build(&args, &common),
+        Command::Step {
+            manifest,
+            name,
+            out,
+            depfile,
+        } => {
+            let o = vtex::build::run_step(&manifest, out.as_deref(), &name, depfile.as_deref())?;
+            report(&common, &o);
+            Ok(())
+        }
         Command::Completions { shell } => {
             let mut cmd = <Cli as clap::CommandFactory>::command();
             let mut out = Vec::new();

@@ -286,3 +286,60 @@ fn killing_the_server_mid_build_leaves_a_correct_local_build() {
     assert!(err.contains("cache"), "the dead server is reported: {err}");
     assert_same(&outputs(&local), &outputs(&p));
 }
+
+/// `vtex build --emit ninja` then ninja gives the outputs `vtex build` gives; a second ninja
+/// run has nothing to do, and an edited material library (read at run time, known to ninja
+/// through the depfiles) rebuilds what used it.
+#[test]
+fn emit_ninja_builds_the_same_outputs_with_ninja() {
+    let ninja = tool("ninja");
+    let a_dir = tempfile::tempdir().expect("tempdir");
+    let a = checkout(a_dir.path());
+    let b_dir = tempfile::tempdir().expect("tempdir");
+    let b = checkout(b_dir.path());
+    for p in ["demo", "fig7", "fig10"] {
+        let manifest = format!("{p}.toml");
+        json(&vtex(&a, &["build", manifest.as_str(), "--json"]));
+        let emitted = json(&vtex(
+            &b,
+            &["build", manifest.as_str(), "--emit", "ninja", "--json"],
+        ));
+        assert!(emitted["steps"].as_u64().unwrap() >= 3);
+        let run = Command::new(&ninja)
+            .current_dir(&b)
+            .output()
+            .expect("ninja runs");
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stdout)
+        );
+        let again = Command::new(&ninja)
+            .current_dir(&b)
+            .output()
+            .expect("ninja runs");
+        assert!(
+            String::from_utf8_lossy(&again.stdout).contains("no work to do"),
+            "{}",
+            String::from_utf8_lossy(&again.stdout)
+        );
+    }
+    let files = |d: &Path| -> Vec<(String, Vec<u8>)> {
+        outputs(d)
+            .into_iter()
+            .filter(|(n, _)| !n.ends_with(".d"))
+            .collect()
+    };
+    assert_same(&files(&a), &files(&b));
+    // fig10.toml is the last manifest emitted: its build.ninja is the one in the folder.
+    let lib = b.join("../samples/buildings.mtl");
+    let mut text = std::fs::read_to_string(&lib).expect("read mtl");
+    text.push_str("# edited\n");
+    std::fs::write(&lib, text).expect("write mtl");
+    let run = Command::new(&ninja)
+        .current_dir(&b)
+        .output()
+        .expect("ninja runs");
+    let log = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success() && log.contains("vtex bake"), "{log}");
+}

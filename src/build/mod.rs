@@ -876,3 +876,121 @@ pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     }
     Ok(cleaned)
 }
+
+/// Run one step of a manifest by itself: no build state, no staleness check, its inputs taken
+/// as they are (`vtex step`, what the edges of `--emit ninja` run). `depfile`: also write, in
+/// Makefile syntax, every file the step read.
+pub fn run_step(
+    manifest_path: &Path,
+    out: Option<&Path>,
+    name: &str,
+    depfile: Option<&Path>,
+) -> Result<Outcome> {
+    let m = manifest::load(manifest_path, out)?;
+    let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
+    let step = index.get(name).ok_or_else(|| {
+        Error::usage(format!(
+            "{}: no step {:?} (steps: {})",
+            crate::io::shown(manifest_path),
+            crate::io::shown_str(name),
+            m.steps
+                .iter()
+                .map(|s| s.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ))
+    })?;
+    if let Some(d) = depfile {
+        crate::io::check_output(d, "--depfile", &["d", "dep"], &[manifest_path])?;
+    }
+    for o in &step.outputs {
+        std::fs::create_dir_all(crate::io::parent_dir(o))
+            .map_err(|e| Error::input(o, None, format!("cannot create its folder: {e}")))?;
+    }
+    let outcome = execute(&m, &index, step)?;
+    if let Some(d) = depfile {
+        crate::io::write_atomic(
+            d,
+            crate::steps::depfile(&step.outputs[0], &outcome.reads).as_bytes(),
+        )?;
+    }
+    Ok(outcome)
+}
+
+/// A path as ninja reads it in a build line: `$`, space and `:` escaped.
+fn ninja_path(p: &str) -> String {
+    p.replace('$', "$$").replace(' ', "$ ").replace(':', "$:")
+}
+
+/// The manifest's graph as a `build.ninja` (written beside the manifest): one edge per step
+/// running `vtex step MANIFEST NAME`, its inputs (files and other steps' outputs) as the edge's
+/// inputs, the files it reads at run time through a depfile, and an edge that writes the
+/// file again when the manifest changes. `vtex` is the path of the running binary.
+pub fn emit_ninja(
+    manifest_path: &Path,
+    out: Option<&Path>,
+    vtex: &Path,
+) -> Result<(PathBuf, usize)> {
+    let m = manifest::load(manifest_path, out)?;
+    let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
+    let rel = |p: &Path| ninja_path(&relative(&m.dir, p));
+    let manifest_name = m
+        .path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let out_flag = match out {
+        Some(_) => format!(" --out {}", shell_quote(&m.out.display().to_string())),
+        None => String::new(),
+    };
+    let mut text = format!(
+        "# Written by `vtex build {manifest_name} --emit ninja` ({VERSION}); it rewrites itself when\n\
+         # the manifest changes. Run `ninja` in this folder.\n\
+         ninja_required_version = 1.5\n\
+         vtex = {}\n\
+         manifest = {}\n\n\
+         rule step\n  command = $vtex -q step $manifest $name{out_flag} --depfile $dep\n  description = vtex $kind $name\n  depfile = $dep\n  deps = gcc\n\n\
+         rule emit\n  command = $vtex -q build $manifest{out_flag} --emit ninja\n  description = vtex build --emit ninja\n  generator = 1\n\n\
+         build build.ninja: emit {}\n\n",
+        shell_quote(&vtex.display().to_string()),
+        shell_quote(&manifest_name),
+        ninja_path(&manifest_name),
+    );
+    let mut defaults = Vec::new();
+    for s in &m.steps {
+        let outs: Vec<String> = s.outputs.iter().map(|o| rel(o)).collect();
+        let ins: Vec<String> = s
+            .inputs
+            .iter()
+            .map(|(_, i)| rel(&resolve(&m, &index, i)))
+            .collect();
+        // Every file a step reads beyond its declared inputs (material libraries, a scene's
+        // meshes) reaches ninja through the step's depfile.
+        let dep = format!("{}.d", relative(&m.dir, &s.outputs[0]));
+        text.push_str(&format!(
+            "build {}: step {}\n  name = {}\n  kind = {}\n  dep = {}\n\n",
+            outs.join(" "),
+            ins.join(" "),
+            s.name,
+            s.kind.name(),
+            shell_quote(&dep)
+        ));
+        defaults.extend(outs);
+    }
+    text.push_str(&format!("default {}\n", defaults.join(" ")));
+    let file = m.dir.join("build.ninja");
+    crate::io::write_atomic(&file, text.as_bytes())?;
+    Ok((file, m.steps.len()))
+}
+
+/// A word for the shell (single-quoted when it needs to be).
+fn shell_quote(s: &str) -> String {
+    if !s.is_empty()
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || "/._-+=,@%".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}

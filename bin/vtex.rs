@@ -291,6 +291,10 @@ struct BuildArgs {
     /// Use no shared cache, whatever VTEX_CACHE or the manifest say.
     #[arg(long)]
     no_cache: bool,
+    /// Build only this step and the steps it needs (repeatable; default: every step). A farm
+    /// task builds its frame or band this way, the rest coming from the shared cache.
+    #[arg(long = "target", value_name = "STEP")]
+    targets: Vec<String>,
     /// Write the build graph for another build tool instead of building: `ninja` writes
     /// build.ninja beside the manifest (each edge runs `vtex step`).
     #[arg(long, value_enum, value_name = "TOOL")]
@@ -497,6 +501,7 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
         dry_run: args.dry_run,
         out: args.out.clone(),
         cache,
+        targets: args.targets.clone(),
     };
     let lines = BuildLines {
         multi: (!common.quiet && std::io::stderr().is_terminal())

@@ -40,6 +40,8 @@ pub struct Options {
     pub out: Option<PathBuf>,
     /// A shared cache URL (over the manifest's `cache`); `Some("")` turns the cache off.
     pub cache: Option<String>,
+    /// Build only these steps and the steps they need (empty: every step).
+    pub targets: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -470,10 +472,40 @@ struct Sched {
     save_error: Option<String>,
 }
 
+/// The steps `targets` name and every step they need, in build order.
+fn needed(m: &Manifest, targets: &[String]) -> Result<Vec<Step>> {
+    let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
+    let mut keep = std::collections::BTreeSet::new();
+    let mut todo: Vec<String> = Vec::new();
+    for t in targets {
+        if !index.contains_key(t.as_str()) {
+            return Err(Error::usage(format!(
+                "--target {}: {} has no such step",
+                crate::io::shown_str(t),
+                crate::io::shown(&m.path)
+            )));
+        }
+        todo.push(t.clone());
+    }
+    while let Some(n) = todo.pop() {
+        if keep.insert(n.clone()) {
+            todo.extend(index[n.as_str()].dependencies());
+        }
+    }
+    Ok(m.steps
+        .iter()
+        .filter(|s| keep.contains(&s.name))
+        .cloned()
+        .collect())
+}
+
 /// Build the manifest's steps that are stale.
 pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -> Result<Report> {
     let start = Instant::now();
-    let m = manifest::load(manifest_path, options.out.as_deref())?;
+    let mut m = manifest::load(manifest_path, options.out.as_deref())?;
+    if !options.targets.is_empty() {
+        m.steps = needed(&m, &options.targets)?;
+    }
     let cache = match options.cache.clone().or(m.cache.clone()) {
         Some(url) if !url.is_empty() => {
             Some(cache::Cache::new(&url).map_err(|e| Error::input(&m.path, None, e))?)

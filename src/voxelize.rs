@@ -1501,4 +1501,62 @@ mod tests {
             .fold(0.0, f64::max);
         assert!(spread > 0.2, "the texture's colours vary: {spread}");
     }
+
+    /// glTF `COLOR_0` times `baseColorFactor`: a square whose vertex colours run from red
+    /// (x = 0) to green (x = 1), factor 0.5; each voxel column's albedo is the mean of the linear
+    /// gradient over it, exactly (the sub-sampling integrates linear functions exactly).
+    #[test]
+    fn vertex_colours_multiply_the_base_colour() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let pos: [f32; 12] = [0.0, 0.0, 0.5, 1.0, 0.0, 0.5, 1.0, 1.0, 0.5, 0.0, 1.0, 0.5];
+        let col: [f32; 16] = [
+            1.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0,
+        ];
+        let idx: [u16; 6] = [0, 1, 2, 0, 2, 3];
+        let mut bin: Vec<u8> = pos.iter().flat_map(|f| f.to_le_bytes()).collect();
+        bin.extend(col.iter().flat_map(|f| f.to_le_bytes()));
+        bin.extend(idx.iter().flat_map(|i| i.to_le_bytes()));
+        std::fs::write(dir.path().join("q.bin"), &bin).expect("write");
+        let gltf = r#"{
+  "asset": {"version": "2.0"},
+  "buffers": [{"uri": "q.bin", "byteLength": 124}],
+  "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48},
+                  {"buffer": 0, "byteOffset": 48, "byteLength": 64},
+                  {"buffer": 0, "byteOffset": 112, "byteLength": 12}],
+  "accessors": [{"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+                 "min": [0, 0, 0.5], "max": [1, 1, 0.5]},
+                {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC4"},
+                {"bufferView": 2, "componentType": 5123, "count": 6, "type": "SCALAR"}],
+  "materials": [{"pbrMetallicRoughness": {"baseColorFactor": [0.5, 0.5, 0.5, 1.0]}}],
+  "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "COLOR_0": 1}, "indices": 2,
+                              "material": 0}]}],
+  "nodes": [{"mesh": 0}],
+  "scenes": [{"nodes": [0]}]
+}"#;
+        let path = dir.path().join("q.gltf");
+        std::fs::write(&path, gltf).expect("write");
+        let mesh = crate::mesh::load(&path).expect("loads");
+        assert_eq!(mesh.colors.len(), 4);
+        let (leaves, _) = run(
+            &mesh,
+            &VoxelizeOptions {
+                resolution: 4,
+                bounds: Some((DVec3::ZERO, DVec3::ONE)),
+                ..Default::default()
+            },
+        );
+        assert_eq!(leaves.leaves.len(), 16);
+        for l in &leaves.leaves {
+            let (x, _, _) = morton_decode(l.key);
+            let g = (x as f32 + 0.5) / 4.0;
+            let want = [0.5 * (1.0 - g), 0.5 * g, 0.0];
+            for k in 0..3 {
+                assert!(
+                    (l.albedo[k] - want[k]).abs() < 1e-4,
+                    "{:?} vs {want:?}",
+                    l.albedo
+                );
+            }
+        }
+    }
 }

@@ -13,6 +13,13 @@
 //! - `reflectance_fast` (used by the renderer): a fixed table of 16 points (8 on a golden-angle
 //!   spiral of equal-area radii in one half of the disk, plus their symmetric points); against
 //!   the numerical method it differs by 0.005 on average and 0.053 at worst (diffuse, kd = 1).
+//!   A specular lobe is too narrow for 16 points (with them alone the specular term is off by
+//!   20% at shininess 20 and 52% at 100, summed over the test's random cases), so with `ks > 0`
+//!   it is integrated apart: the disk point whose normal is the half vector is found in closed
+//!   form, the region around it where the lobe is above 1e-4 of its peak is taken as an ellipse
+//!   (from the normal's Jacobian there), and that ellipse gets its own 32-point polar
+//!   quadrature (Gauss-Legendre in the squared radius) while the 16 points cover the rest of
+//!   the disk: 9% and 20% off. Diffuse texels (`ks = 0`, every fixture) are unchanged.
 
 use crate::math::Sym3;
 use glam::{DMat3, DVec3};
@@ -149,16 +156,151 @@ static FAST_TABLE: std::sync::LazyLock<[(f64, f64); FAST_HALF_POINTS]> =
         t
     });
 
-/// The renderer's quadrature: 16 fixed points (see the module comment).
+/// Rings and spokes of the polar quadrature over the specular region.
+const LOBE_RINGS: usize = 4;
+const LOBE_SPOKES: usize = 8;
+
+/// The renderer's quadrature: 16 fixed points, and the specular lobe apart (module comment).
 pub fn reflectance_fast(a: &Sym3, v: DVec3, l: DVec3, p: &PhongParams) -> f64 {
     let Some(frame) = disk_frame(a, v) else {
         return 0.0;
     };
+    let diffuse = PhongParams { ks: 0.0, ..*p };
     let mut sum = 0.0;
     for &(x, y) in FAST_TABLE.iter() {
-        sum += phong(frame.normal(x, y), v, l, p) + phong(frame.normal(-x, -y), v, l, p);
+        sum +=
+            phong(frame.normal(x, y), v, l, &diffuse) + phong(frame.normal(-x, -y), v, l, &diffuse);
     }
-    sum / (2 * FAST_HALF_POINTS) as f64
+    let mut f = sum / (2 * FAST_HALF_POINTS) as f64;
+    if p.ks > 0.0 {
+        f += p.ks * specular_mean(&frame, a, v, l, p.shininess);
+    }
+    f
+}
+
+/// `(r . v)^e` where the element faces the light, else 0.
+#[inline]
+fn lobe(n: DVec3, v: DVec3, l: DVec3, e: f64) -> f64 {
+    let nl = n.dot(l);
+    if nl <= 0.0 {
+        return 0.0;
+    }
+    let rv = (n * (2.0 * nl) - l).dot(v);
+    if rv > 0.0 { rv.powf(e) } else { 0.0 }
+}
+
+/// The mean of `(r . v)^e` over the visible disk: the region around the peak (where the normal
+/// is the half vector) by its own polar quadrature, the rest by the 16 fixed points.
+fn specular_mean(frame: &DiskFrame, a: &Sym3, v: DVec3, l: DVec3, e: f64) -> f64 {
+    let uniform = |skip: &dyn Fn(f64, f64) -> bool| -> (f64, usize) {
+        let mut sum = 0.0;
+        let mut kept = 0;
+        for &(x, y) in FAST_TABLE.iter() {
+            for (x, y) in [(x, y), (-x, -y)] {
+                if !skip(x, y) {
+                    sum += lobe(frame.normal(x, y), v, l, e);
+                    kept += 1;
+                }
+            }
+        }
+        (sum, kept)
+    };
+    let everywhere = || uniform(&|_, _| false).0 / (2 * FAST_HALF_POINTS) as f64;
+    let h = (v + l).normalize_or_zero();
+    let Some(m) = cholesky(a) else {
+        return everywhere();
+    };
+    // The sphere point whose normal M^-T y is along h: y along M^T h.
+    let y = (m.transpose() * h).normalize_or_zero();
+    let (cx, cy) = (y.dot(frame.e1), y.dot(frame.e2));
+    if y == DVec3::ZERO || y.dot(frame.z) <= 0.0 {
+        return everywhere();
+    }
+    // The normal's angular Jacobian at the peak, by central differences in disk coordinates.
+    let d = 1e-4;
+    let (cx, cy) = {
+        let r = (cx * cx + cy * cy).sqrt();
+        let keep = 1.0 - 2.0 * d;
+        if r > keep {
+            (cx * keep / r, cy * keep / r)
+        } else {
+            (cx, cy)
+        }
+    };
+    let ja = (frame.normal(cx + d, cy) - frame.normal(cx - d, cy)) / (2.0 * d);
+    let jb = (frame.normal(cx, cy + d) - frame.normal(cx, cy - d)) / (2.0 * d);
+    let g = [ja.dot(ja), ja.dot(jb), jb.dot(jb)];
+    // The lobe is about exp(-2 e theta^2) in the angle theta between n and h: below 1e-4 of
+    // its peak past theta_max.
+    let theta_max = (4.0 * 10f64.ln() / (2.0 * e.max(1.0))).sqrt();
+    // The ellipse d^T G d <= theta_max^2: axes from G's eigen-decomposition.
+    let (tr, det) = (g[0] + g[2], g[0] * g[2] - g[1] * g[1]);
+    let disc = ((tr * tr / 4.0) - det).max(0.0).sqrt();
+    let (l1, l2) = (tr / 2.0 + disc, (tr / 2.0 - disc).max(0.0));
+    // Radii capped at the disk's diameter: a needle's lobe is a band across the disk.
+    let radius = |l: f64| {
+        if l > 0.0 {
+            (theta_max / l.sqrt()).min(2.0)
+        } else {
+            2.0
+        }
+    };
+    let (r1, r2) = (radius(l1), radius(l2));
+    if r1 >= 2.0 && r2 >= 2.0 {
+        // The lobe spreads over the whole disk: the uniform points see it.
+        return everywhere();
+    }
+    let area = std::f64::consts::PI * r1 * r2;
+    // Eigenvector of the larger eigenvalue (the short axis r1).
+    let u1 = if g[1].abs() > 1e-300 {
+        let (x, y) = (g[1], l1 - g[0]);
+        let n = (x * x + y * y).sqrt();
+        (x / n, y / n)
+    } else if g[0] >= g[2] {
+        (1.0, 0.0)
+    } else {
+        (0.0, 1.0)
+    };
+    let u2 = (-u1.1, u1.0);
+    let inside = |x: f64, y: f64| {
+        let (dx, dy) = (x - cx, y - cy);
+        let (s, t) = ((dx * u1.0 + dy * u1.1) / r1, (dx * u2.0 + dy * u2.1) / r2);
+        s * s + t * t <= 1.0
+    };
+    // Over the ellipse in polar coordinates: Gauss-Legendre in rho^2 (the lobe falls about
+    // exponentially in it), evenly spaced spokes; points off the disk count 0.
+    const GAUSS4: [(f64, f64); LOBE_RINGS] = [
+        (0.069_431_844_202_973_7, 0.173_927_422_568_726_9),
+        (0.330_009_478_207_571_9, 0.326_072_577_431_273_1),
+        (0.669_990_521_792_428_1, 0.326_072_577_431_273_1),
+        (0.930_568_155_797_026_3, 0.173_927_422_568_726_9),
+    ];
+    let mut lobe_sum = 0.0;
+    let mut on_disk = 0.0;
+    for (i, &(u, w)) in GAUSS4.iter().enumerate() {
+        let rho = u.sqrt();
+        for j in 0..LOBE_SPOKES {
+            let phi =
+                std::f64::consts::TAU * (j as f64 + 0.5 * (i % 2) as f64) / LOBE_SPOKES as f64;
+            let (s, t) = (rho * phi.cos() * r1, rho * phi.sin() * r2);
+            let (x, y) = (cx + s * u1.0 + t * u2.0, cy + s * u1.1 + t * u2.1);
+            if x * x + y * y < 1.0 {
+                lobe_sum += w * lobe(frame.normal(x, y), v, l, e);
+                on_disk += w;
+            }
+        }
+    }
+    let in_lobe = lobe_sum / LOBE_SPOKES as f64 * area;
+    // The part of the ellipse on the disk, as its points say.
+    let on_disk_area = area * on_disk / LOBE_SPOKES as f64;
+    let (rest_sum, rest_n) = uniform(&|x, y| inside(x, y));
+    let rest_area = (std::f64::consts::PI - on_disk_area).max(0.0);
+    let rest = if rest_n > 0 {
+        rest_sum / rest_n as f64 * rest_area
+    } else {
+        0.0
+    };
+    (in_lobe + rest) / std::f64::consts::PI
 }
 
 #[cfg(test)]
@@ -247,6 +389,36 @@ mod tests {
         }
         let mean = sum / n as f64;
         assert!(mean < 0.01 && worst < 0.06, "mean {mean}, worst {worst}");
+    }
+
+    /// With a specular lobe (ks = 1, kd = 0): the fast method against the numerical one at a
+    /// fine grid (grid 400; 400 against 1200 differ by 0.02% and 0.06%), over the same random
+    /// shapes and directions. Measured with this seed, the summed absolute error relative to the
+    /// summed reflectance: 9.3% at shininess 20 and 19.8% at 100; the 16 points alone give
+    /// 20.3% and 52.0%. Not yet the accuracy of the diffuse term: where the lobe sits near the
+    /// disk's rim the normal map is far from linear, and the ellipse misses part of it.
+    #[test]
+    fn fast_reflectance_follows_a_specular_lobe() {
+        for (e, tol) in [(20.0, 0.11), (100.0, 0.22)] {
+            let mut rng = Rng::new(63);
+            let p = PhongParams {
+                kd: 0.0,
+                ks: 1.0,
+                shininess: e,
+            };
+            let (mut slow_sum, mut diff_sum) = (0.0f64, 0.0f64);
+            for _ in 0..400 {
+                let a = random_shape(&mut rng);
+                let v = rng.unit_vector();
+                let l = rng.unit_vector();
+                let slow = reflectance_numerical(&a, v, l, &p, 400);
+                let fast = reflectance_fast(&a, v, l, &p);
+                slow_sum += slow;
+                diff_sum += (slow - fast).abs();
+            }
+            let rel = diff_sum / slow_sum;
+            assert!(rel < tol, "shininess {e}: relative error {rel}");
+        }
     }
 
     #[test]

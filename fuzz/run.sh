@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")"
 runs=${RUNS:-1000000}
-targets=${*:-leaves texel patches scene manifest mesh}
+targets=${*:-leaves texel patches scene manifest mesh cache_entry image}
 cargo +nightly fuzz build -O
 for t in $targets; do
     log=$(mktemp)

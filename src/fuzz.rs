@@ -80,17 +80,33 @@ pub fn mesh(data: &[u8]) {
     }
 }
 
+/// A shared cache's entry (an `ActionResult` protocol buffer from the network).
+pub fn cache_entry(data: &[u8]) {
+    let _ = crate::build::cache::proto::decode(data);
+}
+
+/// An image as vtex reads one: a texture (PNG or JPEG, by the `image` crate, with its limits),
+/// and an EXR band for `vtex merge`, merged alone when it reads.
+pub fn image(data: &[u8]) {
+    let _ = crate::mesh::texture::Image::decode(&nowhere("fuzz.png"), None, data);
+    if let Ok(band) = crate::render::image::band_from_bytes(&nowhere("fuzz.exr"), data) {
+        let _ = crate::render::image::merge(&[(nowhere("fuzz.exr"), band)]);
+    }
+}
+
 /// A fuzz entry point.
 pub type Target = fn(&[u8]);
 
 /// Every entry point by name, for the harnesses.
-pub const TARGETS: [(&str, Target); 6] = [
+pub const TARGETS: [(&str, Target); 8] = [
     ("leaves", leaves),
     ("texel", texel),
     ("patches", patches),
     ("scene", scene),
     ("manifest", manifest),
     ("mesh", mesh),
+    ("cache_entry", cache_entry),
+    ("image", image),
 ];
 
 /// Small real files for `target`, made from the committed fixtures in `fixtures` (containers
@@ -142,6 +158,30 @@ pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
             // One triangle in a glTF with a base64 buffer, placed twice.
             br#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0,"children":[1]},{"mesh":0,"scale":[2,2,2]}],"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"buffers":[{"byteLength":36,"uri":"data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA"}],"bufferViews":[{"buffer":0,"byteLength":36}],"accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}]}"#.to_vec(),
         ],
+        "cache_entry" => vec![crate::build::cache::proto::encode(&crate::build::cache::Entry {
+            outputs: vec![crate::build::cache::OutputFile {
+                path: "out/lawn.vtex".into(),
+                sha256: crate::build::cache::sha256_hex(b"seed"),
+                size: 4,
+            }],
+            meta: serde_json::json!({"line": "lawn", "stats": {}, "reads": {"../samples/lawn.mtl": "00"}}),
+        })],
+        "image" => {
+            let img = crate::render::trace::Image {
+                width: 3,
+                height: 2,
+                pixels: vec![[0.1, 0.5, 0.9]; 6],
+            };
+            let band = crate::render::image::Band {
+                image: img.clone(),
+                y0: 1,
+                full: (3, 4),
+            };
+            vec![
+                crate::render::image::encode_png(&img)?,
+                crate::render::image::encode_exr_band(&band)?,
+            ]
+        }
         other => {
             return Err(crate::Error::usage(format!(
                 "no fuzz target {:?}",

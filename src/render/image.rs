@@ -114,7 +114,12 @@ pub fn encode_exr_band(band: &Band) -> Result<Vec<u8>> {
 /// Read an EXR as a band: its data window's rows within its display window.
 pub fn read_band(path: &Path) -> Result<Band> {
     let bytes = crate::io::read_input(path)?;
-    let (w, h, pixels, position, display) = exr_io::read_rgb_placed(&bytes)
+    band_from_bytes(path, &bytes)
+}
+
+/// The band an EXR's bytes hold (`path` names it in messages).
+pub fn band_from_bytes(path: &Path, bytes: &[u8]) -> Result<Band> {
+    let (w, h, pixels, position, display) = exr_io::read_rgb_placed(bytes)
         .map_err(|e| Error::input(path, None, format!("exr: {e}")))?;
     let bad = |why: String| Error::input(path, None, why);
     if display.0 != (0, 0) {

@@ -220,6 +220,16 @@ fn a_second_checkout_builds_from_the_cache_alone_and_bad_blobs_are_rebuilt() {
     // And it is a normal local state afterwards: a no-op build runs nothing.
     let again = build_all(&b, &["--cache", &url]);
     assert_eq!(sum(&again, "steps_skipped"), steps);
+    // --explain says where a step came from.
+    let e_dir = tempfile::tempdir().expect("tempdir");
+    let e = checkout(e_dir.path());
+    let out = vtex(&e, &["build", "demo.toml", "--explain", "--cache", &url]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success()
+            && err.contains("vtex: explain: demo: from the cache: never built; from the cache"),
+        "{err}"
+    );
 
     // A blob corrupted on the server: detected, that step runs here, the outputs are right.
     let cas = server.root.join("cas");
@@ -230,6 +240,14 @@ fn a_second_checkout_builds_from_the_cache_alone_and_bad_blobs_are_rebuilt() {
         .collect();
     blobs.sort();
     std::fs::write(&blobs[blobs.len() / 2], b"not what the digest says").expect("corrupt");
+    // And an entry that is not an ActionResult at all.
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(server.root.join("ac"))
+        .expect("ac/")
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    entries.sort();
+    std::fs::write(&entries[0], [0x12u8, 0xff, 0xff, 0xff, 0x7f]).expect("corrupt");
     let c_dir = tempfile::tempdir().expect("tempdir");
     let c = checkout(c_dir.path());
     let third = build_all(&c, &["--cache", &url]);

@@ -307,6 +307,11 @@ pub fn montage(images: &[Image]) -> Result<Image> {
     })
 }
 
+/// The most pixels an image read by vtex may have (2^28: a 16384 x 16384 image), and the
+/// longest side.
+pub const MAX_PIXELS: u64 = 1 << 28;
+pub const MAX_SIDE: u64 = 16384;
+
 /// Read a `.png` (sRGB decoded to linear) or `.exr` (linear) image.
 pub fn read(path: &Path) -> Result<Image> {
     let bytes = crate::io::read_input(path)?;
@@ -318,7 +323,7 @@ pub fn read(path: &Path) -> Result<Image> {
                 .map_err(|e| Error::input(path, None, format!("png: {e}")))?;
             let info = reader.info();
             let (w, h) = (info.width, info.height);
-            if (w as u64) * (h as u64) > 1 << 28 {
+            if (w as u64) * (h as u64) > MAX_PIXELS {
                 return Err(Error::input(
                     path,
                     None,
@@ -401,6 +406,25 @@ mod exr_io {
     pub fn read_rgb_placed(
         bytes: &[u8],
     ) -> std::result::Result<(usize, usize, Vec<[f32; 3]>, (i64, i64), Window), String> {
+        // The header first: the pixel buffer is sized from it, so a forged size is refused
+        // before anything is allocated.
+        let meta = exr::meta::MetaData::read_from_buffered(Cursor::new(bytes), false)
+            .map_err(|e| e.to_string())?;
+        for h in &meta.headers {
+            let (w, ht) = (h.layer_size.width() as u64, h.layer_size.height() as u64);
+            if w > super::MAX_SIDE
+                || ht > super::MAX_SIDE
+                || w.saturating_mul(ht) > super::MAX_PIXELS
+            {
+                return Err(format!(
+                    "a {w}x{ht} layer: more than {} pixels",
+                    super::MAX_PIXELS
+                ));
+            }
+            if let Some(why) = crate::limits::memory_exceeded("pixels", w * ht, 12) {
+                return Err(why);
+            }
+        }
         let image = read()
             .no_deep_data()
             .largest_resolution_level()
@@ -653,5 +677,28 @@ mod tests {
         let same = compare(&a, &a).expect("same size");
         assert_eq!((same.rmse, same.flip), (0.0, 0.0));
         assert!(compare(&a, &gradient(4, 8, 1.0)).is_err());
+    }
+
+    /// An EXR whose header claims a huge data window is refused from its header, before a
+    /// pixel buffer is sized from it (the fuzzer found the allocation: 163 GB).
+    #[test]
+    fn a_forged_exr_size_is_refused_before_allocating() {
+        let img = gradient(4, 3, 1.0);
+        let mut bytes = encode_exr(&img).expect("encodes");
+        let key = b"dataWindow\0box2i\0";
+        let at = bytes
+            .windows(key.len())
+            .position(|w| w == key)
+            .expect("a dataWindow attribute")
+            + key.len()
+            + 4;
+        // xmin, ymin, xmax, ymax: make it 2^20 x 2^20.
+        bytes[at + 8..at + 12].copy_from_slice(&((1i32 << 20) - 1).to_le_bytes());
+        bytes[at + 12..at + 16].copy_from_slice(&((1i32 << 20) - 1).to_le_bytes());
+        let e = band_from_bytes(Path::new("bomb.exr"), &bytes).expect_err("refused");
+        assert!(e.to_string().contains("bomb.exr"), "{e}");
+        // The untouched file still reads.
+        let ok = band_from_bytes(Path::new("ok.exr"), &encode_exr(&img).unwrap()).expect("reads");
+        assert_eq!(ok.image, img);
     }
 }

@@ -129,6 +129,11 @@ pub fn band_from_bytes(path: &Path, bytes: &[u8]) -> Result<Band> {
         )));
     }
     let (fw, fh) = display.1;
+    if fw as u64 > MAX_SIDE || fh as u64 > MAX_SIDE {
+        return Err(bad(format!(
+            "display window {fw}x{fh}: more than {MAX_SIDE} pixels a side"
+        )));
+    }
     if position.0 != 0 || w != fw {
         return Err(bad(format!(
             "data window {w} wide at x {}: a band spans the full width {fw}",

@@ -1011,6 +1011,11 @@ pub fn emit_ninja(
     }
     text.push_str(&format!("default {}\n", defaults.join(" ")));
     let file = m.dir.join("build.ninja");
+    let mut inputs: Vec<&Path> = vec![&m.path];
+    for s in &m.steps {
+        inputs.extend(s.outputs.iter().map(|o| o.as_path()));
+    }
+    crate::io::same_as_input(&file, "build.ninja", &inputs)?;
     crate::io::write_atomic(&file, text.as_bytes())?;
     Ok((file, m.steps.len()))
 }

@@ -163,6 +163,14 @@ pub struct Patch {
     pub st: [DVec2; 4],
 }
 
+/// A shell's six faces, built once (`Patch::faces`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ShellFaces {
+    pub faces: [Bilinear; 6],
+    /// Whether side `k`'s face runs from corner `k + 1` to `k` (see `Patch::face`).
+    pub swapped: [bool; 4],
+}
+
 /// Which face of a shell.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Face {
@@ -320,9 +328,31 @@ impl Patch {
     /// face hit itself (no inverse map needed), and whether the ray enters the shell there: the
     /// ray's direction in shell coordinates, `J^-1 d`, points inward across the face.
     pub fn crossings(&self, o: DVec3, d: DVec3, out: &mut [Crossing; 12]) -> usize {
+        self.crossings_with(&self.faces(), o, d, out)
+    }
+
+    /// The six faces as bilinear patches, in `Face::ALL` order, built once (a renderer keeps
+    /// them with the shell: `crossings_with`).
+    pub fn faces(&self) -> ShellFaces {
+        let faces = Face::ALL.map(|f| self.face(f));
+        let swapped = [0usize, 1, 2, 3].map(|k| {
+            let b = &faces[2 + k];
+            b.q[0] != self.p[k] || b.q[1] != self.p[(k + 1) % 4]
+        });
+        ShellFaces { faces, swapped }
+    }
+
+    /// `crossings` with the faces built beforehand (the same bits as building them here).
+    pub fn crossings_with(
+        &self,
+        faces: &ShellFaces,
+        o: DVec3,
+        d: DVec3,
+        out: &mut [Crossing; 12],
+    ) -> usize {
         let mut n = 0;
-        for face in Face::ALL {
-            let b = self.face(face);
+        for (i, face) in Face::ALL.into_iter().enumerate() {
+            let b = &faces.faces[i];
             let (hits, k) = b.intersect(o, d, f64::NEG_INFINITY, f64::INFINITY, 1e-9);
             for h in &hits[..k] {
                 let (a, w) = (h.u.clamp(0.0, 1.0), h.v.clamp(0.0, 1.0));
@@ -333,8 +363,7 @@ impl Patch {
                     Face::Top => (DVec3::new(a, w, 1.0), 2, true),
                     Face::Side(k) => {
                         // The face runs from corner k to k + 1, unless `face` swapped them.
-                        let swapped =
-                            b.q[0] != self.p[k as usize] || b.q[1] != self.p[(k as usize + 1) % 4];
+                        let swapped = faces.swapped[k as usize];
                         let s = if swapped { 1.0 - a } else { a };
                         match k {
                             0 => (DVec3::new(s, 0.0, w), 1, false),

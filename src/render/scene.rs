@@ -287,6 +287,8 @@ pub struct Triangle {
 #[derive(Debug, Clone, Copy)]
 pub struct Shell {
     pub patch: Patch,
+    /// The patch's six faces, built once at load.
+    pub faces: crate::map::patch::ShellFaces,
     pub texel: u32,
     /// The material of the opaque base surface, if rendered.
     pub base: Option<u32>,
@@ -713,6 +715,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         let index = texels.len() as u32;
         texels.push(RenderTexel::from_texel(&texel));
         shells.extend(patches.into_iter().map(|patch| Shell {
+            faces: patch.faces(),
             patch,
             texel: index,
             base: base_material,

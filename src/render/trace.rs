@@ -362,9 +362,9 @@ impl<'a> Tracer<'a> {
             f32::INFINITY
         };
         s.shell_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
-            let patch = &s.shells[i as usize].patch;
+            let shell = &s.shells[i as usize];
             let mut c = [Crossing::NONE; 12];
-            let n = patch.crossings(o, d, &mut c);
+            let n = shell.patch.crossings_with(&shell.faces, o, d, &mut c);
             for (ca, cb) in inside_intervals(&c[..n]) {
                 let (ta, tb) = (ca.t, cb.t);
                 if tb <= 0.0 || ta >= t_max || tb <= ta {
@@ -377,7 +377,8 @@ impl<'a> Tracer<'a> {
                 } else {
                     let at_origin = match origin {
                         Some((sh, uvw)) if sh == i => uvw,
-                        _ => patch
+                        _ => shell
+                            .patch
                             .inverse(o)
                             .map_or(cb.uvw, |u| u.clamp(DVec3::ZERO, DVec3::ONE)),
                     };

@@ -594,6 +594,21 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         for o in &step.outputs {
             hashes.forget(o);
         }
+        // Record a built step, and the folders made for it, and save the state.
+        let keep = |record: Record, made: Vec<PathBuf>| {
+            if let Ok(mut s) = sched.lock() {
+                s.state.steps.insert(step.name.clone(), record);
+                for d in made {
+                    let d = d.display().to_string();
+                    if !s.state.dirs.contains(&d) {
+                        s.state.dirs.push(d);
+                    }
+                }
+                if let Err(e) = s.state.save(&m.out, &m.path) {
+                    s.save_error = Some(e.to_string());
+                }
+            }
+        };
         let mut cache_warnings = Vec::new();
         if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
             match from_cache(c, &m, step, &key, &hashes) {
@@ -618,18 +633,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                     r.seconds = t0.elapsed().as_secs_f64();
                     r.line = line;
                     r.stats = stats;
-                    if let Ok(mut s) = sched.lock() {
-                        s.state.steps.insert(step.name.clone(), record);
-                        for d in made {
-                            let d = d.display().to_string();
-                            if !s.state.dirs.contains(&d) {
-                                s.state.dirs.push(d);
-                            }
-                        }
-                        if let Err(e) = s.state.save(&m.out, &m.path) {
-                            s.save_error = Some(e.to_string());
-                        }
-                    }
+                    keep(record, made);
                     return r;
                 }
                 Ok(None) => {}
@@ -689,18 +693,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                 report.line = outcome.line;
                 report.stats = outcome.json;
                 report.warnings = outcome.warnings;
-                if let Ok(mut s) = sched.lock() {
-                    s.state.steps.insert(step.name.clone(), record);
-                    for d in made {
-                        let d = d.display().to_string();
-                        if !s.state.dirs.contains(&d) {
-                            s.state.dirs.push(d);
-                        }
-                    }
-                    if let Err(e) = s.state.save(&m.out, &m.path) {
-                        s.save_error = Some(e.to_string());
-                    }
-                }
+                keep(record, made);
             }
             Err(e) => {
                 report.status = Status::Failed;

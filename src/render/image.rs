@@ -49,22 +49,14 @@ pub fn encode_png(img: &Image) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-/// The bytes of a linear f32 RGB OpenEXR (written sequentially, so byte-identical every time).
+/// The bytes of a linear f32 RGB OpenEXR (written sequentially, so byte-identical every time):
+/// the band that is the whole image.
 pub fn encode_exr(img: &Image) -> Result<Vec<u8>> {
-    use exr::prelude::{SpecificChannels, Vec2, WritableImage};
-    let w = img.width as usize;
-    let channels = SpecificChannels::rgb(|Vec2(x, y): Vec2<usize>| {
-        let p = img.pixels[y * w + x];
-        (p[0], p[1], p[2])
-    });
-    let image = exr::image::Image::from_channels((w, img.height as usize), channels);
-    let mut cursor = Cursor::new(Vec::new());
-    image
-        .write()
-        .non_parallel()
-        .to_buffered(&mut cursor)
-        .map_err(|e| Error::failure(format!("exr: {e}")))?;
-    Ok(cursor.into_inner())
+    encode_exr_band(&Band {
+        image: img.clone(),
+        y0: 0,
+        full: (img.width, img.height),
+    })
 }
 
 /// A horizontal band of a larger image: rows `y0 .. y0 + band.height` of a `width x height`

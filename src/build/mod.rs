@@ -284,6 +284,34 @@ fn decide(
     None
 }
 
+/// The state's record of a step just built (here or from the cache): its key, parameters and
+/// inputs, the files it read, its outputs as they are now, its statistics and line.
+fn record_of(
+    step: &Step,
+    hashes: &Hashes,
+    (key, params, inputs): (String, Value, BTreeMap<String, (String, String)>),
+    reads: BTreeMap<String, String>,
+    stats: Value,
+    line: String,
+) -> Record {
+    let outputs = step
+        .outputs
+        .iter()
+        .map(|o| (o.display().to_string(), hashes.get(o).unwrap_or_default()))
+        .collect();
+    Record {
+        kind: step.kind.name().into(),
+        key,
+        version: VERSION.into(),
+        params,
+        inputs,
+        reads,
+        outputs,
+        stats,
+        line,
+    }
+}
+
 /// The path an input resolves to.
 fn resolve(m: &Manifest, index: &BTreeMap<&str, &Step>, i: &Input) -> PathBuf {
     match i {
@@ -613,22 +641,14 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
             match from_cache(c, &m, step, &key, &hashes) {
                 Ok(Some((stats, line, reads))) => {
-                    let outputs: BTreeMap<String, String> = step
-                        .outputs
-                        .iter()
-                        .map(|o| (o.display().to_string(), hashes.get(o).unwrap_or_default()))
-                        .collect();
-                    let record = Record {
-                        kind: step.kind.name().into(),
-                        key,
-                        version: VERSION.into(),
-                        params,
-                        inputs,
+                    let record = record_of(
+                        step,
+                        &hashes,
+                        (key, params, inputs),
                         reads,
-                        outputs,
-                        stats: stats.clone(),
-                        line: line.clone(),
-                    };
+                        stats.clone(),
+                        line.clone(),
+                    );
                     let mut r = base(Status::Cached, format!("{reason}; from the cache"));
                     r.seconds = t0.elapsed().as_secs_f64();
                     r.line = line;
@@ -652,11 +672,6 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         report.seconds = seconds;
         match result {
             Ok(outcome) => {
-                let outputs: BTreeMap<String, String> = step
-                    .outputs
-                    .iter()
-                    .map(|o| (o.display().to_string(), hashes.get(o).unwrap_or_default()))
-                    .collect();
                 let reads: BTreeMap<String, String> = outcome
                     .reads
                     .iter()
@@ -666,17 +681,14 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                         (abs.display().to_string(), h)
                     })
                     .collect();
-                let record = Record {
-                    kind: step.kind.name().into(),
-                    key,
-                    version: VERSION.into(),
-                    params,
-                    inputs,
+                let record = record_of(
+                    step,
+                    &hashes,
+                    (key, params, inputs),
                     reads,
-                    outputs,
-                    stats: outcome.json.clone(),
-                    line: outcome.line.clone(),
-                };
+                    outcome.json.clone(),
+                    outcome.line.clone(),
+                );
                 if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
                     let files: std::io::Result<Vec<(String, Vec<u8>)>> = step
                         .outputs

@@ -346,14 +346,13 @@ fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
         let bytes = crate::io::read_input(&inputs.fixtures.join("bases").join(base))?;
         crate::io::write_atomic(&dir.join(name), &bytes)?;
     }
+    // Baked afresh every run (a second each): a texel left from an earlier vtex would measure
+    // that vtex's filtering.
     let unit = Some((glam::DVec3::ZERO, glam::DVec3::ONE));
     for (name, sample, n, cyclic, bounds) in [
         ("bush256.vtex", "bush.obj", 256u32, false, None),
         ("lawn128.vtex", "lawn.obj", 128, true, unit),
     ] {
-        if dir.join(name).exists() {
-            continue;
-        }
         let mesh = crate::mesh::load(&inputs.sample(sample))?;
         let options = VoxelizeOptions {
             resolution: n,

@@ -115,6 +115,16 @@ impl Ellipsoid {
         PI * self.sggx().quad(w).max(0.0).sqrt()
     }
 
+    /// The apparent surface averaged over all directions (a quarter of the surface area, by
+    /// Cauchy's formula): `pi R_G` of the eigenvalues of `S`, since `R_G(x, y, z)` is the mean
+    /// of `sqrt(x d1^2 + y d2^2 + z d3^2)` over the sphere. Unlike the normalisation's mean over
+    /// the three principal axes it does not depend on how directions are chosen, so it is what
+    /// filtering conserves.
+    pub fn mean_projected_area(&self) -> f64 {
+        let a = self.axis_areas();
+        PI * crate::math::carlson_rg(a.x * a.x, a.y * a.y, a.z * a.z)
+    }
+
     /// The paper's normal distribution (§3.3.2), `f_Q(N) = det(Q^-1) / (N^T Q^-1 N)^2`.
     pub fn ndf(&self, n: DVec3) -> f64 {
         let a = self.q_inv();
@@ -216,6 +226,38 @@ mod tests {
             let want = shadow_area(&e, w);
             assert!((got - want).abs() < 1e-9 * want, "{got} vs {want}");
         }
+    }
+
+    #[test]
+    fn mean_projected_area_is_the_mean_over_the_sphere() {
+        // Independent: the mean of `projected_area` over a Fibonacci sphere of 40,000 points.
+        let n = 40_000;
+        let dirs: Vec<DVec3> = (0..n)
+            .map(|i| {
+                let z = 1.0 - (2.0 * i as f64 + 1.0) / n as f64;
+                let r = (1.0 - z * z).sqrt();
+                let phi = i as f64 * PI * (3.0 - 5f64.sqrt());
+                DVec3::new(r * phi.cos(), r * phi.sin(), z)
+            })
+            .collect();
+        let mut rng = Rng::new(9);
+        let mut cases: Vec<Ellipsoid> = (0..50).map(|_| random_ellipsoid(&mut rng)).collect();
+        // The flattest disc and thinnest needle the floor allows.
+        cases.push(Ellipsoid::from_axis_areas(
+            DMat3::IDENTITY,
+            DVec3::new(1.0, 1e-3, 1e-3),
+        ));
+        cases.push(Ellipsoid::from_axis_areas(
+            DMat3::IDENTITY,
+            DVec3::new(1.0, 1.0, 1e-3),
+        ));
+        for e in cases {
+            let want = dirs.iter().map(|&w| e.projected_area(w)).sum::<f64>() / n as f64;
+            let got = e.mean_projected_area();
+            assert!((got - want).abs() < 2e-4 * want, "{got} vs {want}");
+        }
+        // The sphere: pi r^2 exactly; a flat disc of area A: A / 2.
+        assert!((Ellipsoid::sphere().mean_projected_area() - 1.0).abs() < 1e-14);
     }
 
     #[test]

@@ -50,56 +50,6 @@ impl Level {
     }
 }
 
-/// Gauss-Legendre nodes and weights on [0, 1], 16 points.
-fn gauss16() -> [(f64, f64); 16] {
-    // Nodes and weights on [-1, 1] (positive half; the rule is symmetric).
-    const X: [f64; 8] = [
-        0.095_012_509_837_637_44,
-        0.281_603_550_779_258_9,
-        0.458_016_777_657_227_4,
-        0.617_876_244_402_643_8,
-        0.755_404_408_355_003,
-        0.865_631_202_387_831_7,
-        0.944_575_023_073_232_6,
-        0.989_400_934_991_649_9,
-    ];
-    const W: [f64; 8] = [
-        0.189_450_610_455_068_5,
-        0.182_603_415_044_923_6,
-        0.169_156_519_395_002_5,
-        0.149_595_988_816_576_7,
-        0.124_628_971_255_533_9,
-        0.095_158_511_682_492_8,
-        0.062_253_523_938_647_9,
-        0.027_152_459_411_754_1,
-    ];
-    let mut out = [(0.0, 0.0); 16];
-    for i in 0..8 {
-        out[i] = (0.5 * (1.0 - X[7 - i]), 0.5 * W[7 - i]);
-        out[8 + i] = (0.5 * (1.0 + X[i]), 0.5 * W[i]);
-    }
-    out
-}
-
-/// The mean over the unit sphere of `sqrt(d^T M d)`, by its eigenvalues: 16 x 16 Gauss-Legendre
-/// over one octant in (cos theta, phi), which the symmetry of the integrand allows.
-pub fn mean_sqrt_quad(m: &Sym3) -> f64 {
-    let (l, _) = m.eigen();
-    let l = l.max(DVec3::ZERO);
-    let g = gauss16();
-    let mut sum = 0.0;
-    for &(u, wu) in &g {
-        let s2 = 1.0 - u * u;
-        for &(t, wt) in &g {
-            let phi = t * std::f64::consts::FRAC_PI_2;
-            let (sp, cp) = phi.sin_cos();
-            let q = l.x * s2 * cp * cp + l.y * s2 * sp * sp + l.z * u * u;
-            sum += wu * wt * q.sqrt();
-        }
-    }
-    sum
-}
-
 /// Smallest eigenvalue of an exported SGGX matrix, relative to its largest.
 const MIN_EIGEN_RATIO: f64 = 1e-6;
 
@@ -116,7 +66,7 @@ fn convert(node: &crate::octree::Voxel, k: f32, inv_extent: DVec3) -> (f32, [f32
         &basis,
         l.max(DVec3::splat(l.max_element() * MIN_EIGEN_RATIO)),
     );
-    let mean = mean_sqrt_quad(&m);
+    let mean = m.sphere_mean_sqrt();
     if !(mean > 0.0 && mean.is_finite()) {
         return (0.0, [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
     }
@@ -360,20 +310,20 @@ mod tests {
     #[test]
     fn mean_projected_area_of_a_sphere_and_a_disc() {
         // A sphere: sqrt(d^T I d) = 1 everywhere.
-        assert!((mean_sqrt_quad(&Sym3::IDENTITY) - 1.0).abs() < 1e-12);
+        assert!((Sym3::IDENTITY.sphere_mean_sqrt() - 1.0).abs() < 1e-12);
         // A flat disc seen along d: |d.z|, whose mean over the sphere is 1/2.
         let disc = Sym3([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
-        let m = mean_sqrt_quad(&disc);
-        assert!((m - 0.5).abs() < 1e-4, "{m}");
+        let m = disc.sphere_mean_sqrt();
+        assert!((m - 0.5).abs() < 1e-12, "{m}");
         // A needle along x: sqrt(1 - x^2), mean pi/4; the kink at the poles costs accuracy.
         let needle = Sym3([0.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
-        let m = mean_sqrt_quad(&needle);
-        assert!((m - std::f64::consts::FRAC_PI_4).abs() < 1e-3, "{m}");
+        let m = needle.sphere_mean_sqrt();
+        assert!((m - std::f64::consts::FRAC_PI_4).abs() < 1e-12, "{m}");
         // Rotation invariant: a rotated disc has the same mean.
         let r = DMat3::from_rotation_y(0.7) * DMat3::from_rotation_z(1.1);
         let rotated = Sym3::from_mat(&(r * disc.to_mat() * r.transpose()));
-        let r = mean_sqrt_quad(&rotated);
-        assert!((r - 0.5).abs() < 1e-4, "{r}");
+        let r = rotated.sphere_mean_sqrt();
+        assert!((r - 0.5).abs() < 1e-12, "{r}");
     }
 
     /// The exported density and SGGX matrix give the texel's own directional extinction in

@@ -84,6 +84,13 @@ impl Sym3 {
         self.to_mat().determinant()
     }
 
+    /// The mean over the unit sphere of `sqrt(d^T M d)` (M positive semi-definite): Carlson's
+    /// `R_G` of the eigenvalues.
+    pub fn sphere_mean_sqrt(&self) -> f64 {
+        let (l, _) = self.eigen();
+        carlson_rg(l.x, l.y, l.z)
+    }
+
     /// Eigen-decomposition `M = V diag(lambda) V^T` by cyclic Jacobi rotations.
     ///
     /// Eigenvalues come sorted in descending order; the columns of `V` are canonical (see the
@@ -163,6 +170,74 @@ pub fn canonical_sign(v: DVec3) -> DVec3 {
     if c < 0.0 { -v } else { v }
 }
 
+/// Carlson's symmetric elliptic integral of the first kind, `R_F(x, y, z)` for `x, y, z >= 0`
+/// with at most one zero (Carlson 1995, duplication theorem and a fifth-order series; relative
+/// error about `tol^6`, here under 1e-15).
+pub fn carlson_rf(x: f64, y: f64, z: f64) -> f64 {
+    let (mut x, mut y, mut z) = (x, y, z);
+    const TOL: f64 = 2.5e-3;
+    loop {
+        let (sx, sy, sz) = (x.sqrt(), y.sqrt(), z.sqrt());
+        let lambda = sx * (sy + sz) + sy * sz;
+        x = 0.25 * (x + lambda);
+        y = 0.25 * (y + lambda);
+        z = 0.25 * (z + lambda);
+        let mean = (x + y + z) / 3.0;
+        let (dx, dy, dz) = ((mean - x) / mean, (mean - y) / mean, (mean - z) / mean);
+        if dx.abs().max(dy.abs()).max(dz.abs()) <= TOL || !mean.is_finite() {
+            let e2 = dx * dy - dz * dz;
+            let e3 = dx * dy * dz;
+            return (1.0 + (e2 / 24.0 - 0.1 - 3.0 / 44.0 * e3) * e2 + e3 / 14.0) / mean.sqrt();
+        }
+    }
+}
+
+/// Carlson's symmetric elliptic integral of the second kind, `R_D(x, y, z) = R_J(x, y, z, z)`,
+/// for `x, y >= 0` (at most one zero) and `z > 0`.
+pub fn carlson_rd(x: f64, y: f64, z: f64) -> f64 {
+    let (mut x, mut y, mut z) = (x, y, z);
+    const TOL: f64 = 1.5e-3;
+    let (mut sum, mut fac) = (0.0, 1.0);
+    loop {
+        let (sx, sy, sz) = (x.sqrt(), y.sqrt(), z.sqrt());
+        let lambda = sx * (sy + sz) + sy * sz;
+        sum += fac / (sz * (z + lambda));
+        fac *= 0.25;
+        x = 0.25 * (x + lambda);
+        y = 0.25 * (y + lambda);
+        z = 0.25 * (z + lambda);
+        let mean = 0.2 * (x + y + 3.0 * z);
+        let (dx, dy, dz) = ((mean - x) / mean, (mean - y) / mean, (mean - z) / mean);
+        if dx.abs().max(dy.abs()).max(dz.abs()) <= TOL || !mean.is_finite() {
+            let (c1, c2, c3, c4) = (3.0 / 14.0, 1.0 / 6.0, 9.0 / 22.0, 3.0 / 26.0);
+            let (c5, c6) = (0.25 * c3, 1.5 * c4);
+            let ea = dx * dy;
+            let eb = dz * dz;
+            let ec = ea - eb;
+            let ed = ea - 6.0 * eb;
+            let ee = ed + ec + ec;
+            let series = 1.0
+                + ed * (-c1 + c5 * ed - c6 * dz * ee)
+                + dz * (c2 * ee + dz * (-c3 * ec + dz * c4 * ea));
+            return 3.0 * sum + fac * series / (mean * mean.sqrt());
+        }
+    }
+}
+
+/// Carlson's `R_G(x, y, z)` for `x, y, z >= 0`: the mean over the unit sphere of
+/// `sqrt(x d1^2 + y d2^2 + z d3^2)`. `2 R_G = z R_F - (x - z)(y - z) R_D / 3 + sqrt(xy / z)`,
+/// with `z` the middle argument so the product term does not cancel.
+pub fn carlson_rg(x: f64, y: f64, z: f64) -> f64 {
+    let mut v = [x.max(0.0), y.max(0.0), z.max(0.0)];
+    v.sort_by(f64::total_cmp);
+    let (x, z, y) = (v[0], v[1], v[2]);
+    if z == 0.0 {
+        return 0.5 * y.sqrt();
+    }
+    0.5 * (z * carlson_rf(x, y, z) - (x - z) * (y - z) * carlson_rd(x, y, z) / 3.0
+        + (x * y / z).sqrt())
+}
+
 /// SplitMix64: a tiny, well-mixed generator for deterministic fixtures and per-item seeds.
 #[derive(Debug, Clone)]
 pub struct Rng(pub u64);
@@ -201,6 +276,27 @@ impl Rng {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn carlson_integrals_match_published_values() {
+        // Carlson (1995), "Numerical computation of real or complex elliptic integrals", table.
+        let cases: [(f64, f64); 5] = [
+            (carlson_rf(1.0, 2.0, 0.0), 1.311_028_777_146_1),
+            (carlson_rf(2.0, 3.0, 4.0), 0.584_082_841_677_15),
+            (carlson_rd(0.0, 2.0, 1.0), 1.797_210_352_103_4),
+            (carlson_rd(2.0, 3.0, 4.0), 0.165_105_272_942_61),
+            (carlson_rg(2.0, 3.0, 4.0), 1.725_503_028_069_2),
+        ];
+        for (got, want) in cases {
+            assert!((got - want).abs() < 1e-12 * want, "{got} vs {want}");
+        }
+        // R_G(x, x, x) = sqrt(x), and arguments a million apart (the flattest ellipsoids).
+        assert!((carlson_rg(4.0, 4.0, 4.0) - 2.0).abs() < 1e-14);
+        assert!(carlson_rg(1e-6, 1.0, 1e6).is_finite());
+        // Degenerate: a flat disc |d3| has mean 1/2; a needle sqrt(1 - d1^2) has mean pi/4.
+        assert!((carlson_rg(0.0, 0.0, 1.0) - 0.5).abs() < 1e-15);
+        assert!((carlson_rg(0.0, 1.0, 1.0) - std::f64::consts::FRAC_PI_4).abs() < 1e-14);
+    }
 
     fn random_rotation(rng: &mut Rng) -> DMat3 {
         let a = rng.unit_vector();

@@ -509,29 +509,39 @@ impl<'a> Tracer<'a> {
     ) -> Option<(f64, DVec3, DVec3, usize)> {
         let set = &self.sources[texel as usize];
         let dir = b - a;
-        let mut f = 0.0;
-        // Tile by tile along the segment (2D DDA in s, t): each pass leaves a tile, so at most
-        // |ds| + |dt| + 2 passes (twice that for a tiny step off a tile's side). More is a bug,
-        // stopped as an internal error rather than a quietly cut search.
-        let bound = 2.0 * (dir.x.abs() + dir.y.abs() + 2.0) + 8.0;
-        let mut passes = 0.0;
-        while f < 1.0 {
-            passes += 1.0;
-            assert!(
-                passes <= bound,
-                "source tile search exceeded its bound of {bound} tiles"
-            );
-            let p = a + dir * (f + 1e-12);
-            let tile = DVec3::new(p.x.floor(), p.y.floor(), 0.0);
-            let mut exit: f64 = 1.0;
-            for k in 0..2 {
-                if dir[k] > 0.0 {
-                    exit = exit.min((tile[k] + 1.0 - a[k]) / dir[k]);
-                } else if dir[k] < 0.0 {
-                    exit = exit.min((tile[k] - a[k]) / dir[k]);
+        // Tile by tile along the segment: a 2D DDA over integer tile indices in (s, t), so each
+        // pass moves to a neighbouring tile whatever the rounding (a position-based search
+        // stalled on a segment starting exactly on a tile's side and moving away from it by
+        // almost nothing). At most |ds| + |dt| + 2 passes.
+        let mut cell = [0.0f64; 2];
+        let mut step = [0.0f64; 2];
+        for k in 0..2 {
+            cell[k] = a[k].floor();
+            step[k] = if dir[k] > 0.0 {
+                1.0
+            } else if dir[k] < 0.0 {
+                if cell[k] == a[k] {
+                    cell[k] -= 1.0;
                 }
+                -1.0
+            } else {
+                0.0
+            };
+        }
+        let next_exit = |cell: &[f64; 2], k: usize| -> f64 {
+            match step[k] {
+                s if s > 0.0 => (cell[k] + 1.0 - a[k]) / dir[k],
+                s if s < 0.0 => (cell[k] - a[k]) / dir[k],
+                _ => f64::INFINITY,
             }
-            let exit = exit.max(f + 1e-12);
+        };
+        let mut f = 0.0;
+        loop {
+            let (ex, ey) = (next_exit(&cell, 0), next_exit(&cell, 1));
+            let exit = ex.min(ey).clamp(f, 1.0);
+            let tile = DVec3::new(cell[0], cell[1], 0.0);
+            let k = if ex <= ey { 0 } else { 1 };
+            cell[k] += step[k];
             let o = a - tile;
             // The triangle to leave out is one of the start tile's.
             let skip_here = if f == 0.0 { skip } else { None };
@@ -557,9 +567,11 @@ impl<'a> Tracer<'a> {
                 let n = (t[1] - t[0]).cross(t[2] - t[0]).normalize_or_zero();
                 return Some((th, n, t[3], i));
             }
+            if exit >= 1.0 {
+                return None;
+            }
             f = exit;
         }
-        None
     }
 
     /// Light leaving an opaque surface point toward the viewer, Phong with shadows.

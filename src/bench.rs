@@ -7,6 +7,7 @@ use crate::octree::{
 };
 use crate::progress::Silent;
 use crate::voxelize::{VoxelizeOptions, voxelize as run_voxelize};
+use rayon::prelude::*;
 use serde_json::{Map, Value, json};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -184,6 +185,39 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
             ..Default::default()
         };
         let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
+        // Calibration: its fit per level, and the mean transmittance of 4,000 random lines
+        // across the texel, the triangles' against each level's, calibrated or not.
+        let mut v = Map::new();
+        for calibrate in [true, false] {
+            let options = BuildOptions {
+                calibrate,
+                ..Default::default()
+            };
+            let texel = crate::format::vtex::Texel {
+                octree: build_octree(&leaves, &options)?,
+                phong: Default::default(),
+            };
+            let (geo, levels) = transmittance_by_level(&texel, 4000, None);
+            let tag = if calibrate { "calibrated" } else { "filtered" };
+            v.insert("T_geometry".into(), json!(geo));
+            for (l, t) in levels.iter().enumerate() {
+                v.insert(format!("T_{tag}_L{l}"), json!(t));
+            }
+            if calibrate {
+                let (_, fits) = crate::calibrate::calibrate(&texel.octree);
+                for f in fits.iter().filter(|f| f.nodes > 0) {
+                    v.insert(format!("fit_residual_L{}", f.level), json!(f.residual));
+                    v.insert(
+                        format!("filtered_error_L{}", f.level),
+                        json!(f.filtered_error),
+                    );
+                }
+            }
+        }
+        out.push(BenchResult::new(
+            format!("calibration {name} N={n}"),
+            Value::Object(v),
+        ));
         for rule in FilterRule::all() {
             let errs = rule_error(&leaves, rule, &dirs);
             let mut v = Map::new();
@@ -559,4 +593,65 @@ pub fn build(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResult
         json!({ "pipelines": manifests.len(), "steps_run": run, "seconds": seconds }),
     ));
     Ok(out)
+}
+
+/// Mean transmittance of random lines across the unit cube (uniform directions, through
+/// uniform points), the source triangles' against the renderer's medium at each level:
+/// `(geometry, per level)`. The lines are the same for every level.
+pub fn transmittance_by_level(
+    texel: &crate::format::vtex::Texel,
+    lines: usize,
+    dir: Option<glam::DVec3>,
+) -> (f64, Vec<f64>) {
+    use crate::calibrate::{hits, slab, triangles};
+    let o = &texel.octree;
+    let tris = triangles(o);
+    let medium = crate::render::medium::RenderTexel::from_texel(texel);
+    let mut rng = crate::math::Rng::new(0x5EED);
+    let mut segs = Vec::with_capacity(lines);
+    while segs.len() < lines {
+        let w = dir.unwrap_or_else(|| rng.unit_vector());
+        let p = glam::DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64());
+        if let Some((t0, t1)) = slab(p, w, glam::DVec3::ZERO, glam::DVec3::ONE) {
+            segs.push((p, w, t0, t1));
+        }
+    }
+    let geo: f64 = segs
+        .par_iter()
+        .map(|&(p, w, t0, t1)| {
+            if tris.iter().any(|t| hits(t, p, w, t0, t1)) {
+                0.0
+            } else {
+                1.0
+            }
+        })
+        .sum::<f64>()
+        / lines as f64;
+    let levels = (0..o.levels())
+        .map(|l| {
+            segs.par_iter()
+                .map(|&(p, w, t0, t1)| {
+                    let (a, b) = (p + w * t0, p + w * t1);
+                    let len = t1 - t0;
+                    let mut depth = 0.0;
+                    medium.walk(
+                        a,
+                        b,
+                        |_| l as f64,
+                        |s| {
+                            let e = |n: Option<u32>| {
+                                n.map_or(0.0, |i| medium.nodes[i as usize].extinction(w))
+                            };
+                            let ext = (1.0 - s.w_fine) * e(s.coarse) + s.w_fine * e(s.fine);
+                            depth += ext * (s.f1 - s.f0) * len;
+                            true
+                        },
+                    );
+                    (-depth).exp()
+                })
+                .sum::<f64>()
+                / lines as f64
+        })
+        .collect();
+    (geo, levels)
 }

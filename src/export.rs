@@ -7,8 +7,8 @@
 //!   A texel's extinction along `w` is `rho sigma(w)` per unit of the reference volume; mapped
 //!   through the box's scale `D = diag(extent)` it is `rho pi sqrt(d^T M d)` per world unit
 //!   along unit `d`, with `M = D^-1 S D^-1` (`S` the ellipsoid's SGGX matrix): a linear map keeps
-//!   the SGGX form. Coarse levels include the node's occlusion factor (`k rho`), as the renderer
-//!   uses it.
+//!   the SGGX form. Coarse levels export what the renderer uses: the calibrated extinction where
+//!   the node has one, else the occlusion factor times the density (`Octree::extinction_of`).
 //! - `sggx`: `M` scaled so that the mean of `sqrt(w^T S w)` over directions is 1. Then
 //!   `density * sqrt(w^T S w)` is the exact directional extinction (the SGGX convention), and a
 //!   renderer whose extinction is isotropic (Mitsuba 3) gets its mean.
@@ -54,8 +54,9 @@ impl Level {
 const MIN_EIGEN_RATIO: f64 = 1e-6;
 
 /// The exported voxel of a node: see the module documentation.
-fn convert(node: &crate::octree::Voxel, k: f32, inv_extent: DVec3) -> (f32, [f32; 6]) {
-    let s = node.ellipsoid.to_ellipsoid().sggx();
+/// `rho pi sqrt(w^T s w)` is the node's extinction per unit of the reference volume (see
+/// `Octree::extinction_of`).
+fn convert(rho: f64, s: &Sym3, inv_extent: DVec3) -> (f32, [f32; 6]) {
     let d = DMat3::from_diagonal(inv_extent);
     let m = Sym3::from_mat(&(d * s.to_mat() * d));
     // Keep S positive definite in f32 (a flat primitive's smallest eigenvalue can round below
@@ -70,7 +71,7 @@ fn convert(node: &crate::octree::Voxel, k: f32, inv_extent: DVec3) -> (f32, [f32
     if !(mean > 0.0 && mean.is_finite()) {
         return (0.0, [1.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
     }
-    let density = node.rho as f64 * k as f64 * std::f64::consts::PI * mean;
+    let density = rho * std::f64::consts::PI * mean;
     let sggx = m.scale(1.0 / (mean * mean)).0.map(|x| x as f32);
     (density as f32, sggx)
 }
@@ -119,7 +120,8 @@ pub fn level(texel: &Texel, level: usize, max_voxels: u64) -> Result<Level> {
     let mut voxels = Vec::with_capacity(count as usize);
     for (node, l, at) in found {
         let n = &o.nodes[node];
-        let (density, sggx) = convert(n, o.occlusion[node], inv_extent);
+        let (rho, s) = o.extinction_of(node);
+        let (density, sggx) = convert(rho, &s, inv_extent);
         let albedo = n.albedo.map(|a| (a * kd).clamp(0.0, 1.0));
         let span = 1u32 << (level - l);
         for x in 0..span {
@@ -349,7 +351,7 @@ mod tests {
                 ellipsoid: e.to_stored(),
             };
             let stored = node.ellipsoid.to_ellipsoid();
-            let (density, s) = convert(&node, 1.0, DVec3::ONE / extent);
+            let (density, s) = convert(node.rho as f64, &stored.sggx(), DVec3::ONE / extent);
             let s = Sym3(s.map(f64::from));
             let mut mean = 0.0;
             let dirs = crate::octree::hemisphere_directions(4000);

@@ -55,6 +55,8 @@ pub struct Report {
     /// The filter rule (texels only).
     pub rule: Option<&'static str>,
     pub tolerance: Option<f64>,
+    /// Nodes whose extinction is calibrated against the source triangles (texels only).
+    pub calibrated_nodes: Option<u64>,
 }
 
 /// The statistics of a patch set.
@@ -275,6 +277,7 @@ fn texel_report(path: &Path, bytes: &[u8]) -> Result<Report> {
             solid: l.solid,
             rule: None,
             tolerance: None,
+            calibrated_nodes: None,
         })
     } else if bytes.starts_with(&vtex::MAGIC) {
         let h = vtex::open(path, bytes)?;
@@ -303,6 +306,12 @@ fn texel_report(path: &Path, bytes: &[u8]) -> Result<Report> {
             solid: t.solid,
             rule: Some(t.rule.name()),
             tolerance: Some(t.tolerance),
+            calibrated_nodes: Some(
+                t.extinction
+                    .iter()
+                    .filter(|e| e.iter().any(|&x| x != 0.0))
+                    .count() as u64,
+            ),
         })
     } else {
         let got: Vec<u8> = bytes.iter().take(8).copied().collect();

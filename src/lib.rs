@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod build;
+pub mod calibrate;
 pub mod ellipsoid;
 pub mod error;
 pub mod export;

@@ -2,8 +2,9 @@
 //! volume (paper §3, §3.3; DESIGN.md, "Filtering up the octree"). Structure and filtering only;
 //! the bytes are in `format::vtex`.
 //!
-//! Parent from its 8 children: density the mean (empty children count as 0), albedo the
-//! density-weighted mean, ellipsoid by a `FilterRule`. Subtrees that are empty are not stored;
+//! Parent from its 8 children: ellipsoid by a `FilterRule`, normalised; density such that the
+//! parent's extinction averaged over all directions is the children's mean (empty children
+//! count as 0); albedo the density-weighted mean. Subtrees that are empty are not stored;
 //! subtrees that are uniform collapse into one terminal node (exactly by default, or within a
 //! stated tolerance, see `BuildOptions::tolerance`).
 //!
@@ -138,9 +139,22 @@ pub fn filter(rule: FilterRule, children: &[Voxel]) -> Voxel {
         albedo += Vec3::from_array(c.albedo).as_dvec3() * w;
         weighted.push((w, c.ellipsoid.to_ellipsoid()));
     }
-    let ellipsoid = combine(rule, &weighted).normalised();
+    let combined = combine(rule, &weighted);
+    let ellipsoid = combined.normalised();
+    // Conserve the direction-mean extinction: the normalisation (mean over the parent's own
+    // axes) is not rotation invariant, so the parent's density carries the ratio of the
+    // children's mean apparent surface over all directions to the parent's.
+    let conserve = if rho > 0.0 {
+        let children: f64 = weighted
+            .iter()
+            .map(|(w, e)| w * e.mean_projected_area())
+            .sum();
+        children / rho / ellipsoid.mean_projected_area()
+    } else {
+        1.0
+    };
     Voxel {
-        rho: (rho / 8.0) as f32,
+        rho: (rho * conserve / 8.0) as f32,
         albedo: if rho > 0.0 {
             (albedo / rho).as_vec3().to_array()
         } else {
@@ -176,6 +190,8 @@ pub struct BuildOptions {
     /// below keeps density within a relative `t`, albedo within `t` per channel, and apparent
     /// surface `sigma(w)` within `t` in every direction `w` of the stored node's.
     pub tolerance: f64,
+    /// Calibrate internal nodes' extinction against the source triangles (`calibrate`).
+    pub calibrate: bool,
 }
 
 impl Default for BuildOptions {
@@ -183,6 +199,7 @@ impl Default for BuildOptions {
         BuildOptions {
             rule: FilterRule::SggxReproject,
             tolerance: 0.0,
+            calibrate: true,
         }
     }
 }
@@ -212,6 +229,10 @@ pub struct Octree {
     /// depth) uses `k rho` as its density. 1 at the leaves and in uniform regions. `rho` itself
     /// stays the exact mean.
     pub occlusion: Vec<f32>,
+    /// Per node, the extinction calibrated against the source triangles (`calibrate`): `E`
+    /// with `sqrt(w^T E w)` the extinction along `w`, upper triangle `xx yy zz xy xz yz`; all
+    /// zero where not calibrated (leaves, terminal nodes). Empty: none calibrated.
+    pub extinction: Vec<[f32; 6]>,
 }
 
 /// Per node during the build: its key at its level, payload, and whether it is terminal.
@@ -322,6 +343,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
         first_child: Vec::new(),
         source: leaves.source.clone(),
         occlusion: Vec::new(),
+        extinction: Vec::new(),
     };
     for level in 0..=depth {
         let below = levels.get(level + 1);
@@ -341,6 +363,12 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
         octree.level_counts.push(count);
     }
     octree.first_child = first_children(&octree.masks);
+    if options.calibrate {
+        let (extinction, _) = crate::calibrate::calibrate(&octree);
+        if extinction.iter().any(|e| e.iter().any(|&x| x != 0.0)) {
+            octree.extinction = extinction;
+        }
+    }
     Ok(octree)
 }
 
@@ -487,6 +515,28 @@ pub fn first_children(masks: &[u8]) -> Vec<u32> {
 }
 
 impl Octree {
+    /// What a renderer uses for node `i`'s extinction: `(rho', S')` with extinction
+    /// `rho' pi sqrt(w^T S' w)` along unit `w` (before the scene's `tau`), `S'` normalised like
+    /// an ellipsoid's SGGX matrix. The calibrated `E` where the node has one (`S' = E / (pi
+    /// rho')^2`, `rho'` the mean of `sqrt` of its eigenvalues), else `k rho` and the ellipsoid's.
+    pub fn extinction_of(&self, i: usize) -> (f64, Sym3) {
+        if let Some(e) = self
+            .extinction
+            .get(i)
+            .filter(|e| e.iter().any(|&x| x != 0.0))
+        {
+            let e = Sym3(e.map(|x| x as f64));
+            let (l, _) = e.eigen();
+            let rho = (l.x.max(0.0).sqrt() + l.y.max(0.0).sqrt() + l.z.max(0.0).sqrt()) / 3.0;
+            if rho > 0.0 && rho.is_finite() {
+                return (rho, e.scale(1.0 / (PI * rho).powi(2)));
+            }
+        }
+        let v = &self.nodes[i];
+        let k = self.occlusion.get(i).copied().unwrap_or(1.0) as f64;
+        (k * v.rho as f64, v.ellipsoid.to_ellipsoid().sggx())
+    }
+
     pub fn levels(&self) -> usize {
         self.level_counts.len()
     }
@@ -581,14 +631,62 @@ mod tests {
         }
     }
 
+    /// `rho` times the apparent surface averaged over all directions.
+    fn mean_extinction(v: &Voxel) -> f64 {
+        v.rho as f64 * v.ellipsoid.to_ellipsoid().mean_projected_area()
+    }
+
     #[test]
-    fn density_is_the_exact_mean_with_empty_children_as_zero() {
+    fn parents_keep_the_childrens_mean_extinction_over_all_directions() {
+        // 1 to 8 random children (empty ones count as 0), every rule: the parent's extinction
+        // averaged over the sphere is the children's sum over 8, to f32 precision. The old
+        // plain-mean density lost a third of it on randomly oriented discs.
         let mut rng = Rng::new(22);
+        for _ in 0..50 {
+            for count in 1..=8 {
+                let kids: Vec<Voxel> = (0..count).map(|_| random_voxel(&mut rng)).collect();
+                let want = kids.iter().map(mean_extinction).sum::<f64>() / 8.0;
+                for rule in FilterRule::all() {
+                    let got = mean_extinction(&filter(rule, &kids));
+                    assert!(
+                        (got - want).abs() < 1e-5 * want,
+                        "{rule:?}: {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn albedo_is_the_density_weighted_mean_of_the_children() {
+        let mut rng = Rng::new(23);
         for count in 1..=8 {
             let kids: Vec<Voxel> = (0..count).map(|_| random_voxel(&mut rng)).collect();
-            let want = (kids.iter().map(|k| k.rho as f64).sum::<f64>() / 8.0) as f32;
+            let total: f64 = kids.iter().map(|k| k.rho as f64).sum();
             for rule in FilterRule::all() {
-                assert_eq!(filter(rule, &kids).rho, want);
+                let p = filter(rule, &kids);
+                for c in 0..3 {
+                    let want: f64 = kids
+                        .iter()
+                        .map(|k| k.rho as f64 * k.albedo[c] as f64)
+                        .sum::<f64>()
+                        / total;
+                    assert!((p.albedo[c] as f64 - want).abs() < 1e-6, "{rule:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn parents_follow_the_leaves_extinction_in_every_direction_on_fixtures() {
+        // Per direction (64 over the hemisphere), the default rule's parents against the exact
+        // mean of the leaves below: the mean relative L1 error at every level within 0.03 (what
+        // `formats/vtex.md` states; measured 0.002-0.027 at N = 64).
+        let dirs = hemisphere_directions(64);
+        for (name, cyclic) in [("lawn.obj", true), ("hair.obj", true), ("bush.obj", false)] {
+            let leaves = crate::voxelize::fixture_leaves(name, 32, cyclic);
+            for e in rule_error(&leaves, FilterRule::SggxReproject, &dirs) {
+                assert!(e.mean <= 0.03, "{name} L{}: {}", e.level, e.mean);
             }
         }
     }

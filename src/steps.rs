@@ -331,6 +331,16 @@ pub struct FilterParams {
     #[arg(long, default_value_t = 20.0, allow_hyphen_values = true)]
     #[serde(default = "twenty")]
     pub shininess: f32,
+    /// Keep the filtered extinction of coarse nodes instead of calibrating it against the
+    /// source triangles (for alpha-cut texels: calibration sees whole triangles). Manifest key
+    /// `calibrate = false`.
+    #[arg(long = "no-calibrate", action = clap::ArgAction::SetFalse)]
+    #[serde(default = "yes")]
+    pub calibrate: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn default_rule() -> RuleArg {
@@ -345,6 +355,7 @@ impl Default for FilterParams {
             kd: 1.0,
             ks: 0.0,
             shininess: 20.0,
+            calibrate: true,
         }
     }
 }
@@ -379,6 +390,7 @@ impl FilterParams {
             crate::octree::BuildOptions {
                 rule,
                 tolerance: self.tolerance,
+                calibrate: self.calibrate,
             },
             crate::format::vtex::Phong {
                 kd: self.kd,

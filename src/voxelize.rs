@@ -887,6 +887,25 @@ fn column_crossings(
     }
 }
 
+/// The leaves of a committed sample (`fixtures/samples/NAME`) at resolution `n`, in the unit box
+/// when cyclic: for tests.
+#[cfg(test)]
+pub fn fixture_leaves(name: &str, n: u32, cyclic: bool) -> Leaves {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fixtures/samples")
+        .join(name);
+    let mesh = crate::mesh::load(&path).expect("the committed fixtures/samples load");
+    let options = VoxelizeOptions {
+        resolution: n,
+        cyclic,
+        bounds: cyclic.then_some((DVec3::ZERO, DVec3::ONE)),
+        ..Default::default()
+    };
+    voxelize(&mesh, &options, &crate::progress::Silent)
+        .expect("voxelizes")
+        .0
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -341,6 +341,15 @@ mod texel {
         }
         assert_eq!(report["resolution"], 128);
         assert_eq!(report["file_bytes"].as_u64().unwrap(), a.len() as u64);
+        // Coarse nodes are calibrated by default; `--no-calibrate` keeps the filtered ones.
+        assert!(report["calibrated_nodes"].as_u64().unwrap() > 100);
+        let mut plain = vec!["bake"];
+        plain.extend(lawn_args(l, "plain.vtex"));
+        plain.push("--no-calibrate");
+        assert!(vtex(d, &plain).status.success());
+        let plain = json(&vtex(d, &["inspect", "plain.vtex", "--json"]));
+        assert_eq!(plain["calibrated_nodes"], 0);
+        assert_eq!(plain["stored_nodes"], report["stored_nodes"]);
         let levels = report["levels"].as_array().unwrap();
         assert_eq!(levels.len(), 8);
         // Level counts add up to the stored nodes; each level's resolution is 2^level.

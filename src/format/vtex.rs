@@ -31,6 +31,8 @@ pub const SIGMA: [u8; 4] = *b"SIGM";
 pub const SOURCE: [u8; 4] = *b"SRCT";
 /// Optional: per-node occlusion factors (1 where absent).
 pub const OCCLUSION: [u8; 4] = *b"KOCC";
+/// Optional: per-node calibrated extinction `E` (6 x f32, all zero where not calibrated).
+pub const EXTINCTION: [u8; 4] = *b"KEXT";
 
 /// Raw bytes one stored node costs in the sections vtex writes (mask 1, rho 4, albedo 6,
 /// rotation 8, sigma 6, occlusion factor 4).
@@ -175,6 +177,8 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
     let sigma = encode_vec(&sigma)?;
     let source = super::columns::put_triangles(&t.source);
     let occlusion = encode_vec(&t.occlusion)?;
+    let extinction: Vec<f32> = t.extinction.iter().flatten().copied().collect();
+    let extinction = encode_vec(&extinction)?;
 
     let mut fixed = Vec::with_capacity(FIXED_BYTES);
     fixed.extend_from_slice(&t.resolution.to_le_bytes());
@@ -194,21 +198,25 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
     fixed.extend_from_slice(&0u32.to_le_bytes());
     debug_assert_eq!(fixed.len(), FIXED_BYTES);
     let flags = super::texel_flags(t.cyclic, t.solid);
+    let mut sections: Vec<([u8; 4], &[u8])> = vec![
+        (LEVELS, &levels),
+        (MASKS, &masks),
+        (RHO, &rho),
+        (ALBEDO, &albedo),
+        (ROTATION, &rotation),
+        (SIGMA, &sigma),
+        (SOURCE, &source),
+        (OCCLUSION, &occlusion),
+    ];
+    if !t.extinction.is_empty() {
+        sections.push((EXTINCTION, &extinction));
+    }
     Writer {
         magic: MAGIC,
         version: VERSION,
         flags,
         fixed,
-        sections: vec![
-            (LEVELS, &levels),
-            (MASKS, &masks),
-            (RHO, &rho),
-            (ALBEDO, &albedo),
-            (ROTATION, &rotation),
-            (SIGMA, &sigma),
-            (SOURCE, &source),
-            (OCCLUSION, &occlusion),
-        ],
+        sections,
     }
     .to_bytes()
 }
@@ -406,6 +414,28 @@ pub fn decode_sections(h: &VtexHeader) -> Result<Texel> {
     } else {
         vec![1.0; n]
     };
+    let extinction: Vec<[f32; 6]> = if r.sections.iter().any(|s| s.id == EXTINCTION) {
+        let e: Vec<f32> = decode_vec(r, &EXTINCTION, 6 * n, 4)?;
+        let e: Vec<[f32; 6]> = e
+            .chunks_exact(6)
+            .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5]])
+            .collect();
+        if let Some(i) = e
+            .iter()
+            .position(|m| !(m.iter().all(|x| x.is_finite()) && m[..3].iter().all(|&d| d >= 0.0)))
+        {
+            return Err(r.section_error(
+                &EXTINCTION,
+                format!(
+                    "node {i}: extinction {:?} is not a finite matrix with a non-negative diagonal",
+                    e[i]
+                ),
+            ));
+        }
+        e
+    } else {
+        Vec::new()
+    };
     Ok(Texel {
         octree: Octree {
             resolution: h.resolution,
@@ -421,6 +451,7 @@ pub fn decode_sections(h: &VtexHeader) -> Result<Texel> {
             first_child,
             source: super::leaves::read_source(r, &SOURCE)?,
             occlusion,
+            extinction,
         },
         phong: h.phong,
     })

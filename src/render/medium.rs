@@ -87,10 +87,11 @@ impl RenderTexel {
             .enumerate()
             .map(|(i, v)| {
                 let e = v.ellipsoid.to_ellipsoid();
+                // The calibrated extinction, or the filtered one with its occlusion factor.
+                let (rho, sggx) = t.extinction_of(i);
                 RNode {
-                    // The density that reproduces the leaves' mean transmittance.
-                    rho: v.rho * t.occlusion.get(i).copied().unwrap_or(1.0),
-                    sggx: e.sggx().0.map(|x| x as f32),
+                    rho: rho as f32,
+                    sggx: sggx.0.map(|x| x as f32),
                     q_inv: e.q_inv().0.map(|x| x as f32),
                     albedo: v.albedo,
                 }
@@ -382,12 +383,17 @@ mod tests {
     }
 
     #[test]
-    fn root_density_is_the_mean_over_the_leaf_cells() {
-        // Density is filtered exactly: the mean of the leaf densities found by the walk at the
-        // centre of every leaf cell equals the root's density.
+    fn root_extinction_is_the_mean_over_the_leaf_cells() {
+        // Filtering conserves the direction-mean extinction `rho mean_w sigma(w)`: its mean over
+        // the leaf nodes the walk finds at the centre of every leaf cell equals the root's.
         // (Leaves have occlusion factor 1, so the walk's leaf densities are the stored ones.)
         let (texel, octree) = lawn_with_octree();
-        let root = octree.nodes[0].rho as f64;
+        let extinction = |n: &RNode| {
+            let s = Sym3(n.sggx.map(|v| v as f64));
+            n.rho as f64 * std::f64::consts::PI * s.sphere_mean_sqrt()
+        };
+        let r = &octree.nodes[0];
+        let root = r.rho as f64 * r.ellipsoid.to_ellipsoid().mean_projected_area();
         let mut sum = 0.0;
         let n = 32;
         for z in 0..n {
@@ -404,7 +410,7 @@ mod tests {
                         |_| 5.0,
                         |s| {
                             if let Some(f) = s.fine {
-                                sum += texel.nodes[f as usize].rho as f64;
+                                sum += extinction(&texel.nodes[f as usize]);
                             }
                             false
                         },

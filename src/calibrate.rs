@@ -15,7 +15,7 @@
 //! Source triangles are opaque here (alpha is not stored with them), so an alpha-cut texel is
 //! calibrated against its whole cards: bake those with calibration off (`--no-calibrate`).
 //! Solid texels (their inside has no triangles) and nodes that too few rays hit are left
-//! uncalibrated (all-zero `E`: the renderer falls back to `k rho sigma(w)`).
+//! uncalibrated (the renderer falls back to `k rho sigma(w)`).
 //!
 //! Deterministic: ray offsets come from a hash of (direction, ray), nodes are independent,
 //! and the work is split by rayon over nodes, so the result does not depend on the thread count.
@@ -55,11 +55,10 @@ pub struct LevelFit {
     pub filtered_error: f64,
 }
 
-/// Per node, `E` (upper triangle `xx yy zz xy xz yz`, per unit length of the reference volume;
-/// all zero where not calibrated), and the fit per level.
-pub fn calibrate(octree: &Octree) -> (Vec<[f32; 6]>, Vec<LevelFit>) {
-    let n = octree.nodes.len();
-    let mut out = vec![[0f32; 6]; n];
+/// The calibrated nodes by increasing index with their `E` (upper triangle `xx yy zz xy xz yz`,
+/// per unit length of the reference volume), and the fit per level.
+pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
+    let mut out = Vec::new();
     let depth = octree.levels() - 1;
     if octree.source.is_empty() || octree.solid || depth == 0 {
         return (out, Vec::new());
@@ -99,7 +98,7 @@ pub fn calibrate(octree: &Octree) -> (Vec<[f32; 6]>, Vec<LevelFit>) {
         let mut next = Vec::new();
         for ((node, _, _), (fit, kids)) in frontier.iter().zip(results) {
             if let Some((e, residual, filtered)) = fit {
-                out[*node] = e;
+                out.push((*node as u32, e));
                 level_fit.nodes += 1;
                 level_fit.residual += residual;
                 level_fit.filtered_error += filtered;
@@ -112,6 +111,8 @@ pub fn calibrate(octree: &Octree) -> (Vec<[f32; 6]>, Vec<LevelFit>) {
         }
         fits.push(level_fit);
         frontier = next;
+        // Breadth first keeps each level's nodes in index order, and levels follow each other.
+        debug_assert!(out.windows(2).all(|w| w[0].0 < w[1].0));
     }
     (out, fits)
 }
@@ -607,8 +608,8 @@ mod tests {
                 let h = 1.0 / (1u64 << level) as f64;
                 let lo = DVec3::new(cell[0] as f64, cell[1] as f64, cell[2] as f64) * h;
                 let hi = lo + DVec3::splat(h);
-                let e = octree.extinction[node];
-                if level >= 1 && e.iter().any(|&x| x != 0.0) && checked < 12 {
+                let e = octree.calibrated(node);
+                if let (true, Some(e)) = (level >= 1 && checked < 12, e) {
                     let e = Sym3(e.map(|x| x as f64));
                     let near: Vec<&[DVec3; 3]> =
                         tris.iter().filter(|t| overlaps(t, lo, hi)).collect();

@@ -306,12 +306,7 @@ fn texel_report(path: &Path, bytes: &[u8]) -> Result<Report> {
             solid: t.solid,
             rule: Some(t.rule.name()),
             tolerance: Some(t.tolerance),
-            calibrated_nodes: Some(
-                t.extinction
-                    .iter()
-                    .filter(|e| e.iter().any(|&x| x != 0.0))
-                    .count() as u64,
-            ),
+            calibrated_nodes: Some(t.extinction.len() as u64),
         })
     } else {
         let got: Vec<u8> = bytes.iter().take(8).copied().collect();

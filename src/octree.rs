@@ -229,10 +229,10 @@ pub struct Octree {
     /// depth) uses `k rho` as its density. 1 at the leaves and in uniform regions. `rho` itself
     /// stays the exact mean.
     pub occlusion: Vec<f32>,
-    /// Per node, the extinction calibrated against the source triangles (`calibrate`): `E`
-    /// with `sqrt(w^T E w)` the extinction along `w`, upper triangle `xx yy zz xy xz yz`; all
-    /// zero where not calibrated (leaves, terminal nodes). Empty: none calibrated.
-    pub extinction: Vec<[f32; 6]>,
+    /// The nodes whose extinction is calibrated against the source triangles (`calibrate`),
+    /// by increasing node index, with their `E`: `sqrt(w^T E w)` is the extinction along `w`
+    /// (upper triangle `xx yy zz xy xz yz`). Leaves and terminal nodes are never in it.
+    pub extinction: Vec<(u32, [f32; 6])>,
 }
 
 /// Per node during the build: its key at its level, payload, and whether it is terminal.
@@ -364,10 +364,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
     }
     octree.first_child = first_children(&octree.masks);
     if options.calibrate {
-        let (extinction, _) = crate::calibrate::calibrate(&octree);
-        if extinction.iter().any(|e| e.iter().any(|&x| x != 0.0)) {
-            octree.extinction = extinction;
-        }
+        octree.extinction = crate::calibrate::calibrate(&octree).0;
     }
     Ok(octree)
 }
@@ -520,11 +517,21 @@ impl Octree {
     /// an ellipsoid's SGGX matrix. The calibrated `E` where the node has one (`S' = E / (pi
     /// rho')^2`, `rho'` the mean of `sqrt` of its eigenvalues), else `k rho` and the ellipsoid's.
     pub fn extinction_of(&self, i: usize) -> (f64, Sym3) {
-        if let Some(e) = self
-            .extinction
-            .get(i)
-            .filter(|e| e.iter().any(|&x| x != 0.0))
-        {
+        self.extinction_with(i, self.calibrated(i))
+    }
+
+    /// The calibrated `E` of node `i`, if it has one.
+    pub fn calibrated(&self, i: usize) -> Option<[f32; 6]> {
+        self.extinction
+            .binary_search_by_key(&(i as u32), |e| e.0)
+            .ok()
+            .map(|k| self.extinction[k].1)
+    }
+
+    /// `extinction_of` with the node's calibration given (a walk over all nodes in order finds
+    /// them without searching).
+    pub fn extinction_with(&self, i: usize, calibrated: Option<[f32; 6]>) -> (f64, Sym3) {
+        if let Some(e) = calibrated {
             let e = Sym3(e.map(|x| x as f64));
             let (l, _) = e.eigen();
             let rho = (l.x.max(0.0).sqrt() + l.y.max(0.0).sqrt() + l.z.max(0.0).sqrt()) / 3.0;

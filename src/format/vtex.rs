@@ -107,6 +107,37 @@ fn decode_vec<T: Decode<()>>(
     Ok(v)
 }
 
+/// The `KEXT` section: at most `n` (node, `E`) pairs of 28 bytes, nodes strictly increasing and
+/// below `n`, `E` finite with a non-negative diagonal. The count is checked against the section's
+/// size and `n` before anything is allocated.
+fn decode_calibrated(r: &Reader, n: usize) -> Result<Vec<(u32, [f32; 6])>> {
+    const ELEM: usize = 28;
+    let bytes = r.section_within(&EXTINCTION, (8 + n * ELEM) as u64)?;
+    if bytes.len() < 8 || (bytes.len() - 8) % ELEM != 0 {
+        return Err(r.section_error(
+            &EXTINCTION,
+            format!("{} bytes: not 8 + 28 x entries", bytes.len()),
+        ));
+    }
+    let count = (bytes.len() - 8) / ELEM;
+    let e: Vec<(u32, [f32; 6])> = decode_vec(r, &EXTINCTION, count, ELEM)?;
+    for (k, (node, m)) in e.iter().enumerate() {
+        if *node as usize >= n || (k > 0 && e[k - 1].0 >= *node) {
+            return Err(r.section_error(
+                &EXTINCTION,
+                format!("entry {k}: node {node} is not increasing and below {n}"),
+            ));
+        }
+        if !(m.iter().all(|x| x.is_finite()) && m[..3].iter().all(|&d| d >= 0.0)) {
+            return Err(r.section_error(
+                &EXTINCTION,
+                format!("node {node}: extinction {m:?} is not a finite matrix with a non-negative diagonal"),
+            ));
+        }
+    }
+    Ok(e)
+}
+
 fn unorm16(x: f64, max: f64) -> u16 {
     ((x / max).clamp(0.0, 1.0) * 65535.0).round() as u16
 }
@@ -177,8 +208,7 @@ pub fn encode(texel: &Texel) -> Result<Vec<u8>> {
     let sigma = encode_vec(&sigma)?;
     let source = super::columns::put_triangles(&t.source);
     let occlusion = encode_vec(&t.occlusion)?;
-    let extinction: Vec<f32> = t.extinction.iter().flatten().copied().collect();
-    let extinction = encode_vec(&extinction)?;
+    let extinction = encode_vec(&t.extinction)?;
 
     let mut fixed = Vec::with_capacity(FIXED_BYTES);
     fixed.extend_from_slice(&t.resolution.to_le_bytes());
@@ -414,25 +444,8 @@ pub fn decode_sections(h: &VtexHeader) -> Result<Texel> {
     } else {
         vec![1.0; n]
     };
-    let extinction: Vec<[f32; 6]> = if r.sections.iter().any(|s| s.id == EXTINCTION) {
-        let e: Vec<f32> = decode_vec(r, &EXTINCTION, 6 * n, 4)?;
-        let e: Vec<[f32; 6]> = e
-            .chunks_exact(6)
-            .map(|c| [c[0], c[1], c[2], c[3], c[4], c[5]])
-            .collect();
-        if let Some(i) = e
-            .iter()
-            .position(|m| !(m.iter().all(|x| x.is_finite()) && m[..3].iter().all(|&d| d >= 0.0)))
-        {
-            return Err(r.section_error(
-                &EXTINCTION,
-                format!(
-                    "node {i}: extinction {:?} is not a finite matrix with a non-negative diagonal",
-                    e[i]
-                ),
-            ));
-        }
-        e
+    let extinction = if r.sections.iter().any(|s| s.id == EXTINCTION) {
+        decode_calibrated(r, n)?
     } else {
         Vec::new()
     };

@@ -81,6 +81,7 @@ pub struct Step {
 impl RenderTexel {
     pub fn from_texel(texel: &Texel) -> RenderTexel {
         let t = &texel.octree;
+        let mut calibrated = t.extinction.iter().peekable();
         let nodes = t
             .nodes
             .iter()
@@ -88,7 +89,8 @@ impl RenderTexel {
             .map(|(i, v)| {
                 let e = v.ellipsoid.to_ellipsoid();
                 // The calibrated extinction, or the filtered one with its occlusion factor.
-                let (rho, sggx) = t.extinction_of(i);
+                let c = calibrated.next_if(|c| c.0 as usize == i).map(|c| c.1);
+                let (rho, sggx) = t.extinction_with(i, c);
                 RNode {
                     rho: rho as f32,
                     sggx: sggx.0.map(|x| x as f32),

@@ -12,9 +12,8 @@
 //! SGGX-shaped fit `e(w) = sqrt(w^T E w)` (6 numbers, least squares in relative `e^2`), which the
 //! renderer uses as the node's extinction in place of `rho sigma(w)`.
 //!
-//! Source triangles are opaque here (alpha is not stored with them), so an alpha-cut texel is
-//! calibrated against its whole cards: bake those with calibration off (`--no-calibrate`).
-//! Solid texels (their inside has no triangles) and nodes that too few rays hit are left
+//! Source triangles are opaque here (alpha is not stored with them), so texels that alpha cut
+//! (`Leaves::alpha_cut`) are not calibrated at all (`octree::build` skips them). Solid texels (their inside has no triangles) and nodes that too few rays hit are left
 //! uncalibrated (the renderer falls back to `k rho sigma(w)`).
 //!
 //! Deterministic: ray offsets come from a hash of (direction, ray), nodes are independent,

@@ -363,7 +363,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
         octree.level_counts.push(count);
     }
     octree.first_child = first_children(&octree.masks);
-    if options.calibrate {
+    if options.calibrate && !leaves.alpha_cut {
         octree.extinction = crate::calibrate::calibrate(&octree).0;
     }
     Ok(octree)
@@ -739,6 +739,7 @@ mod tests {
             bounds: (DVec3::ZERO, DVec3::ONE),
             cyclic: false,
             solid: false,
+            alpha_cut: false,
             density: DensityMode::Coverage,
             leaves,
             source: Vec::new(),

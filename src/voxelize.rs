@@ -109,6 +109,9 @@ pub struct Leaves {
     pub cyclic: bool,
     /// Whether `--solid` filled the inside.
     pub solid: bool,
+    /// Whether alpha cut the surface (covered area below the triangles' area): the source
+    /// triangles are then not the geometry, and `octree::build` does not calibrate against them.
+    pub alpha_cut: bool,
     pub density: DensityMode,
     pub leaves: Vec<Leaf>,
     /// The sample's triangles in reference-volume coordinates, kept for `vtex render
@@ -675,6 +678,7 @@ pub fn voxelize(
             bounds: (lo, hi),
             cyclic: options.cyclic,
             solid: options.solid,
+            alpha_cut: area < geometric_area * (1.0 - 1e-6),
             density: options.density,
             leaves,
             source: triangles

@@ -2230,6 +2230,19 @@ mod textures {
             ],
         ));
         assert!(close(&ignored), "{ignored}");
+        // Calibration casts rays at the source triangles, which alpha does not cut: a texel that
+        // alpha cut keeps its filtered extinction (the flag travels in the .vleaf).
+        for (leaves, calibrated) in [("a", true), ("b", false), ("c", true)] {
+            let out = format!("{leaves}.vtex");
+            assert!(
+                vtex(d, &["filter", &format!("{leaves}.vleaf"), "-o", &out])
+                    .status
+                    .success()
+            );
+            let report = json(&vtex(d, &["inspect", &out, "--json"]));
+            let n = report["calibrated_nodes"].as_u64().unwrap();
+            assert_eq!(n > 0, calibrated, "{leaves}: {n} calibrated nodes");
+        }
         // The leaves differ from an untextured bake of the same mesh (the texture's colours).
         fox(d, &shared.replace("map_Kd Textures/colormap.png", ""));
         vtex(d, &["voxelize", "fox.obj", "-r", "16", "-o", "plain.vleaf"]);

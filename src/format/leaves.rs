@@ -58,7 +58,12 @@ pub fn encode(leaves: &Leaves) -> Result<Vec<u8>> {
     };
     fixed.extend_from_slice(&density.to_le_bytes());
     fixed.extend_from_slice(&0u32.to_le_bytes());
-    let flags = super::texel_flags(leaves.cyclic, leaves.solid);
+    let flags = super::texel_flags(leaves.cyclic, leaves.solid)
+        | if leaves.alpha_cut {
+            super::FLAG_ALPHA_CUT
+        } else {
+            0
+        };
     Writer {
         magic: MAGIC,
         version: VERSION,
@@ -206,6 +211,7 @@ pub fn decode_sections(h: &LeavesHeader) -> Result<Leaves> {
         bounds: h.bounds,
         cyclic: r.flags & FLAG_CYCLIC != 0,
         solid: r.flags & FLAG_SOLID != 0,
+        alpha_cut: r.flags & super::FLAG_ALPHA_CUT != 0,
         density: h.density,
         leaves,
         source: read_source(r, &SOURCE)?,

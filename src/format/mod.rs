@@ -15,6 +15,8 @@ pub mod vtex;
 /// Header flag bits shared by `.vleaf` and `.vtex`: bit 0 cyclic, bit 1 solid.
 pub const FLAG_CYCLIC: u32 = 1;
 pub const FLAG_SOLID: u32 = 2;
+/// `.vleaf` only: alpha cut the surface (`Leaves::alpha_cut`).
+pub const FLAG_ALPHA_CUT: u32 = 4;
 
 /// The shared flag word of a texel's files.
 pub fn texel_flags(cyclic: bool, solid: bool) -> u32 {

@@ -48,6 +48,7 @@ mod tests {
             bounds: (DVec3::ZERO, DVec3::ONE),
             cyclic: true,
             solid: false,
+            alpha_cut: false,
             density: DensityMode::Area,
             leaves,
             source: Vec::new(),

@@ -187,32 +187,35 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
         let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
         // Calibration: its fit per level, and the mean transmittance of 4,000 random lines
         // across the texel, the triangles' against each level's, calibrated or not.
+        // One build; calibrating its octree is what `build` does by default (these fixtures
+        // are not alpha-cut), so the filtered and calibrated texels differ only in `KEXT`.
+        let filtered = crate::format::vtex::Texel {
+            octree: build_octree(
+                &leaves,
+                &BuildOptions {
+                    calibrate: false,
+                    ..Default::default()
+                },
+            )?,
+            phong: Default::default(),
+        };
+        let (extinction, fits) = crate::calibrate::calibrate(&filtered.octree);
+        let mut calibrated = filtered.clone();
+        calibrated.octree.extinction = extinction;
+        let (geo, levels) = transmittance_by_level(&[&calibrated, &filtered], 4000, None);
         let mut v = Map::new();
-        for calibrate in [true, false] {
-            let options = BuildOptions {
-                calibrate,
-                ..Default::default()
-            };
-            let texel = crate::format::vtex::Texel {
-                octree: build_octree(&leaves, &options)?,
-                phong: Default::default(),
-            };
-            let (geo, levels) = transmittance_by_level(&texel, 4000, None);
-            let tag = if calibrate { "calibrated" } else { "filtered" };
-            v.insert("T_geometry".into(), json!(geo));
+        v.insert("T_geometry".into(), json!(geo));
+        for (tag, levels) in ["calibrated", "filtered"].iter().zip(&levels) {
             for (l, t) in levels.iter().enumerate() {
                 v.insert(format!("T_{tag}_L{l}"), json!(t));
             }
-            if calibrate {
-                let (_, fits) = crate::calibrate::calibrate(&texel.octree);
-                for f in fits.iter().filter(|f| f.nodes > 0) {
-                    v.insert(format!("fit_residual_L{}", f.level), json!(f.residual));
-                    v.insert(
-                        format!("filtered_error_L{}", f.level),
-                        json!(f.filtered_error),
-                    );
-                }
-            }
+        }
+        for f in fits.iter().filter(|f| f.nodes > 0) {
+            v.insert(format!("fit_residual_L{}", f.level), json!(f.residual));
+            v.insert(
+                format!("filtered_error_L{}", f.level),
+                json!(f.filtered_error),
+            );
         }
         out.push(BenchResult::new(
             format!("calibration {name} N={n}"),
@@ -607,18 +610,20 @@ pub fn build(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResult
     Ok(out)
 }
 
-/// Mean transmittance of random lines across the unit cube (uniform directions, through
-/// uniform points), the source triangles' against the renderer's medium at each level:
-/// `(geometry, per level)`. The lines are the same for every level.
+/// Mean transmittance of random lines across the unit cube (uniform directions, or `dir`,
+/// through uniform points), the source triangles' (those of the first texel) against each
+/// texel's medium at each level: `(geometry, per texel per level)`. The lines are the same for
+/// every texel and level.
 pub fn transmittance_by_level(
-    texel: &crate::format::vtex::Texel,
+    texels: &[&crate::format::vtex::Texel],
     lines: usize,
     dir: Option<glam::DVec3>,
-) -> (f64, Vec<f64>) {
+) -> (f64, Vec<Vec<f64>>) {
     use crate::calibrate::{hits, slab, triangles};
-    let o = &texel.octree;
-    let tris = triangles(o);
-    let medium = crate::render::medium::RenderTexel::from_texel(texel);
+    let Some(first) = texels.first() else {
+        return (1.0, Vec::new());
+    };
+    let tris = triangles(&first.octree);
     let mut rng = crate::math::Rng::new(0x5EED);
     let mut segs = Vec::with_capacity(lines);
     while segs.len() < lines {
@@ -639,31 +644,35 @@ pub fn transmittance_by_level(
         })
         .sum::<f64>()
         / lines as f64;
-    let levels = (0..o.levels())
-        .map(|l| {
-            segs.par_iter()
-                .map(|&(p, w, t0, t1)| {
-                    let (a, b) = (p + w * t0, p + w * t1);
-                    let len = t1 - t0;
-                    let mut depth = 0.0;
-                    medium.walk(
-                        a,
-                        b,
-                        |_| l as f64,
-                        |s| {
-                            let e = |n: Option<u32>| {
-                                n.map_or(0.0, |i| medium.nodes[i as usize].extinction(w))
-                            };
-                            let ext = (1.0 - s.w_fine) * e(s.coarse) + s.w_fine * e(s.fine);
-                            depth += ext * (s.f1 - s.f0) * len;
-                            true
-                        },
-                    );
-                    (-depth).exp()
+    let per_texel = texels
+        .iter()
+        .map(|texel| {
+            let medium = crate::render::medium::RenderTexel::from_texel(texel);
+            (0..texel.octree.levels())
+                .map(|l| {
+                    segs.par_iter()
+                        .map(|&(p, w, t0, t1)| {
+                            let (a, b) = (p + w * t0, p + w * t1);
+                            let len = t1 - t0;
+                            let mut depth = 0.0;
+                            medium.walk(
+                                a,
+                                b,
+                                |_| l as f64,
+                                |s| {
+                                    depth += crate::render::trace::blend_extinction(&medium, s, w)
+                                        * (s.f1 - s.f0)
+                                        * len;
+                                    true
+                                },
+                            );
+                            (-depth).exp()
+                        })
+                        .sum::<f64>()
+                        / lines as f64
                 })
-                .sum::<f64>()
-                / lines as f64
+                .collect()
         })
         .collect();
-    (geo, levels)
+    (geo, per_texel)
 }

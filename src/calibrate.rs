@@ -211,6 +211,8 @@ pub fn overlaps(t: &[DVec3; 3], lo: DVec3, hi: DVec3) -> bool {
 pub struct RaySet {
     side: usize,
     dirs: Vec<Direction>,
+    /// The directions alone, for the fit.
+    ws: Vec<DVec3>,
 }
 
 struct Direction {
@@ -266,8 +268,9 @@ impl RaySet {
                     table,
                 }
             })
-            .collect();
-        RaySet { side, dirs }
+            .collect::<Vec<Direction>>();
+        let ws = dirs.iter().map(|d| d.w).collect();
+        RaySet { side, dirs, ws }
     }
 }
 
@@ -348,8 +351,8 @@ fn calibrate_node(
     if hits_total < MIN_HITS {
         return None;
     }
-    let dirs: Vec<DVec3> = rays.dirs.iter().map(|d| d.w).collect();
-    let e = fit(&dirs, &measured)?;
+    let dirs = &rays.ws;
+    let e = fit(dirs, &measured)?;
     let voxel = &octree.nodes[node];
     let k = octree.occlusion.get(node).copied().unwrap_or(1.0) as f64;
     let ellipsoid = voxel.ellipsoid.to_ellipsoid();
@@ -394,28 +397,9 @@ pub fn slab(o: DVec3, w: DVec3, lo: DVec3, hi: DVec3) -> Option<(f64, f64)> {
     (t1 > t0).then_some((t0, t1))
 }
 
-/// Whether the line `o + t w` meets the triangle for `t0 < t < t1` (Moller-Trumbore, two-sided).
+/// Whether the line `o + t w` meets the triangle for `t0 < t < t1`.
 pub fn hits(t: &[DVec3; 3], o: DVec3, w: DVec3, t0: f64, t1: f64) -> bool {
-    let e1 = t[1] - t[0];
-    let e2 = t[2] - t[0];
-    let p = w.cross(e2);
-    let det = e1.dot(p);
-    if det.abs() < 1e-300 {
-        return false;
-    }
-    let inv = 1.0 / det;
-    let s = o - t[0];
-    let a = s.dot(p) * inv;
-    if !(0.0..=1.0).contains(&a) {
-        return false;
-    }
-    let q = s.cross(e1);
-    let b = w.dot(q) * inv;
-    if b < 0.0 || a + b > 1.0 {
-        return false;
-    }
-    let t = e2.dot(q) * inv;
-    t > t0 && t < t1
+    crate::math::triangle_hit(*t, o, w, t0, t1).is_some()
 }
 
 /// The `e` with `sum_i exp(-e L_i) = through` (Newton from 0: the left side is convex and

@@ -238,6 +238,37 @@ pub fn carlson_rg(x: f64, y: f64, z: f64) -> f64 {
         + (x * y / z).sqrt())
 }
 
+/// Ray/triangle intersection (Möller–Trumbore, two-sided) in f64: `(t, b1, b2)`.
+#[inline]
+pub fn triangle_hit(
+    v: [DVec3; 3],
+    o: DVec3,
+    d: DVec3,
+    t_min: f64,
+    t_max: f64,
+) -> Option<(f64, f64, f64)> {
+    let e1 = v[1] - v[0];
+    let e2 = v[2] - v[0];
+    let p = d.cross(e2);
+    let det = e1.dot(p);
+    if det == 0.0 || !det.is_finite() {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = o - v[0];
+    let b1 = s.dot(p) * inv;
+    if !(0.0..=1.0).contains(&b1) {
+        return None;
+    }
+    let q = s.cross(e1);
+    let b2 = d.dot(q) * inv;
+    if b2 < 0.0 || b1 + b2 > 1.0 {
+        return None;
+    }
+    let t = e2.dot(q) * inv;
+    (t > t_min && t < t_max).then_some((t, b1, b2))
+}
+
 /// SplitMix64: a tiny, well-mixed generator for deterministic fixtures and per-item seeds.
 #[derive(Debug, Clone)]
 pub struct Rng(pub u64);

@@ -206,6 +206,21 @@ def main():
     os.makedirs(work, exist_ok=True)
     os.chdir(work)
     write_plane("plane.obj")
+    # Conventions first: the bare ground (the plane alone), once, at the truth's spp (the
+    # plane's edges are the only noise).
+    view = ARGS.views.split(",")[0]
+    bare = "bare"
+    vtex_scene(f"{bare}.toml", view, "none.vtex", 0.0)
+    with open(f"{bare}.toml") as f:
+        text = f.read().split("[[texel]]")[0]
+    with open(f"{bare}.toml", "w") as f:
+        f.write(text + f"[[mesh]]\npath = \"plane.obj\"\ncolor = {SOIL}\n")
+    vtex_render(f"{bare}.toml", f"{bare}-vtex.exr", spp=ARGS.truth_spp)
+    mitsuba_render(mi.load_dict(mitsuba_scene(view, [], None, 0.0, False)), ARGS.truth_spp,
+                   f"{bare}-mitsuba.exr")
+    c = compare(f"{bare}-vtex.exr", f"{bare}-mitsuba.exr")
+    print(f"bare ground ({view} view): vtex vs Mitsuba RMSE {c['rmse']:.5f}, mean "
+          f"{c['mean_a']} vs {c['mean_b']}", flush=True)
     rows = []
     for field in ARGS.fields.split(","):
         sample, n, cyclic, height = FIELDS[field]
@@ -226,22 +241,7 @@ def main():
             t0 = time.time()
             loaded = mi.load_dict(ms)
             load_s = time.time() - t0
-            # Conventions: the bare ground, then the two references of the same geometry.
-            if view == ARGS.views.split(",")[0]:
-                bare = f"{field}-bare"
-                vtex_scene(f"{bare}.toml", view, texel, height)
-                with open(f"{bare}.toml") as f:
-                    text = f.read().split("[[texel]]")[0]
-                with open(f"{bare}.toml", "w") as f:
-                    f.write(text + "[[mesh]]\npath = \"plane.obj\"\n"
-                            f"color = {SOIL}\n")
-                # At the truth's spp: the plane's edges are the only noise.
-                vtex_render(f"{bare}.toml", f"{bare}-vtex.exr", spp=ARGS.truth_spp)
-                mitsuba_render(mi.load_dict(mitsuba_scene(view, parts, bounds, height, False)),
-                               ARGS.truth_spp, f"{bare}-mitsuba.exr")
-                c = compare(f"{bare}-vtex.exr", f"{bare}-mitsuba.exr")
-                print(f"{field}: bare ground vtex vs Mitsuba RMSE {c['rmse']:.5f}, mean "
-                      f"{c['mean_a']} vs {c['mean_b']}", flush=True)
+            # Conventions: the two references of the same geometry (the bare ground is above).
             truth = f"{tag}-truth.exr"
             mitsuba_render(loaded, ARGS.truth_spp, truth, seed=1_000_003)
             truth2 = f"{tag}-truth-b.exr"

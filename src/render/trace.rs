@@ -143,37 +143,6 @@ impl SourceSet {
     }
 }
 
-/// Ray/triangle intersection (Möller–Trumbore, two-sided) in f64: `(t, b1, b2)`.
-#[inline]
-fn triangle_hit(
-    v: [DVec3; 3],
-    o: DVec3,
-    d: DVec3,
-    t_min: f64,
-    t_max: f64,
-) -> Option<(f64, f64, f64)> {
-    let e1 = v[1] - v[0];
-    let e2 = v[2] - v[0];
-    let p = d.cross(e2);
-    let det = e1.dot(p);
-    if det == 0.0 || !det.is_finite() {
-        return None;
-    }
-    let inv = 1.0 / det;
-    let s = o - v[0];
-    let b1 = s.dot(p) * inv;
-    if !(0.0..=1.0).contains(&b1) {
-        return None;
-    }
-    let q = s.cross(e1);
-    let b2 = d.dot(q) * inv;
-    if b2 < 0.0 || b1 + b2 > 1.0 {
-        return None;
-    }
-    let t = e2.dot(q) * inv;
-    (t > t_min && t < t_max).then_some((t, b1, b2))
-}
-
 /// What the closest opaque hit is.
 enum Surface {
     Triangle(u32, f64, f64),
@@ -293,7 +262,7 @@ impl<'a> Tracer<'a> {
                 Opaque::Triangle(k) => {
                     let t = &s.triangles[k as usize];
                     if let Some((th, b1, b2)) =
-                        triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, limit)
+                        crate::math::triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, limit)
                     {
                         best = Some((th, Surface::Triangle(k, b1, b2)));
                     }
@@ -322,7 +291,7 @@ impl<'a> Tracer<'a> {
         };
         s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
             hit = match s.opaque[i as usize] {
-                Opaque::Triangle(k) => triangle_hit(
+                Opaque::Triangle(k) => crate::math::triangle_hit(
                     s.triangles[k as usize].v.map(|v| v.as_dvec3()),
                     o,
                     d,
@@ -556,7 +525,9 @@ impl<'a> Tracer<'a> {
                     if skip_here == Some(i as usize) {
                         return Some(limit);
                     }
-                    if let Some((th, _, _)) = triangle_hit([t[0], t[1], t[2]], o, dir, f, hi) {
+                    if let Some((th, _, _)) =
+                        crate::math::triangle_hit([t[0], t[1], t[2]], o, dir, f, hi)
+                    {
                         best = Some((th, i as usize));
                     }
                     Some(best.map_or(limit, |b| b.0 as f32 * (1.0 + 1e-6)))
@@ -845,7 +816,7 @@ fn blend_sggx(texel: &RenderTexel, s: &Step) -> Sym3 {
 
 /// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
 #[inline]
-fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
+pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
     let e = |n: Option<u32>| n.map_or(0.0, |i| texel.nodes[i as usize].extinction(w));
     match (s.coarse, s.fine) {
         (c, f) if c == f || s.w_fine <= 0.0 => e(c),

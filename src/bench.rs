@@ -411,14 +411,18 @@ fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
 /// The peak-memory figure is this render's own: the process's peak is reset first (Linux
 /// `clear_refs`), so earlier renders of the benchmark do not count.
 fn render_step(scene: &Path, out: &Path, spp: Option<u32>, reference: bool) -> Result<Value> {
-    let _ = std::fs::write("/proc/self/clear_refs", "5");
     let params = crate::steps::RenderParams {
         spp,
         reference,
         ..Default::default()
     };
+    render_with(scene, out, &params)
+}
+
+fn render_with(scene: &Path, out: &Path, params: &crate::steps::RenderParams) -> Result<Value> {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
     let source = crate::render::scene::Source::file(scene);
-    Ok(crate::steps::render(&source, out, &params, &Silent)?.json)
+    Ok(crate::steps::render(&source, out, params, &Silent)?.json)
 }
 
 /// The paper's render figures at 444 x 444, 1 spp (figure 6, 7 and 4 scenes), and the
@@ -466,10 +470,18 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
     Ok(out)
 }
 
-/// Fidelity against `--reference` (256 spp) and aliasing (1 versus 64 spp) on far and middle
-/// views of the lawn and bush fields, at 222 x 222; beside them, the volume at 16 spp (fine
-/// levels) against the reference, and the reference against itself blurred by a Gaussian of 0.5
-/// and 0.7 pixel (what a prefilter of that width alone costs).
+/// Samples per pixel of the converged reference: two independent halves of this many each.
+const TRUTH_HALF_SPP: u32 = 512;
+/// Sub-pixel camera offsets of the shift-variance measure: a 4 x 4 grid over the pixel.
+const SHIFTS: u32 = 4;
+
+/// Fidelity on far and middle views of the lawn and bush fields and on held-out views, at 222 x
+/// 222, against a converged reference: `--reference` at 1024 spp, rendered as two halves of 512
+/// with different seeds (their mean is the truth, half their RMSE difference its own noise).
+/// Per view: vtex at 1 spp (RMSE, FLIP, mean colour), at 16 spp (the converged bias: the
+/// prefilter's error without its noise), and shift variance, vtex's and the reference's, each
+/// at 1 spp over 16 sub-pixel camera offsets (cones stay a pixel wide, so a perfect prefilter
+/// scores near 0 where point sampling scores the detail's contrast).
 pub fn fidelity(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
     prepare(inputs, dir)?;
     let soil = [0.2, 0.15, 0.08];
@@ -509,45 +521,73 @@ pub fn fidelity(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
     ];
     let mut out = Vec::new();
     for (name, cam, texel) in views {
+        let text = format!("{SKY}{cam}{SUN}{texel}");
         let scene = dir.join(format!("{name}.toml"));
-        crate::io::write_atomic(&scene, format!("{SKY}{cam}{SUN}{texel}").as_bytes())?;
+        crate::io::write_atomic(&scene, text.as_bytes())?;
+        // The second half of the truth: the same scene with its own sampling seed.
+        let reseeded = dir.join(format!("{name}-seed1.toml"));
+        crate::io::write_atomic(&reseeded, format!("seed = 1\n{text}").as_bytes())?;
         let img = |tag: &str| dir.join(format!("{name}-{tag}.exr"));
-        let vol1 = render_step(&scene, &img("vtex1"), None, false)?;
-        render_step(&scene, &img("vtex16"), Some(16), false)?;
-        render_step(&scene, &img("vtex64"), Some(64), false)?;
-        render_step(&scene, &img("ref256"), Some(256), true)?;
-        render_step(&scene, &img("ref1"), Some(1), true)?;
-        render_step(&scene, &img("ref64"), Some(64), true)?;
         let read = |tag: &str| crate::render::image::read(&img(tag));
-        let fidelity = crate::render::image::compare(&read("vtex1")?, &read("ref256")?)?;
-        let alias_vtex = crate::render::image::compare(&read("vtex1")?, &read("vtex64")?)?;
-        let alias_ref = crate::render::image::compare(&read("ref1")?, &read("ref64")?)?;
-        let fine = crate::render::image::compare(&read("vtex16")?, &read("ref256")?)?;
-        // What a prefilter alone costs: the reference against itself blurred.
-        let truth = read("ref256")?;
-        let blurred = |sigma: f64| {
-            crate::render::image::compare(
-                &crate::render::image::gaussian_blur(&truth, sigma),
-                &truth,
-            )
-            .map(|c| c.rmse)
-        };
+        let vol1 = render_step(&scene, &img("vtex1"), Some(1), false)?;
+        render_step(&scene, &img("vtex16"), Some(16), false)?;
+        render_step(&scene, &img("truth-a"), Some(TRUTH_HALF_SPP), true)?;
+        render_step(&reseeded, &img("truth-b"), Some(TRUTH_HALF_SPP), true)?;
+        let (half_a, half_b) = (read("truth-a")?, read("truth-b")?);
+        let noise = crate::render::image::compare(&half_a, &half_b)?.rmse / 2.0;
+        let truth = crate::render::image::mean(&[half_a, half_b])?;
+        crate::render::image::write(&img("truth"), &truth)?;
+        // Shift variance: 1 spp with the camera moved over a grid of sub-pixel offsets.
+        let mut shifted = (Vec::new(), Vec::new());
+        for k in 0..SHIFTS * SHIFTS {
+            let offset = crate::steps::PixelOffset {
+                dx: ((k % SHIFTS) as f64 + 0.5) / SHIFTS as f64 - 0.5,
+                dy: ((k / SHIFTS) as f64 + 0.5) / SHIFTS as f64 - 0.5,
+            };
+            for (reference, images) in [(false, &mut shifted.0), (true, &mut shifted.1)] {
+                let path = dir.join(format!("{name}-shift.exr"));
+                render_shifted(&scene, &path, offset, reference)?;
+                images.push(crate::render::image::read(&path)?);
+            }
+        }
+        let shift_vtex = crate::render::image::shift_variance(&shifted.0)?;
+        let shift_ref = crate::render::image::shift_variance(&shifted.1)?;
+        let one = crate::render::image::compare(&read("vtex1")?, &truth)?;
+        let bias = crate::render::image::compare(&read("vtex16")?, &truth)?;
         out.push(BenchResult::new(
             format!("fidelity {name}"),
             json!({
-                "rmse_vs_reference": fidelity.rmse,
-                "flip_vs_reference": fidelity.flip,
-                "mae_vs_reference": fidelity.mae,
-                "rmse_vtex_1_vs_64spp": alias_vtex.rmse,
-                "rmse_reference_1_vs_64spp": alias_ref.rmse,
-                "rmse_vtex_16spp_vs_reference": fine.rmse,
-                "rmse_reference_blurred_0.5px": blurred(0.5)?,
-                "rmse_reference_blurred_0.7px": blurred(0.7)?,
+                "rmse_vs_reference": one.rmse,
+                "flip_vs_reference": one.flip,
+                "mae_vs_reference": one.mae,
+                "mean_rgb_vtex": one.mean_a,
+                "mean_rgb_reference": one.mean_b,
+                "rmse_vtex_16spp_vs_reference": bias.rmse,
+                "shift_variance_vtex": shift_vtex,
+                "shift_variance_reference": shift_ref,
+                "shift_variance_ratio": shift_vtex / shift_ref.max(1e-12),
+                "reference_noise_rmse": noise,
                 "vtex_1spp_seconds": vol1["render_seconds"],
             }),
         ));
     }
     Ok(out)
+}
+
+/// A 1-spp render of `scene` with every sample moved by `offset` pixels.
+fn render_shifted(
+    scene: &Path,
+    out: &Path,
+    offset: crate::steps::PixelOffset,
+    reference: bool,
+) -> Result<Value> {
+    let params = crate::steps::RenderParams {
+        spp: Some(1),
+        reference,
+        pixel_offset: Some(offset),
+        ..Default::default()
+    };
+    render_with(scene, out, &params)
 }
 
 /// The figure pipelines (`fixtures/pipelines/*.toml`): each built once into a fresh folder under

@@ -137,6 +137,33 @@ impl std::str::FromStr for FrameRange {
     }
 }
 
+/// A sub-pixel shift of every sample position, in pixels: `--pixel-offset DX,DY`, each in
+/// `[-1, 1]` (a camera moved by less than a pixel: what the shift-variance measure renders).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PixelOffset {
+    pub dx: f64,
+    pub dy: f64,
+}
+
+impl std::str::FromStr for PixelOffset {
+    type Err = String;
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        let bad = || format!("{text:?}: expected DX,DY in pixels, each in [-1, 1], e.g. 0.25,-0.5");
+        let (a, b) = text.split_once(',').ok_or_else(bad)?;
+        let parse = |t: &str| {
+            t.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| (-1.0..=1.0).contains(v))
+                .ok_or_else(bad)
+        };
+        Ok(PixelOffset {
+            dx: parse(a)?,
+            dy: parse(b)?,
+        })
+    }
+}
+
 /// Both serialize as the text the command line takes.
 macro_rules! text_serde {
     ($t:ty, $fmt:expr) => {
@@ -162,6 +189,7 @@ macro_rules! text_serde {
 }
 text_serde!(Tile, |t| format!("{}/{}", t.k, t.n));
 text_serde!(FrameRange, |r| format!("{}..{}", r.first, r.last));
+text_serde!(PixelOffset, |o| format!("{},{}", o.dx, o.dy));
 
 /// `path` with its last run of `#` replaced by `frame`, zero-padded to the run's length (the
 /// render farm convention: `out.####.exr` and frame 7 give `out.0007.exr`).
@@ -485,6 +513,11 @@ pub struct RenderParams {
     #[arg(long, allow_hyphen_values = true)]
     #[serde(default)]
     pub frames: Option<FrameRange>,
+    /// Shift every sample by DX,DY pixels (each in [-1, 1]): the camera moved by less than a
+    /// pixel, as a temporal jitter or the shift-variance measure of `vtex bench fidelity` uses.
+    #[arg(long, allow_hyphen_values = true)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pixel_offset: Option<PixelOffset>,
 }
 
 /// The comparison parameters (`vtex compare`).
@@ -841,6 +874,7 @@ fn render_one(
             crate::render::trace::Mode::Volume
         },
         rows,
+        offset: params.pixel_offset.map_or((0.0, 0.0), |o| (o.dx, o.dy)),
     };
     let t0 = Instant::now();
     let (image, stats) = crate::render::trace::render(scene, &options, progress)?;
@@ -1086,6 +1120,7 @@ pub fn preview(texel: &Path, output: &Path, size: u32) -> Result<Outcome> {
         spp: Some(1),
         mode: crate::render::trace::Mode::Volume,
         rows: None,
+        offset: (0.0, 0.0),
     };
     let mut panels = Vec::new();
     for level in (depth.min(2)..=depth).rev() {

@@ -658,6 +658,41 @@ mod render {
     }
 
     #[test]
+    fn a_pixel_offset_of_one_pixel_shifts_the_image_by_one_column() {
+        // At 1 spp every sample sits at its pixel's centre plus the offset, so moving the camera
+        // by a whole pixel must give the neighbouring pixels' values exactly, in both modes.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let s = scene(d, "");
+        let s = s.to_str().unwrap();
+        for mode in [None, Some("--reference")] {
+            let mut images = Vec::new();
+            for (name, offset) in [("c.exr", "0,0"), ("r.exr", "1,0"), ("u.exr", "0,-1")] {
+                let mut args = vec!["render", s, "-o", name, "--pixel-offset", offset, "-q"];
+                args.extend(mode);
+                let out = vtex(d, &args);
+                assert!(out.status.success(), "{}", stderr(&out));
+                images.push(vtex::render::image::read(&d.join(name)).expect("reads"));
+            }
+            let (w, h) = (images[0].width as usize, images[0].height as usize);
+            let px = |i: usize, x: usize, y: usize| images[i].pixels[y * w + x];
+            for y in 0..h {
+                for x in 0..w {
+                    if x + 1 < w {
+                        assert_eq!(px(1, x, y), px(0, x + 1, y), "{mode:?} right at {x},{y}");
+                    }
+                    if y >= 1 {
+                        assert_eq!(px(2, x, y), px(0, x, y - 1), "{mode:?} up at {x},{y}");
+                    }
+                }
+            }
+        }
+        let out = vtex(d, &["render", s, "-o", "x.exr", "--pixel-offset", "0.5"]);
+        assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+        assert!(!d.join("x.exr").exists());
+    }
+
+    #[test]
     fn render_reports_the_contract_keys_and_is_thread_independent() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();

@@ -582,9 +582,95 @@ pub fn gaussian_blur(img: &Image, sigma: f64) -> Image {
     }
 }
 
+fn same_sizes(images: &[Image]) -> Result<(u32, u32)> {
+    let first = images
+        .first()
+        .ok_or_else(|| Error::usage("no images given".to_string()))?;
+    if let Some(b) = images
+        .iter()
+        .find(|b| (b.width, b.height) != (first.width, first.height))
+    {
+        return Err(Error::usage(format!(
+            "images differ in size: {}x{} and {}x{}",
+            first.width, first.height, b.width, b.height
+        )));
+    }
+    Ok((first.width, first.height))
+}
+
+/// The per-pixel mean of images of one size (independent renders averaged into one with the
+/// sum of their samples).
+pub fn mean(images: &[Image]) -> Result<Image> {
+    let (width, height) = same_sizes(images)?;
+    let n = images.len() as f64;
+    let pixels = (0..images[0].pixels.len())
+        .map(|i| {
+            let mut acc = [0.0f64; 3];
+            for img in images {
+                for (a, v) in acc.iter_mut().zip(img.pixels[i]) {
+                    *a += v as f64;
+                }
+            }
+            acc.map(|a| (a / n) as f32)
+        })
+        .collect();
+    Ok(Image {
+        width,
+        height,
+        pixels,
+    })
+}
+
+/// Shift variance of renders of one view whose cameras differ by sub-pixel offsets: the RMS
+/// over pixels and channels of each value's standard deviation across the renders. A perfect
+/// prefilter as wide as a pixel varies little under a sub-pixel shift; point sampling of
+/// detail finer than a pixel varies as much as the detail's contrast.
+pub fn shift_variance(images: &[Image]) -> Result<f64> {
+    same_sizes(images)?;
+    let n = images.len() as f64;
+    let values = images[0].pixels.len() * 3;
+    let mut sum_var = 0.0f64;
+    for i in 0..images[0].pixels.len() {
+        for k in 0..3 {
+            let m = images
+                .iter()
+                .map(|img| img.pixels[i][k] as f64)
+                .sum::<f64>()
+                / n;
+            sum_var += images
+                .iter()
+                .map(|img| (img.pixels[i][k] as f64 - m).powi(2))
+                .sum::<f64>()
+                / n;
+        }
+    }
+    Ok((sum_var / values.max(1) as f64).sqrt())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mean_and_shift_variance_of_known_images() {
+        // Two images that differ by c everywhere: the mean is halfway and every value's
+        // standard deviation across them is c / 2; one image alone varies by nothing.
+        let a = gradient(7, 5, 1.0);
+        let mut b = a.clone();
+        for p in &mut b.pixels {
+            p[1] += 0.3;
+        }
+        let m = mean(&[a.clone(), b.clone()]).expect("same size");
+        for (p, q) in m.pixels.iter().zip(&a.pixels) {
+            assert!((p[1] - q[1] - 0.15).abs() < 1e-6 && p[0] == q[0]);
+        }
+        // Only channel 1 varies: RMS over the three channels of (0, 0.15, 0).
+        let sv = shift_variance(&[a.clone(), b]).expect("same size");
+        assert!((sv - 0.15 / 3f64.sqrt()).abs() < 1e-6, "{sv}");
+        assert_eq!(shift_variance(std::slice::from_ref(&a)).expect("one"), 0.0);
+        assert!(mean(&[a, gradient(6, 5, 1.0)]).is_err());
+        assert!(mean(&[]).is_err());
+    }
 
     fn gradient(w: u32, h: u32, k: f32) -> Image {
         Image {

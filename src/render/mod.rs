@@ -93,6 +93,7 @@ mod tests {
             spp: None,
             mode,
             rows: None,
+            offset: (0.0, 0.0),
         };
         pool.install(|| render(&scene, &options, &crate::progress::Silent))
             .expect("renders")

@@ -65,6 +65,8 @@ pub struct RenderOptions {
     /// Render only rows `start..end` of the image (a farm's band); every pixel's samples are
     /// seeded by its position in the whole image, so bands join into the unsplit image.
     pub rows: Option<(u32, u32)>,
+    /// A shift of every sample position, in pixels (a camera moved by a sub-pixel amount).
+    pub offset: (f64, f64),
 }
 
 /// A linear RGB image, rows top to bottom.
@@ -921,7 +923,8 @@ pub fn render(
                                 (r1, r2)
                             }
                         };
-                        let d = camera.direction(x as f64 + jx, y as f64 + jy);
+                        let (ox, oy) = options.offset;
+                        let d = camera.direction(x as f64 + jx + ox, y as f64 + jy + oy);
                         sum += tracer.trace(camera.eye, d, slope, scratch, &mut stats);
                     }
                     let c = sum / spp as f64;

@@ -663,7 +663,7 @@ pub fn transmittance_by_level(
     let Some(first) = texels.first() else {
         return (1.0, Vec::new());
     };
-    let tris = triangles(&first.octree);
+    let tris = triangles(&first.octree, 0.0);
     let mut rng = crate::math::Rng::new(0x5EED);
     let mut segs = Vec::with_capacity(lines);
     while segs.len() < lines {

@@ -26,8 +26,6 @@ use rayon::prelude::*;
 
 /// One node to calibrate: its index, cell coordinates at its level, overlapping triangles.
 type Frontier = (usize, [u32; 3], Vec<u32>);
-/// A node's `E`, fit residual and filtered error.
-type NodeFit = ([f32; 6], f64, f64);
 
 /// Directions over the hemisphere (transmittance along a line is the same both ways).
 pub const DIRECTIONS: usize = 16;
@@ -62,63 +60,84 @@ pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
     if octree.source.is_empty() || octree.solid || depth == 0 {
         return (out, Vec::new());
     }
-    let tris = triangles(octree);
+    let tris = triangles(octree, 0.0);
     let (coarse_rays, fine_rays) = (RaySet::new(RAYS), RaySet::new(RAYS_FINE));
-    // Breadth first: (node, cell coordinates at its level, triangles overlapping the cell).
-    let mut frontier: Vec<(usize, [u32; 3], Vec<u32>)> =
-        vec![(0, [0, 0, 0], (0..tris.len() as u32).collect())];
-    let mut fits = Vec::new();
-    for level in 0..depth {
-        let h = 1.0 / (1u64 << level) as f64;
+    let per_level = cells(octree, &tris, |level, node, lo, hi, list| {
         let rays = if level + 2 >= depth {
             &fine_rays
         } else {
             &coarse_rays
         };
-        let results: Vec<(Option<NodeFit>, Vec<Frontier>)> = frontier
-            .par_iter()
-            .map(|(node, cell, list)| {
-                let lo = DVec3::new(cell[0] as f64, cell[1] as f64, cell[2] as f64) * h;
-                let hi = lo + DVec3::splat(h);
-                let fit = if octree.masks[*node] != 0 {
-                    calibrate_node(octree, *node, lo, hi, &tris, list, rays)
-                } else {
-                    None
-                };
-                (fit, children(octree, *node, *cell, lo, h, &tris, list))
-            })
-            .collect();
+        calibrate_node(octree, node, lo, hi, &tris, list, rays)
+    });
+    let mut fits = Vec::new();
+    for (level, nodes) in per_level.into_iter().enumerate() {
         let mut level_fit = LevelFit {
             level,
-            nodes: 0,
+            nodes: nodes.len(),
             residual: 0.0,
             filtered_error: 0.0,
         };
-        let mut next = Vec::new();
-        for ((node, _, _), (fit, kids)) in frontier.iter().zip(results) {
-            if let Some((e, residual, filtered)) = fit {
-                out.push((*node as u32, e));
-                level_fit.nodes += 1;
-                level_fit.residual += residual;
-                level_fit.filtered_error += filtered;
-            }
-            next.extend(kids);
+        for (node, (e, residual, filtered)) in nodes {
+            out.push((node, e));
+            level_fit.residual += residual;
+            level_fit.filtered_error += filtered;
         }
         if level_fit.nodes > 0 {
             level_fit.residual /= level_fit.nodes as f64;
             level_fit.filtered_error /= level_fit.nodes as f64;
         }
         fits.push(level_fit);
-        frontier = next;
-        // Breadth first keeps each level's nodes in index order, and levels follow each other.
-        debug_assert!(out.windows(2).all(|w| w[0].0 < w[1].0));
     }
+    // Breadth first keeps each level's nodes in index order, and levels follow each other.
+    debug_assert!(out.windows(2).all(|w| w[0].0 < w[1].0));
     (out, fits)
 }
 
+/// Every internal node with children, level by level above the leaves, with its cell
+/// `[lo, hi]` and the triangles of `tris` that overlap it: `per_node(level, node, lo, hi,
+/// list)` in parallel over each level's nodes, its `Some` results kept by increasing node.
+pub fn cells<R: Send>(
+    octree: &Octree,
+    tris: &[[DVec3; 3]],
+    per_node: impl Fn(usize, usize, DVec3, DVec3, &[u32]) -> Option<R> + Sync,
+) -> Vec<Vec<(u32, R)>> {
+    let depth = octree.levels() - 1;
+    // Breadth first: (node, cell coordinates at its level, triangles overlapping the cell).
+    let mut frontier: Vec<Frontier> = vec![(0, [0, 0, 0], (0..tris.len() as u32).collect())];
+    let mut out = Vec::new();
+    for level in 0..depth {
+        let h = 1.0 / (1u64 << level) as f64;
+        let results: Vec<(Option<R>, Vec<Frontier>)> = frontier
+            .par_iter()
+            .map(|(node, cell, list)| {
+                let lo = DVec3::new(cell[0] as f64, cell[1] as f64, cell[2] as f64) * h;
+                let hi = lo + DVec3::splat(h);
+                let r = if octree.masks[*node] != 0 {
+                    per_node(level, *node, lo, hi, list)
+                } else {
+                    None
+                };
+                (r, children(octree, *node, *cell, lo, h, tris, list))
+            })
+            .collect();
+        let mut kept = Vec::new();
+        let mut next = Vec::new();
+        for ((node, _, _), (r, kids)) in frontier.iter().zip(results) {
+            if let Some(r) = r {
+                kept.push((*node as u32, r));
+            }
+            next.extend(kids);
+        }
+        out.push(kept);
+        frontier = next;
+    }
+    out
+}
+
 /// The source triangles in reference-volume coordinates; for a cyclic texel with the copies
-/// shifted by one tile in `x`, `y` that reach into the unit square.
-pub fn triangles(octree: &Octree) -> Vec<[DVec3; 3]> {
+/// shifted by one tile in `x`, `y` that reach into the unit square grown by `margin`.
+pub fn triangles(octree: &Octree, margin: f64) -> Vec<[DVec3; 3]> {
     let mut out = Vec::with_capacity(octree.source.len());
     for t in &octree.source {
         let v = t.v.map(|p| DVec3::from_array(p.map(|x| x as f64)));
@@ -133,7 +152,8 @@ pub fn triangles(octree: &Octree) -> Vec<[DVec3; 3]> {
             for &dy in shifts {
                 let d = DVec3::new(dx, dy, 0.0);
                 let (a, b) = (lo + d, hi + d);
-                if a.x <= 1.0 && b.x >= 0.0 && a.y <= 1.0 && b.y >= 0.0 {
+                let (lo, hi) = (-margin, 1.0 + margin);
+                if a.x <= hi && b.x >= lo && a.y <= hi && b.y >= lo {
                     out.push(v.map(|p| p + d));
                 }
             }
@@ -580,7 +600,7 @@ mod tests {
             let leaves = crate::voxelize::fixture_leaves(name, 32, cyclic);
             let octree = crate::octree::build(&leaves, &Default::default()).expect("builds");
             assert!(!octree.extinction.is_empty(), "{name}: nothing calibrated");
-            let tris = triangles(&octree);
+            let tris = triangles(&octree, 0.0);
             let mut rng = Rng::new(8);
             // Internal nodes of levels 1..3 with their cells: walk down by Morton keys.
             let mut checked = 0;

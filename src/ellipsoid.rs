@@ -294,6 +294,24 @@ mod tests {
     }
 
     #[test]
+    fn the_adjugate_of_s_is_q_inv_up_to_scale() {
+        // adj(S) = (l1 l2 l3)^2 Q^-1 for S = R diag((l2 l3)^2, ...) R^T: the renderer's shading
+        // blend relies on it.
+        let mut rng = Rng::new(8);
+        for _ in 0..300 {
+            let e = random_ellipsoid(&mut rng);
+            let k = (e.lengths.x * e.lengths.y * e.lengths.z).powi(2);
+            let (adj, q) = (e.sggx().adjugate(), e.q_inv().scale(k));
+            for i in 0..6 {
+                assert!(
+                    (adj.0[i] - q.0[i]).abs() < 1e-9 * (1.0 + q.0[i].abs()),
+                    "{adj:?} vs {q:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
     fn axis_areas_are_reproduced() {
         let p = DVec3::new(1.0, 0.5, 0.25);
         let e = Ellipsoid::from_axis_areas(DMat3::IDENTITY, p);

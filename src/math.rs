@@ -80,6 +80,21 @@ impl Sym3 {
             + 2.0 * (xy * v.x * v.y + xz * v.x * v.z + yz * v.y * v.z)
     }
 
+    /// The adjugate `det(M) M^-1` (cofactors; defined for singular `M` too). For an
+    /// ellipsoid's SGGX matrix `S = R diag((l2 l3)^2, (l1 l3)^2, (l1 l2)^2) R^T` it is
+    /// `(l1 l2 l3)^2 Q^-1`: the shape's `Q^-1` up to scale, without an eigen-decomposition.
+    pub fn adjugate(&self) -> Sym3 {
+        let [xx, yy, zz, xy, xz, yz] = self.0;
+        Sym3([
+            yy * zz - yz * yz,
+            xx * zz - xz * xz,
+            xx * yy - xy * xy,
+            xz * yz - xy * zz,
+            xy * yz - xz * yy,
+            xy * xz - xx * yz,
+        ])
+    }
+
     pub fn det(&self) -> f64 {
         self.to_mat().determinant()
     }

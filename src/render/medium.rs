@@ -30,8 +30,10 @@ pub struct RNode {
     pub rho: f32,
     /// The normalised SGGX matrix `S` (upper triangle `xx yy zz xy xz yz`): `sigma(w) = pi sqrt(w^T S w)`.
     pub sggx: [f32; 6],
-    /// The normalised `Q^-1 = R L^2 R^T`, for shading.
-    pub q_inv: [f32; 6],
+    /// The node's own shape for shading, in the form its filter rule averages: the normalised
+    /// SGGX matrix of its ellipsoid (the `sggx` rules; not the calibrated extinction), or the
+    /// normalised `Q^-1 = R L^2 R^T` (the paper's rule). See `RenderTexel::shape_is_sggx`.
+    pub shape: [f32; 6],
     pub albedo: [f32; 3],
 }
 
@@ -49,8 +51,8 @@ impl RNode {
         self.rho as f64 * PI * q.max(0.0).sqrt()
     }
 
-    pub fn q_inv(&self) -> Sym3 {
-        Sym3(self.q_inv.map(|x| x as f64))
+    pub fn shape(&self) -> Sym3 {
+        Sym3(self.shape.map(|x| x as f64))
     }
 }
 
@@ -63,6 +65,10 @@ pub struct RenderTexel {
     pub depth: u32,
     pub phong: PhongParams,
     pub source: Vec<SourceTriangle>,
+    /// Whether `RNode::shape` holds SGGX matrices (blended as the `sggx` rules filter: the
+    /// mean of `S`, whose adjugate is the blend's `Q^-1`) rather than `Q^-1` (the paper's rule,
+    /// blended as it filters: the mean of `Q^-1`).
+    pub shape_is_sggx: bool,
 }
 
 /// One constant segment of the walk: fractions `f0..f1` of the path, and the nodes of the
@@ -82,6 +88,7 @@ impl RenderTexel {
     pub fn from_texel(texel: &Texel) -> RenderTexel {
         let t = &texel.octree;
         let mut calibrated = t.extinction.iter().peekable();
+        let shape_is_sggx = t.rule != crate::octree::FilterRule::Neyret;
         let nodes = t
             .nodes
             .iter()
@@ -94,7 +101,9 @@ impl RenderTexel {
                 RNode {
                     rho: rho as f32,
                     sggx: sggx.0.map(|x| x as f32),
-                    q_inv: e.q_inv().0.map(|x| x as f32),
+                    shape: if shape_is_sggx { e.sggx() } else { e.q_inv() }
+                        .0
+                        .map(|x| x as f32),
                     albedo: v.albedo,
                 }
             })
@@ -112,6 +121,7 @@ impl RenderTexel {
                 shininess: texel.phong.shininess as f64,
             },
             source: t.source.clone(),
+            shape_is_sggx,
         }
     }
 

@@ -224,6 +224,25 @@ fn texture_scale(p: &Patch, uvw: DVec3) -> f64 {
         .powf(-1.0 / 3.0)
 }
 
+/// Texture length per world length across a ray along unit world `d` in a shell whose
+/// world-per-texture Jacobian is `j`: the square root of the texture-space area of the ray
+/// tube's cross-section per unit world area. A world disc perpendicular to `d` maps to an
+/// ellipse through `J^-1`; the ray's texture-space tube is that ellipse swept along
+/// `w_t = J^-1 d`, and its cross-section (the ellipse projected along `w_t`) has area
+/// `|det J^-1| / |J^-1 d|` per unit disc area (`(J^-1 a) x (J^-1 b) = det J^-1 J^T (a x b)`, and
+/// `J^T d . J^-1 d = 1`). Unlike `|det J|^(-1/3)` it leaves out the stretch along the ray, which
+/// the walk integrates rather than filters: a shell stretched in height seen from above has
+/// the footprint of its `s, t` scale alone.
+fn footprint_scale(j: &DMat3, d: DVec3) -> f64 {
+    let along = (j.inverse() * d).length();
+    let det = j.determinant().abs();
+    if det > 0.0 && along > 0.0 && along.is_finite() {
+        (det * along).powf(-0.5)
+    } else {
+        det.powf(-1.0 / 3.0)
+    }
+}
+
 fn texture_point(p: &Patch, uvw: DVec3) -> DVec3 {
     let st: DVec2 = p.texel_st(uvw.x, uvw.y);
     DVec3::new(st.x, st.y, uvw.z)
@@ -436,7 +455,7 @@ impl<'a> Tracer<'a> {
             let texel = &self.scene.texels[shell.texel as usize];
             let w = (b - a) / len;
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
-            let kappa = texture_scale(&shell.patch, mid);
+            let kappa = footprint_scale(&texture_jacobian(&shell.patch, mid), l);
             let lambda = self.level(r, kappa) + self.scene.shadow_lod_bias;
             // Leave out the first `skip_t` of the ray (the shading point's own surface).
             let start = if iv.t1 <= skip_t {
@@ -649,7 +668,7 @@ impl<'a> Tracer<'a> {
                 continue;
             }
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
-            let kappa = texture_scale(&shell.patch, mid);
+            let kappa = footprint_scale(&texture_jacobian(&shell.patch, mid), d);
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
@@ -827,7 +846,9 @@ pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
     }
 }
 
-/// The shape (`Q^-1`, weighted by each level's extinction) and albedo of a step.
+/// The shape (`Q^-1` up to scale) and albedo of a step: its levels' shapes averaged as the
+/// texel's filter rule averages children (`S` for the `sggx` rules, `Q^-1` for the paper's),
+/// each weighted by its share of the step's extinction along `w`; albedo likewise.
 fn blend_shape(texel: &RenderTexel, s: &Step, w: DVec3) -> (Sym3, DVec3) {
     let mut a = Sym3::ZERO;
     let mut albedo = DVec3::ZERO;
@@ -837,14 +858,16 @@ fn blend_shape(texel: &RenderTexel, s: &Step, w: DVec3) -> (Sym3, DVec3) {
             let node = &texel.nodes[i as usize];
             let k = weight * node.extinction(w);
             if k > 0.0 {
-                a.add_scaled(&node.q_inv(), k);
+                a.add_scaled(&node.shape(), k);
                 albedo += Vec3::from_array(node.albedo).as_dvec3() * k;
                 total += k;
             }
         }
     }
     if total > 0.0 {
-        (a.scale(1.0 / total), albedo / total)
+        let a = a.scale(1.0 / total);
+        let q_inv = if texel.shape_is_sggx { a.adjugate() } else { a };
+        (q_inv, albedo / total)
     } else {
         (Sym3::IDENTITY, DVec3::ZERO)
     }
@@ -955,6 +978,42 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn footprint_scale_is_the_ray_tubes_cross_section() {
+        // Brute force: the texture-space images of a unit world disc perpendicular to d, projected
+        // along the texture-space ray direction, have area pi kappa^2, for random Jacobians and
+        // directions; and an axis-aligned stretch seen along an axis keeps only the other two.
+        let mut rng = Rng::new(11);
+        for _ in 0..100 {
+            let mut col = || {
+                DVec3::new(
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                    rng.range(-1.0, 1.0),
+                )
+            };
+            let j = DMat3::from_cols(col(), col(), col());
+            if j.determinant().abs() < 0.05 {
+                continue;
+            }
+            let d = col().normalize();
+            let (e1, e2) = d.any_orthonormal_pair();
+            let ji = j.inverse();
+            let w = (ji * d).normalize();
+            let project = |v: DVec3| v - w * v.dot(w);
+            let (a, b) = (project(ji * e1), project(ji * e2));
+            let area = a.cross(b).length();
+            let kappa = footprint_scale(&j, d);
+            assert!(
+                (kappa * kappa - area).abs() < 1e-9 * area,
+                "{kappa} vs {area}"
+            );
+        }
+        let j = DMat3::from_diagonal(DVec3::new(0.5, 0.5, 0.05));
+        assert!((footprint_scale(&j, DVec3::Z) - 2.0).abs() < 1e-12);
+        assert!((footprint_scale(&j, DVec3::X) - (0.5f64 * 0.05).powf(-0.5)).abs() < 1e-9);
+    }
 
     #[test]
     fn slab_factor_is_the_exit_distance_of_a_flat_primitive() {

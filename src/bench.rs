@@ -506,8 +506,8 @@ pub fn fidelity(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
             camera([2.5, -3.0, 3.0], [2.5, 15.0, 0.0], 40.0, 222),
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
-        // Held out: no constant of the renderer or the texels was fitted on these two (added
-        // after every constant was set), so they show what the four above do not.
+        // Held out: no constant of the renderer or the texels was fitted on these (added after
+        // every constant was set), so they show what the four above do not.
         (
             "held-out-lawn-grazing",
             camera([1.3, -0.3, 0.25], [3.9, 2.2, 0.0], 35.0, 222),
@@ -516,6 +516,18 @@ pub fn fidelity(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
         (
             "held-out-bush-steep",
             camera([3.1, 1.0, 2.2], [2.6, 3.5, 0.0], 30.0, 222),
+            texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
+        ),
+        // Two more held out, added on 2026-12-16 before any run of them: the lawn seen from
+        // almost straight above, and the bush field grazed from just over the crowns.
+        (
+            "held-out-lawn-above",
+            camera([2.2, 1.0, 1.6], [2.4, 1.3, 0.0], 40.0, 222),
+            texel_on("terrain1404.obj", "lawn128.vtex", 0.08, (6.0, 6.0), soil),
+        ),
+        (
+            "held-out-bush-grazing",
+            camera([1.5, -0.5, 0.3], [3.5, 6.0, 0.05], 35.0, 222),
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
     ];

@@ -197,7 +197,7 @@ enum BenchWhat {
     Map,
     /// The paper's render figures (4, 6, 7) and the apparent-complexity pair.
     Render,
-    /// Fidelity against a converged (1024-spp) --reference, and shift variance over 16 sub-pixel camera offsets (slow: about 13 minutes).
+    /// Fidelity against a converged (1024-spp) --reference, and shift variance over 16 sub-pixel camera offsets (slow: about 17 minutes).
     Fidelity,
     /// The figure pipelines: a first build of each, then a no-op rebuild of all.
     Build,

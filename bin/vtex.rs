@@ -187,10 +187,14 @@ enum Command {
         /// Folder for the files the render benchmarks generate (scenes, texels, images).
         #[arg(long, default_value = "target/bench")]
         work: PathBuf,
+        /// `fidelity` only: measure just these views (comma-separated names, e.g.
+        /// `lawn-middle,bush-far`); an unknown name is an error that lists the views.
+        #[arg(long, value_delimiter = ',')]
+        views: Vec<String>,
     },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, PartialEq, ValueEnum)]
 enum BenchWhat {
     Voxelize,
     Filter,
@@ -698,15 +702,21 @@ fn run(cli: Cli) -> Result<()> {
             fixtures,
             repeat,
             work,
+            views,
         } => {
             let inputs = vtex::bench::Inputs { assets, fixtures };
+            if !views.is_empty() && what != BenchWhat::Fidelity {
+                return Err(vtex::Error::usage(
+                    "--views: only `bench fidelity` has views",
+                ));
+            }
             let repeat = repeat.max(1);
             let report = match what {
                 BenchWhat::Voxelize => vtex::bench::voxelize(&inputs, repeat)?,
                 BenchWhat::Filter => vtex::bench::filter(&inputs, repeat)?,
                 BenchWhat::Map => vtex::bench::map(&inputs, repeat)?,
                 BenchWhat::Render => vtex::bench::render(&inputs, &work, repeat)?,
-                BenchWhat::Fidelity => vtex::bench::fidelity(&inputs, &work)?,
+                BenchWhat::Fidelity => vtex::bench::fidelity(&inputs, &work, &views)?,
                 BenchWhat::Build => vtex::bench::build(&inputs, &work, repeat)?,
             };
             if common.json {

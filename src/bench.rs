@@ -482,8 +482,8 @@ const SHIFTS: u32 = 4;
 /// prefilter's error without its noise), and shift variance, vtex's and the reference's, each
 /// at 1 spp over 16 sub-pixel camera offsets (cones stay a pixel wide, so a perfect prefilter
 /// scores near 0 where point sampling scores the detail's contrast).
-pub fn fidelity(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
-    prepare(inputs, dir)?;
+/// `only`: the views to measure by name (all when empty).
+pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<BenchResult>> {
     let soil = [0.2, 0.15, 0.08];
     let views = [
         (
@@ -531,8 +531,19 @@ pub fn fidelity(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
     ];
+    let names: Vec<&str> = views.iter().map(|v| v.0).collect();
+    if let Some(bad) = only.iter().find(|n| !names.contains(&n.as_str())) {
+        return Err(crate::Error::usage(format!(
+            "--views: no view {bad:?}; the views are {}",
+            names.join(", ")
+        )));
+    }
+    prepare(inputs, dir)?;
     let mut out = Vec::new();
     for (name, cam, texel) in views {
+        if !only.is_empty() && !only.iter().any(|n| n == name) {
+            continue;
+        }
         let text = format!("{SKY}{cam}{SUN}{texel}");
         let scene = dir.join(format!("{name}.toml"));
         crate::io::write_atomic(&scene, text.as_bytes())?;

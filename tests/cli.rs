@@ -658,6 +658,39 @@ mod render {
     }
 
     #[test]
+    fn bench_views_are_checked_before_anything_is_written() {
+        // `bench fidelity --views` names views; an unknown one is refused with the list, and
+        // `--views` on another benchmark is refused, both before the work folder is made.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let work = d.join("work");
+        let w = work.to_str().unwrap();
+        let fixtures = root().join("fixtures");
+        let f = fixtures.to_str().unwrap();
+        let out = vtex(
+            d,
+            &[
+                "bench",
+                "fidelity",
+                "--views",
+                "lawn-middle,nope",
+                "--work",
+                w,
+                "--fixtures",
+                f,
+            ],
+        );
+        assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+        assert!(stderr(&out).contains("\"nope\"") && stderr(&out).contains("bush-far"));
+        let out = vtex(
+            d,
+            &["bench", "render", "--views", "lawn-middle", "--work", w],
+        );
+        assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+        assert!(!work.exists());
+    }
+
+    #[test]
     fn a_pixel_offset_of_one_pixel_shifts_the_image_by_one_column() {
         // At 1 spp every sample sits at its pixel's centre plus the offset, so moving the camera
         // by a whole pixel must give the neighbouring pixels' values exactly, in both modes.

@@ -12,6 +12,7 @@ use crate::math::Sym3;
 use crate::render::shading::PhongParams;
 use crate::voxelize::SourceTriangle;
 use glam::DVec3;
+use rayon::prelude::*;
 use std::f64::consts::PI;
 
 /// Where an octree node's children are: the descent reads only these, so they are kept apart
@@ -87,17 +88,17 @@ pub struct Step {
 impl RenderTexel {
     pub fn from_texel(texel: &Texel) -> RenderTexel {
         let t = &texel.octree;
-        let mut calibrated = t.extinction.iter().peekable();
         let shape_is_sggx = t.rule != crate::octree::FilterRule::Neyret;
+        // Node by node in parallel (each on its own, collected in order: the same bytes at any
+        // thread count); a calibrated node's `E` found by binary search.
         let nodes = t
             .nodes
-            .iter()
+            .par_iter()
             .enumerate()
             .map(|(i, v)| {
                 let e = v.ellipsoid.to_ellipsoid();
                 // The calibrated extinction, or the filtered one with its occlusion factor.
-                let c = calibrated.next_if(|c| c.0 as usize == i).map(|c| c.1);
-                let (rho, sggx) = t.extinction_with(i, c);
+                let (rho, sggx) = t.extinction_with(i, t.calibrated(i));
                 RNode {
                     rho: rho as f32,
                     sggx: sggx.0.map(|x| x as f32),

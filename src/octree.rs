@@ -531,6 +531,16 @@ impl Octree {
     /// `extinction_of` with the node's calibration given (a walk over all nodes in order finds
     /// them without searching).
     pub fn extinction_with(&self, i: usize, calibrated: Option<[f32; 6]>) -> (f64, Sym3) {
+        self.extinction_given(i, calibrated, &self.nodes[i].ellipsoid.to_ellipsoid())
+    }
+
+    /// `extinction_with` given node `i`'s ellipsoid already decoded (`ellipsoid`).
+    pub fn extinction_given(
+        &self,
+        i: usize,
+        calibrated: Option<[f32; 6]>,
+        ellipsoid: &crate::ellipsoid::Ellipsoid,
+    ) -> (f64, Sym3) {
         if let Some(e) = calibrated {
             let e = Sym3(e.map(|x| x as f64));
             let (l, _) = e.eigen();
@@ -541,7 +551,7 @@ impl Octree {
         }
         let v = &self.nodes[i];
         let k = self.occlusion.get(i).copied().unwrap_or(1.0) as f64;
-        (k * v.rho as f64, v.ellipsoid.to_ellipsoid().sggx())
+        (k * v.rho as f64, ellipsoid.sggx())
     }
 
     pub fn levels(&self) -> usize {

@@ -658,6 +658,46 @@ mod render {
     }
 
     #[test]
+    fn rays_exactly_along_a_shared_patch_edge_see_the_surface() {
+        // Regression (a one-pixel seam down figure 7): the field's quads share edges at
+        // x = 0.1 k; the camera looks straight down the plane x = 2.6 with an odd width, so the
+        // middle column's rays lie exactly in it. They must see the shells or the base like
+        // their neighbours, never the background (magenta here), in the volume and in the
+        // reference.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let root = root().join("fixtures");
+        let text = format!(
+            "background = [1.0, 0.0, 1.0]\n[camera]\neye = [2.6, -1.6, 1.4]\ntarget = [2.6, 1.4, 0.0]\nfov = 45\nwidth = 41\nheight = 31\n[[light]]\nkind = \"directional\"\ndirection = [-0.4, 0.6, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 16\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.08\ntiles = [6.0, 6.0]\n",
+            root.join("bases/field.obj").display(),
+            root.join("samples/lawn.obj").display()
+        );
+        std::fs::write(d.join("scene.toml"), text).unwrap();
+        for mode in [None, Some("--reference")] {
+            let mut args = vec!["render", "scene.toml", "-o", "seam.exr", "-q"];
+            args.extend(mode);
+            let out = vtex(d, &args);
+            assert!(out.status.success(), "{}", stderr(&out));
+            let img = vtex::render::image::read(&d.join("seam.exr")).expect("reads");
+            let w = img.width as usize;
+            let background = |p: [f32; 3]| p[0] > 0.9 && p[1] < 0.1 && p[2] > 0.9;
+            let mut rows = 0;
+            for y in 0..img.height as usize {
+                let px = |x: usize| img.pixels[y * w + x];
+                if background(px(w / 2 - 1)) || background(px(w / 2 + 1)) {
+                    continue; // beyond the far edge
+                }
+                rows += 1;
+                assert!(
+                    !background(px(w / 2)),
+                    "{mode:?}: row {y} of the middle column sees the background"
+                );
+            }
+            assert!(rows >= 10, "{mode:?}: only {rows} rows see the surface");
+        }
+    }
+
+    #[test]
     fn bench_views_are_checked_before_anything_is_written() {
         // `bench fidelity --views` names views; an unknown one is refused with the list, and
         // `--views` on another benchmark is refused, both before the work folder is made.

@@ -209,17 +209,30 @@ impl Bvh {
     }
 }
 
-fn entry(n: &BvhNode, o: Vec3, inv: Vec3) -> f32 {
+/// Per axis, the ray's parameter range inside the box's slab. A ray with a zero direction
+/// component that lies exactly on one of the slab's planes gets `0 * inf = NaN` there: it is
+/// inside that (closed) slab for every `t`, so the axis gives `(-inf, inf)`. (Left to `min` and
+/// `max`, which drop NaN, such a ray missed both boxes that share the plane: a ray exactly along
+/// the edge between two patches saw neither, a one-pixel seam in figure 7.)
+#[inline]
+fn slab_range(n: &BvhNode, o: Vec3, inv: Vec3) -> (Vec3, Vec3) {
     let t0 = (n.lo - o) * inv;
     let t1 = (n.hi - o) * inv;
-    t0.min(t1).max_element()
+    let on_plane = t0.is_nan_mask() | t1.is_nan_mask();
+    (
+        Vec3::select(on_plane, Vec3::NEG_INFINITY, t0.min(t1)),
+        Vec3::select(on_plane, Vec3::INFINITY, t0.max(t1)),
+    )
+}
+
+fn entry(n: &BvhNode, o: Vec3, inv: Vec3) -> f32 {
+    slab_range(n, o, inv).0.max_element()
 }
 
 fn slab(n: &BvhNode, o: Vec3, inv: Vec3, t_max: f32) -> bool {
-    let t0 = (n.lo - o) * inv;
-    let t1 = (n.hi - o) * inv;
-    let near = t0.min(t1).max_element().max(0.0);
-    let far = t0.max(t1).min_element().min(t_max);
+    let (lo, hi) = slab_range(n, o, inv);
+    let near = lo.max_element().max(0.0);
+    let far = hi.min_element().min(t_max);
     // NaN (a ray in a box's plane with a zero direction) counts as a hit: never miss by accident.
     near.is_nan() || far.is_nan() || near <= far * (1.0 + 4.0 * f32::EPSILON)
 }
@@ -228,6 +241,37 @@ fn slab(n: &BvhNode, o: Vec3, inv: Vec3, t_max: f32) -> bool {
 mod tests {
     use super::*;
     use crate::math::Rng;
+
+    #[test]
+    fn a_ray_along_the_plane_two_boxes_share_meets_both() {
+        // Regression (the seam of figure 7): a ray with no x component lying exactly on the
+        // plane x = 1 that two boxes share gave 0 * inf = NaN on that axis, and both boxes were
+        // skipped. On a box's face the ray is inside its closed slab: it must meet both, for
+        // either sign of the zero component; a box off the plane is still missed. (Each box in
+        // a tree of its own: the walk tests a node's box, not every box of a leaf.)
+        let boxes = [
+            (Vec3::new(0.0, 0.0, 0.0), Vec3::new(1.0, 1.0, 1.0)),
+            (Vec3::new(1.0, 0.0, 0.0), Vec3::new(2.0, 1.0, 1.0)),
+            (Vec3::new(1.5, 0.0, 0.0), Vec3::new(2.5, 1.0, 1.0)),
+        ];
+        let meets = |k: usize, d: Vec3| {
+            let mut hit = false;
+            Bvh::build(&boxes[k..k + 1]).walk(
+                Vec3::new(1.0, 0.2, -1.0),
+                d,
+                f32::INFINITY,
+                |_, t| {
+                    hit = true;
+                    Some(t)
+                },
+            );
+            hit
+        };
+        for d in [Vec3::new(0.0, 0.3, 1.0), Vec3::new(-0.0, 0.3, 1.0)] {
+            assert!(meets(0, d) && meets(1, d), "{d:?}");
+            assert!(!meets(2, d), "{d:?}");
+        }
+    }
 
     #[test]
     fn walk_finds_every_box_a_brute_force_search_finds() {

@@ -569,7 +569,13 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
             };
             for (reference, images) in [(false, &mut shifted.0), (true, &mut shifted.1)] {
                 let path = dir.join(format!("{name}-shift.exr"));
-                render_shifted(&scene, &path, offset, reference)?;
+                let params = crate::steps::RenderParams {
+                    spp: Some(1),
+                    reference,
+                    pixel_offset: Some(offset),
+                    ..Default::default()
+                };
+                render_with(&scene, &path, &params)?;
                 images.push(crate::render::image::read(&path)?);
             }
         }
@@ -595,22 +601,6 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         ));
     }
     Ok(out)
-}
-
-/// A 1-spp render of `scene` with every sample moved by `offset` pixels.
-fn render_shifted(
-    scene: &Path,
-    out: &Path,
-    offset: crate::steps::PixelOffset,
-    reference: bool,
-) -> Result<Value> {
-    let params = crate::steps::RenderParams {
-        spp: Some(1),
-        reference,
-        pixel_offset: Some(offset),
-        ..Default::default()
-    };
-    render_with(scene, out, &params)
 }
 
 /// The figure pipelines (`fixtures/pipelines/*.toml`): each built once into a fresh folder under
@@ -686,7 +676,7 @@ pub fn transmittance_by_level(
     let Some(first) = texels.first() else {
         return (1.0, Vec::new());
     };
-    let tris = triangles(&first.octree, 0.0);
+    let tris = triangles(&first.octree);
     let mut rng = crate::math::Rng::new(0x5EED);
     let mut segs = Vec::with_capacity(lines);
     while segs.len() < lines {

@@ -60,7 +60,7 @@ pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
     if octree.source.is_empty() || octree.solid || depth == 0 {
         return (out, Vec::new());
     }
-    let tris = triangles(octree, 0.0);
+    let tris = triangles(octree);
     let (coarse_rays, fine_rays) = (RaySet::new(RAYS), RaySet::new(RAYS_FINE));
     let per_level = cells(octree, &tris, |level, node, lo, hi, list| {
         let rays = if level + 2 >= depth {
@@ -118,7 +118,13 @@ pub fn cells<R: Send>(
                 } else {
                     None
                 };
-                (r, children(octree, *node, *cell, lo, h, tris, list))
+                // The last level's children are leaves, which nothing visits.
+                let kids = if level + 1 < depth {
+                    children(octree, *node, *cell, lo, h, tris, list)
+                } else {
+                    Vec::new()
+                };
+                (r, kids)
             })
             .collect();
         let mut kept = Vec::new();
@@ -136,8 +142,8 @@ pub fn cells<R: Send>(
 }
 
 /// The source triangles in reference-volume coordinates; for a cyclic texel with the copies
-/// shifted by one tile in `x`, `y` that reach into the unit square grown by `margin`.
-pub fn triangles(octree: &Octree, margin: f64) -> Vec<[DVec3; 3]> {
+/// shifted by one tile in `x`, `y` that reach into the unit square.
+pub fn triangles(octree: &Octree) -> Vec<[DVec3; 3]> {
     let mut out = Vec::with_capacity(octree.source.len());
     for t in &octree.source {
         let v = t.v.map(|p| DVec3::from_array(p.map(|x| x as f64)));
@@ -152,8 +158,7 @@ pub fn triangles(octree: &Octree, margin: f64) -> Vec<[DVec3; 3]> {
             for &dy in shifts {
                 let d = DVec3::new(dx, dy, 0.0);
                 let (a, b) = (lo + d, hi + d);
-                let (lo, hi) = (-margin, 1.0 + margin);
-                if a.x <= hi && b.x >= lo && a.y <= hi && b.y >= lo {
+                if a.x <= 1.0 && b.x >= 0.0 && a.y <= 1.0 && b.y >= 0.0 {
                     out.push(v.map(|p| p + d));
                 }
             }
@@ -600,7 +605,7 @@ mod tests {
             let leaves = crate::voxelize::fixture_leaves(name, 32, cyclic);
             let octree = crate::octree::build(&leaves, &Default::default()).expect("builds");
             assert!(!octree.extinction.is_empty(), "{name}: nothing calibrated");
-            let tris = triangles(&octree, 0.0);
+            let tris = triangles(&octree);
             let mut rng = Rng::new(8);
             // Internal nodes of levels 1..3 with their cells: walk down by Morton keys.
             let mut checked = 0;

@@ -233,8 +233,7 @@ fn slab(n: &BvhNode, o: Vec3, inv: Vec3, t_max: f32) -> bool {
     let (lo, hi) = slab_range(n, o, inv);
     let near = lo.max_element().max(0.0);
     let far = hi.min_element().min(t_max);
-    // NaN (a ray in a box's plane with a zero direction) counts as a hit: never miss by accident.
-    near.is_nan() || far.is_nan() || near <= far * (1.0 + 4.0 * f32::EPSILON)
+    near <= far * (1.0 + 4.0 * f32::EPSILON)
 }
 
 #[cfg(test)]

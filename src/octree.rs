@@ -517,7 +517,7 @@ impl Octree {
     /// an ellipsoid's SGGX matrix. The calibrated `E` where the node has one (`S' = E / (pi
     /// rho')^2`, `rho'` the mean of `sqrt` of its eigenvalues), else `k rho` and the ellipsoid's.
     pub fn extinction_of(&self, i: usize) -> (f64, Sym3) {
-        self.extinction_with(i, self.calibrated(i))
+        self.extinction_given(i, &self.nodes[i].ellipsoid.to_ellipsoid())
     }
 
     /// The calibrated `E` of node `i`, if it has one.
@@ -528,20 +528,13 @@ impl Octree {
             .map(|k| self.extinction[k].1)
     }
 
-    /// `extinction_of` with the node's calibration given (a walk over all nodes in order finds
-    /// them without searching).
-    pub fn extinction_with(&self, i: usize, calibrated: Option<[f32; 6]>) -> (f64, Sym3) {
-        self.extinction_given(i, calibrated, &self.nodes[i].ellipsoid.to_ellipsoid())
-    }
-
-    /// `extinction_with` given node `i`'s ellipsoid already decoded (`ellipsoid`).
+    /// `extinction_of` given node `i`'s ellipsoid already decoded (`ellipsoid`).
     pub fn extinction_given(
         &self,
         i: usize,
-        calibrated: Option<[f32; 6]>,
         ellipsoid: &crate::ellipsoid::Ellipsoid,
     ) -> (f64, Sym3) {
-        if let Some(e) = calibrated {
+        if let Some(e) = self.calibrated(i) {
             let e = Sym3(e.map(|x| x as f64));
             let (l, _) = e.eigen();
             let rho = (l.x.max(0.0).sqrt() + l.y.max(0.0).sqrt() + l.z.max(0.0).sqrt()) / 3.0;

@@ -98,7 +98,7 @@ impl RenderTexel {
             .map(|(i, v)| {
                 let e = v.ellipsoid.to_ellipsoid();
                 // The calibrated extinction, or the filtered one with its occlusion factor.
-                let (rho, sggx) = t.extinction_given(i, t.calibrated(i), &e);
+                let (rho, sggx) = t.extinction_given(i, &e);
                 RNode {
                     rho: rho as f32,
                     sggx: sggx.0.map(|x| x as f32),

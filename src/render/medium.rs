@@ -23,6 +23,28 @@ pub struct Topo {
     pub mask: u8,
 }
 
+/// Bits set in each byte (a table: the default target has no `popcnt` instruction, and the
+/// descent counts a mask's lower octants at every level).
+const POPCOUNT: [u8; 256] = {
+    let mut t = [0u8; 256];
+    let mut i = 0;
+    while i < 256 {
+        t[i] = (i as u32).count_ones() as u8;
+        i += 1;
+    }
+    t
+};
+
+impl Topo {
+    /// The child in `octant`, or `None` where it is empty (the node is not terminal).
+    #[inline]
+    fn child(&self, octant: u64) -> Option<u32> {
+        (self.mask & (1 << octant) != 0).then(|| {
+            self.first_child + POPCOUNT[(self.mask & ((1u8 << octant) - 1)) as usize] as u32
+        })
+    }
+}
+
 /// One octree node's contents, ready for the walk (one cache line: `rho` and `sggx`, all that
 /// extinction reads, share it).
 #[derive(Debug, Clone, Copy)]
@@ -85,6 +107,128 @@ pub struct Step {
     pub level: u32,
 }
 
+/// "No node" (empty space) among a sample's taps.
+pub const NO_NODE: u32 = u32::MAX;
+
+/// The nodes a sample of the medium reads and their weights (summing to 1): the two levels'
+/// cells (nearest lookup), or each level's 8 trilinear corners.
+#[derive(Debug, Clone, Copy)]
+pub struct Taps {
+    pub len: usize,
+    pub node: [u32; 16],
+    pub weight: [f64; 16],
+}
+
+impl Taps {
+    pub const fn new() -> Taps {
+        Taps {
+            len: 0,
+            node: [NO_NODE; 16],
+            weight: [0.0; 16],
+        }
+    }
+
+    /// A step's coarse and fine nodes, weighted by the level blend.
+    pub fn nearest(s: &Step) -> Taps {
+        let mut t = Taps::new();
+        for (n, w) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
+            if let Some(n) = n.filter(|_| w > 0.0) {
+                t.node[t.len] = n;
+                t.weight[t.len] = w;
+                t.len += 1;
+            }
+        }
+        t
+    }
+
+    pub fn iter(&self) -> impl Iterator<Item = (u32, f64)> + '_ {
+        (0..self.len).map(|k| (self.node[k], self.weight[k]))
+    }
+}
+
+impl Default for Taps {
+    fn default() -> Taps {
+        Taps::new()
+    }
+}
+
+/// `octant = x&1 | (y&1)<<1 | (z&1)<<2` of cell `c` at bit `shift`.
+#[inline]
+fn octant_of(c: [u64; 3], shift: u32) -> u64 {
+    ((c[0] >> shift) & 1) | (((c[1] >> shift) & 1) << 1) | (((c[2] >> shift) & 1) << 2)
+}
+
+/// The last descent to a cell of one level, kept so that the next one (a neighbouring cell,
+/// along a ray) starts from the deepest ancestor the two share instead of the root.
+#[derive(Debug, Clone, Copy)]
+pub struct Finder {
+    cell: [u64; 3],
+    /// The level the descent reached (below `level` at a terminal node or an empty octant).
+    reached: u32,
+    empty: bool,
+    valid: bool,
+    /// Nodes from the root down, valid to `reached`.
+    pub path: [u32; 17],
+}
+
+impl Finder {
+    const NONE: Finder = Finder {
+        cell: [0; 3],
+        reached: 0,
+        empty: false,
+        valid: false,
+        path: [0; 17],
+    };
+
+    /// Descend to cell `c` of `level` of `texel`: the level reached and whether the octant
+    /// below it is empty (`path` holds the nodes).
+    #[inline]
+    fn find(&mut self, texel: &RenderTexel, level: u32, c: [u64; 3]) -> (u32, bool) {
+        let diff = (c[0] ^ self.cell[0]) | (c[1] ^ self.cell[1]) | (c[2] ^ self.cell[2]);
+        let mut m = if !self.valid {
+            0
+        } else if diff == 0 {
+            return (self.reached, self.empty);
+        } else {
+            self.reached.min(level - (64 - diff.leading_zeros()))
+        };
+        self.cell = c;
+        self.valid = true;
+        self.empty = false;
+        while m < level {
+            let t = &texel.topo[self.path[m as usize] as usize];
+            if t.mask == 0 {
+                break;
+            }
+            let octant = octant_of(c, level - m - 1);
+            let Some(child) = t.child(octant) else {
+                self.empty = true;
+                break;
+            };
+            self.path[m as usize + 1] = child;
+            m += 1;
+        }
+        self.reached = m;
+        (m, self.empty)
+    }
+}
+
+/// One `Finder` per level, for the walk of one texel (reset for another texel).
+#[derive(Debug, Clone, Copy)]
+pub struct Finders(pub [Finder; 17]);
+
+impl Finders {
+    pub const fn new() -> Finders {
+        Finders([Finder::NONE; 17])
+    }
+}
+
+impl Default for Finders {
+    fn default() -> Finders {
+        Finders::new()
+    }
+}
+
 impl RenderTexel {
     pub fn from_texel(texel: &Texel) -> RenderTexel {
         let t = &texel.octree;
@@ -126,10 +270,166 @@ impl RenderTexel {
         }
     }
 
+    /// Append to `taps` the 8 cells whose trilinear interpolation gives level `level` at texture
+    /// point `p`, each weighted by `scale` times its trilinear weight (cells whose octant is empty
+    /// are left out: they weigh zero). Cell centres are the sample points; `s` and `t` wrap with
+    /// the tiles, `w` is clamped to the slab (the end cells extend to its faces). A terminal node
+    /// above `level` stands for all its cells. An empty cell takes node `own` instead (`NO_NODE`:
+    /// it is left out). `finder` keeps the last descent of this level.
+    pub fn push_trilinear(
+        &self,
+        level: u32,
+        p: DVec3,
+        scale: f64,
+        own: u32,
+        finder: &mut Finder,
+        taps: &mut Taps,
+    ) {
+        let n = 1i64 << level;
+        let q = p * n as f64 - DVec3::splat(0.5);
+        let i = q.floor();
+        let f = q - i;
+        let i = (i.x as i64, i.y as i64, i.z as i64);
+        // The two cells along each axis, and the deepest level at which they share an ancestor.
+        let pair = |lo: u64, hi: u64| -> ([u64; 2], u32) {
+            let diff = lo ^ hi;
+            let share = if diff == 0 {
+                level
+            } else {
+                level - (64 - diff.leading_zeros())
+            };
+            ([lo, hi], share)
+        };
+        // (`& (n - 1)` is `rem_euclid(n)` for the power of two `n`, without a division.)
+        let wrap = |c: i64| (c & (n - 1)) as u64;
+        let (cx, sx) = pair(wrap(i.0), wrap(i.0 + 1));
+        let (cy, sy) = pair(wrap(i.1), wrap(i.1 + 1));
+        let (cz, sz) = pair(i.2.clamp(0, n - 1) as u64, (i.2 + 1).clamp(0, n - 1) as u64);
+        let wx = [1.0 - f.x, f.x];
+        let wy = [1.0 - f.y, f.y];
+        let wz = [1.0 - f.z, f.z];
+        // Corner 0 from the last descent; every other corner from the deepest node it shares
+        // with corner 0.
+        let (r0, empty0) = finder.find(self, level, [cx[0], cy[0], cz[0]]);
+        for k in 0..8usize {
+            let (dx, dy, dz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
+            let w = wx[dx] * wy[dy] * wz[dz] * scale;
+            if w <= 0.0 {
+                continue;
+            }
+            let mut share = level;
+            for (d, s) in [(dx, sx), (dy, sy), (dz, sz)] {
+                if d == 1 {
+                    share = share.min(s);
+                }
+            }
+            let node = if share > r0 || (share == r0 && !empty0) {
+                if empty0 {
+                    NO_NODE
+                } else {
+                    finder.path[r0 as usize]
+                }
+            } else {
+                self.descend_from(
+                    finder.path[share as usize],
+                    share,
+                    level,
+                    [cx[dx], cy[dy], cz[dz]],
+                )
+            };
+            let node = if node == NO_NODE { own } else { node };
+            if node != NO_NODE {
+                taps.node[taps.len] = node;
+                taps.weight[taps.len] = w;
+                taps.len += 1;
+            }
+        }
+    }
+
+    /// The node holding cell `c` of `level` below `node` (of level `from`): the terminal node
+    /// above it, or `NO_NODE` where its octant is empty.
+    #[inline]
+    fn descend_from(&self, mut node: u32, from: u32, level: u32, c: [u64; 3]) -> u32 {
+        for m in from..level {
+            let t = &self.topo[node as usize];
+            if t.mask == 0 {
+                return node;
+            }
+            let octant = octant_of(c, level - m - 1);
+            let Some(child) = t.child(octant) else {
+                return NO_NODE;
+            };
+            node = child;
+        }
+        node
+    }
+
+    /// The taps of a trilinear sample at `p` with a step's level blend: its fine level weighted
+    /// `w_fine`, the one above `1 - w_fine`. `clamped`: the medium stays inside the cells that
+    /// are not empty (an empty corner takes the value of the step's own cell on that level, and
+    /// a level whose own cell is empty adds nothing), so it needs only `walk`'s steps; otherwise
+    /// empty corners weigh zero and the medium reaches into empty cells (`walk_filtered`).
+    pub fn trilinear(&self, p: DVec3, step: &Step, clamped: bool, finders: &mut Finders) -> Taps {
+        let (lc, w_fine) = (step.level.min(self.depth), step.w_fine);
+        let lf = if w_fine > 0.0 { lc - 1 } else { lc };
+        let mut taps = Taps::new();
+        let mut push = |level: u32, weight: f64, own: Option<u32>| {
+            let own = match (clamped, own) {
+                (false, _) => NO_NODE,
+                (true, Some(n)) => n,
+                (true, None) => return,
+            };
+            self.push_trilinear(
+                level,
+                p,
+                weight,
+                own,
+                &mut finders.0[level as usize],
+                &mut taps,
+            )
+        };
+        if lf == lc || w_fine <= 0.0 {
+            push(lf, 1.0, step.coarse);
+        } else if w_fine >= 1.0 {
+            push(lc, 1.0, step.fine);
+        } else {
+            push(lf, 1.0 - w_fine, step.coarse);
+            push(lc, w_fine, step.fine);
+        }
+        taps
+    }
+
     /// Walk the straight path `a -> b` (texture space). `level(f)` gives the wanted fractional
     /// level at fraction `f` of the path (clamped to `[0, depth]` here). `visit` returns `false`
-    /// to stop. Returns the number of cells visited.
+    /// to stop. Returns the number of cells visited. Steps cover the path where the nearest-cell
+    /// medium is not empty.
     pub fn walk(
+        &self,
+        a: DVec3,
+        b: DVec3,
+        level: impl Fn(f64) -> f64,
+        visit: impl FnMut(&Step) -> bool,
+    ) -> u64 {
+        self.walk_impl::<false>(a, b, level, visit)
+    }
+
+    /// `walk` for a trilinear medium (`trilinear`), which reaches half a voxel of the coarse
+    /// level (one fine voxel) into empty or uniform cells: steps cover the path wherever it may
+    /// be non-zero, empty cells of the fine level included, and a cell larger than the fine
+    /// voxel (empty or terminal) is crossed as its inside shrunk by a fine voxel (one step) and
+    /// its rim of fine cells (a step each). Every step is at most a fine cell, but for the
+    /// shrunk insides, where the interpolated medium is the cell's own.
+    pub fn walk_filtered(
+        &self,
+        a: DVec3,
+        b: DVec3,
+        level: impl Fn(f64) -> f64,
+        visit: impl FnMut(&Step) -> bool,
+    ) -> u64 {
+        self.walk_impl::<true>(a, b, level, visit)
+    }
+
+    fn walk_impl<const BLEED: bool>(
         &self,
         a: DVec3,
         b: DVec3,
@@ -206,21 +506,39 @@ impl RenderTexel {
                 if n.mask == 0 {
                     break;
                 }
-                let shift = dmax - (m + 1);
-                let octant =
-                    ((x >> shift) & 1) | (((y >> shift) & 1) << 1) | (((z >> shift) & 1) << 2);
-                if n.mask & (1 << octant) == 0 {
+                let Some(child) = n.child(octant_of([x, y, z], dmax - (m + 1))) else {
                     empty = true;
                     break;
-                }
-                let before = (n.mask & ((1u8 << octant) - 1)).count_ones();
-                path[m as usize + 1] = n.first_child + before;
+                };
+                path[m as usize + 1] = child;
                 m += 1;
             }
             known = m;
             // The cell the step covers: at the level the descent reached (one below the last
             // node when the octant there is empty).
-            let reached = if empty { m + 1 } else { m };
+            let mut reached = if empty { m + 1 } else { m };
+            // Trilinear: a cell above the fine level is crossed as its rim of fine cells and
+            // its inside shrunk by a fine voxel. (Its faces on the slab's floor and top have no
+            // rim: the medium is clamped there.)
+            let mut inset = 0.0;
+            let mut rim = false;
+            if BLEED && reached < lc {
+                let (span, shift) = (1u64 << (lc - reached), dmax - lc);
+                let last = (1u64 << lc) - 1;
+                let on_rim = |c: u64, clamp: bool| {
+                    let r = c & (span - 1);
+                    (r == 0 && !(clamp && c == 0)) || (r == span - 1 && !(clamp && c == last))
+                };
+                if on_rim(x >> shift, false)
+                    || on_rim(y >> shift, false)
+                    || on_rim(z >> shift, true)
+                {
+                    reached = lc;
+                    rim = true;
+                } else {
+                    inset = 1.0 / (1u64 << lc) as f64;
+                }
+            }
             let shift = dmax - reached;
             let idx = (
                 (x >> shift) as u32,
@@ -228,12 +546,19 @@ impl RenderTexel {
                 (z >> shift) as u32,
             );
             let size = 1.0 / (1u64 << reached) as f64;
-            let lo = DVec3::new(
+            let mut lo = DVec3::new(
                 tile.0 as f64 + idx.0 as f64 * size,
                 tile.1 as f64 + idx.1 as f64 * size,
                 idx.2 as f64 * size,
             );
-            let hi = lo + DVec3::splat(size);
+            let mut hi = lo + DVec3::splat(size);
+            if inset > 0.0 {
+                // Shrink but along `w` at the slab's faces (no rim there).
+                let keep_lo_z = idx.2 == 0;
+                let keep_hi_z = (idx.2 as u64 + 1) << shift == full;
+                lo += DVec3::new(inset, inset, if keep_lo_z { 0.0 } else { inset });
+                hi -= DVec3::new(inset, inset, if keep_hi_z { 0.0 } else { inset });
+            }
             // The cell's exit: the nearest face ahead of the probe. A face at or behind the probe
             // is a rounding artefact (the probe lies on it, moving along it by a negligible
             // amount): it is not the way out, and taking it would creep in tiny steps.
@@ -262,7 +587,7 @@ impl RenderTexel {
                 Some(path[known as usize])
             };
             let fine = (!empty).then_some(path[known as usize]);
-            if coarse.is_some() || fine.is_some() {
+            if coarse.is_some() || fine.is_some() || (BLEED && (rim || reached == lc)) {
                 let step = Step {
                     f0: f,
                     f1: next,
@@ -433,5 +758,276 @@ mod tests {
         }
         let mean = sum / (n * n * n) as f64;
         assert!((mean - root).abs() < 1e-4 * root, "{mean} vs {root}");
+    }
+
+    /// The node holding cell `(x, y, z)` of `level` by a plain descent from the root (`s`, `t`
+    /// wrapped, `w` clamped), or the terminal node above it; `NO_NODE` where empty.
+    fn lookup(texel: &RenderTexel, level: u32, x: i64, y: i64, z: i64) -> u32 {
+        let n = 1i64 << level;
+        let c = [x.rem_euclid(n), y.rem_euclid(n), z.clamp(0, n - 1)].map(|v| v as u64);
+        let mut node = 0u32;
+        for m in 0..level {
+            let t = &texel.topo[node as usize];
+            if t.mask == 0 {
+                return node;
+            }
+            let shift = level - m - 1;
+            let octant = (c[0] >> shift & 1) | (c[1] >> shift & 1) << 1 | (c[2] >> shift & 1) << 2;
+            if t.mask & (1 << octant) == 0 {
+                return NO_NODE;
+            }
+            node = t.first_child + (t.mask & ((1u8 << octant) - 1)).count_ones();
+        }
+        node
+    }
+
+    /// Trilinear extinction along `w` at `p` on `level` by the textbook formula over `lookup`,
+    /// empty cells taking `own`'s value (or zero for `NO_NODE`).
+    fn trilinear_reference(texel: &RenderTexel, level: u32, p: DVec3, own: u32, w: DVec3) -> f64 {
+        let n = (1u64 << level) as f64;
+        let q = p * n - DVec3::splat(0.5);
+        let (i, f) = (q.floor(), q - q.floor());
+        let mut sum = 0.0;
+        for dz in 0..2 {
+            for dy in 0..2 {
+                for dx in 0..2 {
+                    let weight = (if dx == 1 { f.x } else { 1.0 - f.x })
+                        * (if dy == 1 { f.y } else { 1.0 - f.y })
+                        * (if dz == 1 { f.z } else { 1.0 - f.z });
+                    let node = lookup(
+                        texel,
+                        level,
+                        i.x as i64 + dx,
+                        i.y as i64 + dy,
+                        i.z as i64 + dz,
+                    );
+                    let node = if node == NO_NODE { own } else { node };
+                    if node != NO_NODE {
+                        sum += weight * texel.nodes[node as usize].extinction(w);
+                    }
+                }
+            }
+        }
+        sum
+    }
+
+    fn extinction_of(texel: &RenderTexel, taps: &Taps, w: DVec3) -> f64 {
+        taps.iter()
+            .map(|(n, weight)| weight * texel.nodes[n as usize].extinction(w))
+            .sum()
+    }
+
+    /// A step of `level` blended by `w_fine` (the nodes matter only to clamped lookups).
+    fn step_at(level: u32, w_fine: f64) -> Step {
+        Step {
+            f0: 0.0,
+            f1: 1.0,
+            coarse: None,
+            fine: None,
+            w_fine,
+            level,
+        }
+    }
+
+    #[test]
+    fn trilinear_taps_match_the_textbook_formula_over_plain_lookups() {
+        // Points along random lines (consecutive lookups reuse the finder's path) and random
+        // jumps, every level, unclamped and clamped to a random node: the taps give the same
+        // extinction as 8 independent descents from the root.
+        let texel = lawn();
+        let mut rng = crate::math::Rng::new(5);
+        let mut finders = Finders::new();
+        let w = DVec3::new(0.3, -0.5, 0.8).normalize();
+        let mut checked = 0;
+        for _ in 0..40 {
+            let a = DVec3::new(
+                rng.range(-2.0, 3.0),
+                rng.range(-2.0, 3.0),
+                rng.range(-0.1, 1.1),
+            );
+            let d = DVec3::new(
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+            );
+            for k in 0..200 {
+                let p = a + d * (k as f64 / 200.0);
+                for level in 0..=texel.depth {
+                    let own = if k % 3 == 0 {
+                        (rng.next_u64() % texel.nodes.len() as u64) as u32
+                    } else {
+                        NO_NODE
+                    };
+                    let mut taps = Taps::new();
+                    let finder = &mut finders.0[level as usize];
+                    texel.push_trilinear(level, p, 1.0, own, finder, &mut taps);
+                    let got = extinction_of(&texel, &taps, w);
+                    let want = trilinear_reference(&texel, level, p, own, w);
+                    assert!(
+                        (got - want).abs() <= 1e-9 * want.max(1.0),
+                        "level {level} at {p}: {got} vs {want}"
+                    );
+                    checked += (want > 0.0) as usize;
+                }
+            }
+        }
+        assert!(checked > 10_000, "only {checked} non-empty samples");
+    }
+
+    #[test]
+    fn trilinear_lookups_are_continuous_across_voxel_and_level_boundaries() {
+        let texel = lawn();
+        let mut rng = crate::math::Rng::new(9);
+        let w = DVec3::new(0.6, 0.1, -0.7).normalize();
+        let mut finders = Finders::new();
+        let mut sample = |p: DVec3, step: &Step| {
+            extinction_of(&texel, &texel.trilinear(p, step, false, &mut finders), w)
+        };
+        // The steepest a trilinear function of values in [0, vmax] can change: `vmax` per voxel
+        // along each axis.
+        let vmax = texel
+            .nodes
+            .iter()
+            .map(|n| n.extinction(w))
+            .fold(0.0, f64::max);
+        let eps = 1e-7;
+        let mut jumps = 0.0f64;
+        for _ in 0..3000 {
+            let level = 1 + (rng.next_u64() % texel.depth as u64) as u32;
+            let n = (1u64 << level) as f64;
+            // A point on a voxel face of `level` (a sample point's cell boundary: a half-integer
+            // in cell-centre coordinates, where nearest lookups jump), crossed along each axis.
+            let mut p = DVec3::new(
+                rng.range(0.0, 4.0),
+                rng.range(0.0, 4.0),
+                rng.range(0.05, 0.95),
+            );
+            let axis = (rng.next_u64() % 3) as usize;
+            p[axis] = (p[axis] * n).round() / n;
+            let mut e = DVec3::ZERO;
+            e[axis] = eps;
+            let step = step_at(level, 0.0);
+            let jump = (sample(p + e, &step) - sample(p - e, &step)).abs();
+            assert!(
+                jump <= 2.0 * eps * n * vmax * 1.01 + 1e-12,
+                "voxel face: {jump}"
+            );
+            jumps = jumps.max(jump);
+            // Across a level boundary: level `level` at full weight is the limit of the blend
+            // from above (level + 1 at weight -> 0) and from below (level at weight -> 1).
+            let at = sample(p, &step_at(level, 0.0));
+            let above = sample(p, &step_at(level, 1.0 - 1e-9));
+            assert!((at - above).abs() <= 1e-8 * vmax, "{at} vs {above}");
+            if level < texel.depth {
+                let below = sample(p, &step_at(level + 1, 1e-9));
+                assert!((at - below).abs() <= 1e-8 * vmax, "{at} vs {below}");
+            }
+        }
+        // The nearest-cell lookup does jump there (the test can see a discontinuity).
+        let (mut found, mut rng) = (false, crate::math::Rng::new(3));
+        for _ in 0..200 {
+            let p = DVec3::new(
+                rng.range(0.0, 1.0),
+                rng.range(0.0, 1.0),
+                rng.range(0.1, 0.5),
+            );
+            let p = DVec3::new((p.x * 32.0).round() / 32.0, p.y, p.z);
+            let near = |q: DVec3| {
+                trilinear_reference(
+                    &texel,
+                    5,
+                    (q * 32.0).floor() / 32.0 + DVec3::splat(0.5 / 32.0),
+                    NO_NODE,
+                    w,
+                )
+            };
+            if (near(p + DVec3::X * eps) - near(p - DVec3::X * eps)).abs()
+                > 100.0 * eps * 32.0 * vmax
+            {
+                found = true;
+                break;
+            }
+        }
+        assert!(found, "no nearest-cell jump found");
+        assert!(jumps > 0.0);
+    }
+
+    #[test]
+    fn smooth_walk_covers_where_the_trilinear_medium_is_not_empty() {
+        // Optical depth of the unclamped trilinear medium along random paths at a fixed level:
+        // dense samples within each of `walk_filtered`'s steps add up to dense samples along
+        // the whole path (the walk reaches into empty cells where the medium bleeds into them;
+        // `walk`'s steps miss that part). The render's one sample at each step's middle agrees
+        // over many paths: within a step the medium is linear across the ray, but along it the
+        // middle stands for the step (`nearest` along the ray, exact on average).
+        let texel = lawn();
+        let mut rng = crate::math::Rng::new(17);
+        let (mut missed, mut total, mut middles) = (0.0, 0.0, 0.0);
+        for level in [3u32, 5] {
+            for _ in 0..25 {
+                let a = DVec3::new(
+                    rng.range(-2.0, 3.0),
+                    rng.range(-2.0, 3.0),
+                    rng.range(0.0, 1.0),
+                );
+                let b = DVec3::new(
+                    rng.range(-2.0, 3.0),
+                    rng.range(-2.0, 3.0),
+                    rng.range(0.0, 1.0),
+                );
+                let (w, len) = ((b - a).normalize(), (b - a).length());
+                let dense = |f0: f64, f1: f64, samples: usize| -> f64 {
+                    (0..samples)
+                        .map(|k| {
+                            let f = f0 + (f1 - f0) * (k as f64 + 0.5) / samples as f64;
+                            trilinear_reference(&texel, level, a + (b - a) * f, NO_NODE, w)
+                        })
+                        .sum::<f64>()
+                        * (f1 - f0)
+                        * len
+                        / samples as f64
+                };
+                let mut finders = Finders::new();
+                let (mut walked, mut middle) = (0.0, 0.0);
+                texel.walk_filtered(
+                    a,
+                    b,
+                    |_| level as f64,
+                    |s| {
+                        walked += dense(s.f0, s.f1, 64);
+                        let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
+                        let taps = texel.trilinear(p, s, false, &mut finders);
+                        middle += extinction_of(&texel, &taps, w) * (s.f1 - s.f0) * len;
+                        true
+                    },
+                );
+                let mut plain = 0.0;
+                texel.walk(
+                    a,
+                    b,
+                    |_| level as f64,
+                    |s| {
+                        plain += dense(s.f0, s.f1, 64);
+                        true
+                    },
+                );
+                let along = dense(0.0, 1.0, 20000);
+                assert!(
+                    (walked - along).abs() <= 0.01 * along + 1e-3,
+                    "level {level}: steps {walked} vs path {along}"
+                );
+                missed += along - plain;
+                total += along;
+                middles += middle;
+            }
+        }
+        assert!(
+            missed > 0.01 * total,
+            "plain walk missed only {missed} of {total}"
+        );
+        assert!(
+            (middles - total).abs() <= 0.03 * total,
+            "middles {middles} vs {total}"
+        );
     }
 }

@@ -34,6 +34,7 @@ struct SceneFile {
     shadow_lod_bias: Option<f64>,
     shadow_skip: Option<f64>,
     shadows: Option<bool>,
+    lookup: Option<Lookup>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -302,6 +303,20 @@ pub enum Opaque {
     Base(u32),
 }
 
+/// How view rays read a level of the octree (formats/scene.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Lookup {
+    /// Trilinear interpolation between the 8 cells around the sample point, kept inside the
+    /// cells that are not empty.
+    Trilinear,
+    /// Trilinear interpolation everywhere, empty cells counting as zero: continuous across
+    /// the borders of empty space too, at 2-3 times the cost.
+    Smooth,
+    /// The cell holding the sample point.
+    Nearest,
+}
+
 /// Everything the tracer needs, loaded.
 pub struct Scene {
     pub camera: Camera,
@@ -322,6 +337,8 @@ pub struct Scene {
     pub shadow_lod_bias: f64,
     /// Leaf voxels a shadow ray from a texel point leaves out at its start (default 2).
     pub shadow_skip: f64,
+    /// How view rays read the octree inside a level (default trilinear).
+    pub lookup: Lookup,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
     pub shells: Vec<Shell>,
@@ -823,6 +840,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         shadow_lod_bias,
         shadow_skip,
         shadows: desc.shadows.unwrap_or(true),
+        lookup: desc.lookup.unwrap_or(Lookup::Trilinear),
         materials,
         opaque,
         opaque_bvh: Bvh::build(&opaque_boxes),

@@ -26,8 +26,8 @@ use crate::map::patch::{Crossing, Face, Patch, inside_intervals};
 use crate::math::{Rng, Sym3};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
-use crate::render::medium::{RenderTexel, Step};
-use crate::render::scene::{Opaque, Scene, Triangle};
+use crate::render::medium::{Finders, RenderTexel, Step, Taps};
+use crate::render::scene::{Lookup, Opaque, Scene, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use glam::{DMat3, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
@@ -672,94 +672,101 @@ impl<'a> Tracer<'a> {
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
-            let nsteps = texel.walk(
-                a,
-                b,
-                |f| self.level(slope * (iv.t0 + dt * f), kappa),
-                |step: &Step| {
-                    let ext = tau * blend_extinction(texel, step, w);
-                    if ext <= 0.0 {
-                        return true;
+            let lookup = s.lookup;
+            let mut finders = Finders::new();
+            let visit = |step: &Step| {
+                // The medium at the step's middle: the nearest cells, or trilinear.
+                let taps = match lookup {
+                    Lookup::Nearest => Taps::nearest(step),
+                    Lookup::Trilinear | Lookup::Smooth => {
+                        let p = a + (b - a) * (0.5 * (step.f0 + step.f1));
+                        texel.trilinear(p, step, lookup == Lookup::Trilinear, &mut finders)
                     }
-                    // A step through a uniform (collapsed) cell larger than the wanted voxel is
-                    // shaded once per wanted voxel, so lighting can vary along it.
-                    let voxel = 1.0 / (1u64 << step.level) as f64;
-                    let span = (step.f1 - step.f0) * len;
-                    let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
-                    let (q_inv, albedo) = blend_shape(texel, step, w);
-                    // The step's SGGX matrix, for its shadow rays' slab factor (only if it has any).
-                    let mut s_tex: Option<Sym3> = None;
-                    for k in 0..parts {
-                        let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;
-                        let f1 = step.f0 + (step.f1 - step.f0) * (k + 1) as f64 / parts as f64;
-                        let alpha = 1.0 - (-ext * (f1 - f0) * len).exp();
-                        if transmittance * alpha < 1e-5 {
-                            transmittance *= 1.0 - alpha;
-                            continue;
-                        }
-                        // Shade where the light scatters on average within the part: the
-                        // T-alpha weighted mean depth, 1/2 for thin parts, near the front of
-                        // dense ones.
-                        let tau_part = ext * (f1 - f0) * len;
-                        let g = if tau_part < 1e-4 {
-                            0.5
-                        } else {
-                            let e = (-tau_part).exp();
-                            ((1.0 - (1.0 + tau_part) * e) / (tau_part * (1.0 - e))).clamp(0.0, 0.5)
-                        };
-                        let fm = f0 + (f1 - f0) * g;
-                        let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
-                        let t = iv.t0 + dt * fm;
-                        let x = o + d * t;
-                        let jt = texture_jacobian(&shell.patch, uvw);
-                        let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
-                        let r = slope * t;
-                        let mut local = s.ambient * albedo;
-                        // Parts that add little light reuse the last shadow computed along
-                        // this ray for the light (nearby, so nearly the same).
-                        let cheap = transmittance * alpha < SHADOW_REUSE_BELOW;
-                        for (li, light) in s.lights.iter().enumerate() {
-                            let (l, e, dist) = light.toward(x);
-                            let reuse = last_shadow.get(li).copied().flatten().filter(|_| cheap);
-                            let ts = match reuse {
-                                Some(ts) => ts,
-                                None => {
-                                    let ray = ShadowRay {
-                                        x,
-                                        l,
-                                        dist,
-                                        r,
-                                        origin: Some((iv.shell, uvw)),
-                                        skip: None,
-                                        slab: slab_factor(
-                                            s_tex.get_or_insert_with(|| blend_sggx(texel, step)),
-                                            &jt,
-                                            l,
-                                        ),
-                                    };
-                                    let ts = self.shadow(&ray, &mut shadow_buf, stats);
-                                    if let Some(slot) = last_shadow.get_mut(li) {
-                                        *slot = Some(ts);
-                                    }
-                                    ts
-                                }
-                            };
-                            if ts > 0.0 {
-                                local += e
-                                    * albedo
-                                    * (ts * reflectance_fast(&a_world, v, l, &texel.phong));
-                            }
-                        }
-                        radiance += local * (transmittance * alpha);
+                };
+                let Blend {
+                    ext,
+                    q_inv,
+                    albedo,
+                    sggx,
+                } = blend(texel, &taps, w);
+                let ext = tau * ext;
+                if ext <= 0.0 {
+                    return true;
+                }
+                // A step through a uniform (collapsed) cell larger than the wanted voxel is
+                // shaded once per wanted voxel, so lighting can vary along it.
+                let voxel = 1.0 / (1u64 << step.level) as f64;
+                let span = (step.f1 - step.f0) * len;
+                let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
+                for k in 0..parts {
+                    let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;
+                    let f1 = step.f0 + (step.f1 - step.f0) * (k + 1) as f64 / parts as f64;
+                    let alpha = 1.0 - (-ext * (f1 - f0) * len).exp();
+                    if transmittance * alpha < 1e-5 {
                         transmittance *= 1.0 - alpha;
-                        if transmittance < T_MIN {
-                            return false;
+                        continue;
+                    }
+                    // Shade where the light scatters on average within the part: the
+                    // T-alpha weighted mean depth, 1/2 for thin parts, near the front of
+                    // dense ones.
+                    let tau_part = ext * (f1 - f0) * len;
+                    let g = if tau_part < 1e-4 {
+                        0.5
+                    } else {
+                        let e = (-tau_part).exp();
+                        ((1.0 - (1.0 + tau_part) * e) / (tau_part * (1.0 - e))).clamp(0.0, 0.5)
+                    };
+                    let fm = f0 + (f1 - f0) * g;
+                    let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
+                    let t = iv.t0 + dt * fm;
+                    let x = o + d * t;
+                    let jt = texture_jacobian(&shell.patch, uvw);
+                    let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
+                    let r = slope * t;
+                    let mut local = s.ambient * albedo;
+                    // Parts that add little light reuse the last shadow computed along
+                    // this ray for the light (nearby, so nearly the same).
+                    let cheap = transmittance * alpha < SHADOW_REUSE_BELOW;
+                    for (li, light) in s.lights.iter().enumerate() {
+                        let (l, e, dist) = light.toward(x);
+                        let reuse = last_shadow.get(li).copied().flatten().filter(|_| cheap);
+                        let ts = match reuse {
+                            Some(ts) => ts,
+                            None => {
+                                let ray = ShadowRay {
+                                    x,
+                                    l,
+                                    dist,
+                                    r,
+                                    origin: Some((iv.shell, uvw)),
+                                    skip: None,
+                                    slab: slab_factor(&sggx, &jt, l),
+                                };
+                                let ts = self.shadow(&ray, &mut shadow_buf, stats);
+                                if let Some(slot) = last_shadow.get_mut(li) {
+                                    *slot = Some(ts);
+                                }
+                                ts
+                            }
+                        };
+                        if ts > 0.0 {
+                            local +=
+                                e * albedo * (ts * reflectance_fast(&a_world, v, l, &texel.phong));
                         }
                     }
-                    true
-                },
-            );
-            stats.voxel_steps += nsteps;
+                    radiance += local * (transmittance * alpha);
+                    transmittance *= 1.0 - alpha;
+                    if transmittance < T_MIN {
+                        return false;
+                    }
+                }
+                true
+            };
+            let level = |f| self.level(slope * (iv.t0 + dt * f), kappa);
+            stats.voxel_steps += match lookup {
+                Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
+                Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),
+            };
             scratch.shadow = shadow_buf;
         }
         scratch.primary = primary;
@@ -823,18 +830,6 @@ fn slab_factor(s: &Sym3, jt: &DMat3, l: DVec3) -> f64 {
     }
 }
 
-/// The SGGX matrix of a step, its levels weighted by density (for `slab_factor`).
-fn blend_sggx(texel: &RenderTexel, s: &Step) -> Sym3 {
-    let mut a = Sym3::ZERO;
-    for (n, weight) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
-        if let Some(i) = n {
-            let node = &texel.nodes[i as usize];
-            a.add_scaled(&Sym3(node.sggx.map(|x| x as f64)), weight * node.rho as f64);
-        }
-    }
-    a
-}
-
 /// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
 #[inline]
 pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
@@ -846,30 +841,50 @@ pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
     }
 }
 
-/// The shape (`Q^-1` up to scale) and albedo of a step: its levels' shapes averaged as the
-/// texel's filter rule averages children (`S` for the `sggx` rules, `Q^-1` for the paper's),
-/// each weighted by its share of the step's extinction along `w`; albedo likewise.
-fn blend_shape(texel: &RenderTexel, s: &Step, w: DVec3) -> (Sym3, DVec3) {
+/// What a sample of the medium reads from its taps, along unit texture direction `w`.
+struct Blend {
+    /// `rho sigma(w)`, before the scene's `tau`.
+    ext: f64,
+    /// The shape (`Q^-1` up to scale): the taps' shapes averaged as the texel's filter rule
+    /// averages children (`S` for the `sggx` rules, `Q^-1` for the paper's), each weighted by
+    /// its share of the extinction along `w`.
+    q_inv: Sym3,
+    /// Albedo, weighted likewise.
+    albedo: DVec3,
+    /// The density-weighted SGGX matrix (for `slab_factor`).
+    sggx: Sym3,
+}
+
+fn blend(texel: &RenderTexel, taps: &Taps, w: DVec3) -> Blend {
     let mut a = Sym3::ZERO;
+    let mut sggx = Sym3::ZERO;
     let mut albedo = DVec3::ZERO;
     let mut total = 0.0;
-    for (n, weight) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
-        if let Some(i) = n {
-            let node = &texel.nodes[i as usize];
-            let k = weight * node.extinction(w);
-            if k > 0.0 {
-                a.add_scaled(&node.shape(), k);
-                albedo += Vec3::from_array(node.albedo).as_dvec3() * k;
-                total += k;
-            }
+    for (i, weight) in taps.iter() {
+        let node = &texel.nodes[i as usize];
+        let k = weight * node.extinction(w);
+        if k > 0.0 {
+            a.add_scaled(&node.shape(), k);
+            sggx.add_scaled(&Sym3(node.sggx.map(|x| x as f64)), weight * node.rho as f64);
+            albedo += Vec3::from_array(node.albedo).as_dvec3() * k;
+            total += k;
         }
     }
     if total > 0.0 {
         let a = a.scale(1.0 / total);
-        let q_inv = if texel.shape_is_sggx { a.adjugate() } else { a };
-        (q_inv, albedo / total)
+        Blend {
+            ext: total,
+            q_inv: if texel.shape_is_sggx { a.adjugate() } else { a },
+            albedo: albedo / total,
+            sggx,
+        }
     } else {
-        (Sym3::IDENTITY, DVec3::ZERO)
+        Blend {
+            ext: 0.0,
+            q_inv: Sym3::IDENTITY,
+            albedo: DVec3::ZERO,
+            sggx,
+        }
     }
 }
 

@@ -74,6 +74,17 @@ impl RNode {
         self.rho as f64 * PI * q.max(0.0).sqrt()
     }
 
+    /// `extinction` in f32 (the precision the node is stored in).
+    #[inline]
+    pub fn extinction_f32(&self, w: glam::Vec3) -> f32 {
+        let s = &self.sggx;
+        let q = s[0] * w.x * w.x
+            + s[1] * w.y * w.y
+            + s[2] * w.z * w.z
+            + 2.0 * (s[3] * w.x * w.y + s[4] * w.x * w.z + s[5] * w.y * w.z);
+        self.rho * std::f32::consts::PI * q.max(0.0).sqrt()
+    }
+
     pub fn shape(&self) -> Sym3 {
         Sym3(self.shape.map(|x| x as f64))
     }
@@ -169,6 +180,10 @@ pub struct Finder {
     valid: bool,
     /// Nodes from the root down, valid to `reached`.
     pub path: [u32; 17],
+    /// The last 8 cells a trilinear sample read (`find_corners`), from cell `corners_of`.
+    corners: [u32; 8],
+    corners_of: [i64; 3],
+    corners_valid: bool,
 }
 
 impl Finder {
@@ -178,6 +193,9 @@ impl Finder {
         empty: false,
         valid: false,
         path: [0; 17],
+        corners: [NO_NODE; 8],
+        corners_of: [0; 3],
+        corners_valid: false,
     };
 
     /// Descend to cell `c` of `level` of `texel`: the level reached and whether the octant
@@ -290,6 +308,31 @@ impl RenderTexel {
         let i = q.floor();
         let f = q - i;
         let i = (i.x as i64, i.y as i64, i.z as i64);
+        let wx = [1.0 - f.x, f.x];
+        let wy = [1.0 - f.y, f.y];
+        let wz = [1.0 - f.z, f.z];
+        // Successive samples along a ray often fall among the same 8 cells.
+        if !(finder.corners_valid && finder.corners_of == [i.0, i.1, i.2]) {
+            self.find_corners(level, i, finder);
+        }
+        for k in 0..8usize {
+            let w = wx[k & 1] * wy[(k >> 1) & 1] * wz[(k >> 2) & 1] * scale;
+            let node = match finder.corners[k] {
+                NO_NODE => own,
+                node => node,
+            };
+            if w > 0.0 && node != NO_NODE {
+                taps.node[taps.len] = node;
+                taps.weight[taps.len] = w;
+                taps.len += 1;
+            }
+        }
+    }
+
+    /// The nodes of the 8 cells from cell `i` (of `level`, unwrapped) to `i + (1, 1, 1)` into
+    /// `finder.corners` (`NO_NODE` where empty).
+    fn find_corners(&self, level: u32, i: (i64, i64, i64), finder: &mut Finder) {
+        let n = 1i64 << level;
         // The two cells along each axis, and the deepest level at which they share an ancestor.
         let pair = |lo: u64, hi: u64| -> ([u64; 2], u32) {
             let diff = lo ^ hi;
@@ -305,25 +348,18 @@ impl RenderTexel {
         let (cx, sx) = pair(wrap(i.0), wrap(i.0 + 1));
         let (cy, sy) = pair(wrap(i.1), wrap(i.1 + 1));
         let (cz, sz) = pair(i.2.clamp(0, n - 1) as u64, (i.2 + 1).clamp(0, n - 1) as u64);
-        let wx = [1.0 - f.x, f.x];
-        let wy = [1.0 - f.y, f.y];
-        let wz = [1.0 - f.z, f.z];
         // Corner 0 from the last descent; every other corner from the deepest node it shares
         // with corner 0.
         let (r0, empty0) = finder.find(self, level, [cx[0], cy[0], cz[0]]);
         for k in 0..8usize {
             let (dx, dy, dz) = (k & 1, (k >> 1) & 1, (k >> 2) & 1);
-            let w = wx[dx] * wy[dy] * wz[dz] * scale;
-            if w <= 0.0 {
-                continue;
-            }
             let mut share = level;
             for (d, s) in [(dx, sx), (dy, sy), (dz, sz)] {
                 if d == 1 {
                     share = share.min(s);
                 }
             }
-            let node = if share > r0 || (share == r0 && !empty0) {
+            finder.corners[k] = if share > r0 || (share == r0 && !empty0) {
                 if empty0 {
                     NO_NODE
                 } else {
@@ -337,13 +373,9 @@ impl RenderTexel {
                     [cx[dx], cy[dy], cz[dz]],
                 )
             };
-            let node = if node == NO_NODE { own } else { node };
-            if node != NO_NODE {
-                taps.node[taps.len] = node;
-                taps.weight[taps.len] = w;
-                taps.len += 1;
-            }
         }
+        finder.corners_of = [i.0, i.1, i.2];
+        finder.corners_valid = true;
     }
 
     /// The node holding cell `c` of `level` below `node` (of level `from`): the terminal node

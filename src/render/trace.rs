@@ -683,12 +683,7 @@ impl<'a> Tracer<'a> {
                         texel.trilinear(p, step, lookup == Lookup::Trilinear, &mut finders)
                     }
                 };
-                let Blend {
-                    ext,
-                    q_inv,
-                    albedo,
-                    sggx,
-                } = blend(texel, &taps, w);
+                let Blend { ext, q_inv, albedo } = blend(texel, &taps, w);
                 let ext = tau * ext;
                 if ext <= 0.0 {
                     return true;
@@ -698,6 +693,9 @@ impl<'a> Tracer<'a> {
                 let voxel = 1.0 / (1u64 << step.level) as f64;
                 let span = (step.f1 - step.f0) * len;
                 let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
+                // The step's SGGX matrix, for its shadow rays' slab factor (only if it has any;
+                // from its nearest cells: the factor is a clamped estimate anyway).
+                let mut s_tex: Option<Sym3> = None;
                 for k in 0..parts {
                     let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;
                     let f1 = step.f0 + (step.f1 - step.f0) * (k + 1) as f64 / parts as f64;
@@ -740,7 +738,11 @@ impl<'a> Tracer<'a> {
                                     r,
                                     origin: Some((iv.shell, uvw)),
                                     skip: None,
-                                    slab: slab_factor(&sggx, &jt, l),
+                                    slab: slab_factor(
+                                        s_tex.get_or_insert_with(|| blend_sggx(texel, step)),
+                                        &jt,
+                                        l,
+                                    ),
                                 };
                                 let ts = self.shadow(&ray, &mut shadow_buf, stats);
                                 if let Some(slot) = last_shadow.get_mut(li) {
@@ -830,6 +832,18 @@ fn slab_factor(s: &Sym3, jt: &DMat3, l: DVec3) -> f64 {
     }
 }
 
+/// The SGGX matrix of a step, its levels weighted by density (for `slab_factor`).
+fn blend_sggx(texel: &RenderTexel, s: &Step) -> Sym3 {
+    let mut a = Sym3::ZERO;
+    for (n, weight) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
+        if let Some(i) = n {
+            let node = &texel.nodes[i as usize];
+            a.add_scaled(&Sym3(node.sggx.map(|x| x as f64)), weight * node.rho as f64);
+        }
+    }
+    a
+}
+
 /// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
 #[inline]
 pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
@@ -851,39 +865,39 @@ struct Blend {
     q_inv: Sym3,
     /// Albedo, weighted likewise.
     albedo: DVec3,
-    /// The density-weighted SGGX matrix (for `slab_factor`).
-    sggx: Sym3,
 }
 
 fn blend(texel: &RenderTexel, taps: &Taps, w: DVec3) -> Blend {
-    let mut a = Sym3::ZERO;
-    let mut sggx = Sym3::ZERO;
-    let mut albedo = DVec3::ZERO;
-    let mut total = 0.0;
+    // In f32, as the nodes are stored: up to 16 taps a step, each read once.
+    let w = w.as_vec3();
+    let mut shape = [0f32; 6];
+    let mut albedo = [0f32; 3];
+    let mut total = 0f32;
     for (i, weight) in taps.iter() {
         let node = &texel.nodes[i as usize];
-        let k = weight * node.extinction(w);
+        let k = weight as f32 * node.extinction_f32(w);
         if k > 0.0 {
-            a.add_scaled(&node.shape(), k);
-            sggx.add_scaled(&Sym3(node.sggx.map(|x| x as f64)), weight * node.rho as f64);
-            albedo += Vec3::from_array(node.albedo).as_dvec3() * k;
+            for (a, s) in shape.iter_mut().zip(node.shape) {
+                *a += k * s;
+            }
+            for (a, s) in albedo.iter_mut().zip(node.albedo) {
+                *a += k * s;
+            }
             total += k;
         }
     }
     if total > 0.0 {
-        let a = a.scale(1.0 / total);
+        let a = Sym3(shape.map(|x| (x / total) as f64));
         Blend {
-            ext: total,
+            ext: total as f64,
             q_inv: if texel.shape_is_sggx { a.adjugate() } else { a },
-            albedo: albedo / total,
-            sggx,
+            albedo: Vec3::from_array(albedo).as_dvec3() / total as f64,
         }
     } else {
         Blend {
             ext: 0.0,
             q_inv: Sym3::IDENTITY,
             albedo: DVec3::ZERO,
-            sggx,
         }
     }
 }

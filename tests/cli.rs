@@ -766,6 +766,39 @@ mod render {
     }
 
     #[test]
+    fn every_lookup_renders_its_own_image_at_any_thread_count() {
+        // The three ways of reading a level: each renders, the same bytes on 1 and 2 threads,
+        // and no two give the same picture (the key is not ignored).
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let mut images = Vec::new();
+        for lookup in ["trilinear", "smooth", "nearest"] {
+            let s = scene(d, "");
+            let text = format!(
+                "lookup = \"{lookup}\"\n{}",
+                std::fs::read_to_string(&s).unwrap()
+            );
+            std::fs::write(&s, text).unwrap();
+            let mut bytes = Vec::new();
+            for threads in [1, 2] {
+                let out = vtex_in(
+                    d,
+                    &["render", "scene.toml", "-o", "l.exr", "-q"],
+                    Some(threads),
+                );
+                assert!(out.status.success(), "{lookup}: {}", stderr(&out));
+                bytes.push(std::fs::read(d.join("l.exr")).unwrap());
+            }
+            assert!(
+                bytes[0] == bytes[1],
+                "{lookup}: thread count changes the image"
+            );
+            images.push(bytes.pop().unwrap());
+        }
+        assert!(images[0] != images[1] && images[0] != images[2] && images[1] != images[2]);
+    }
+
+    #[test]
     fn render_reports_the_contract_keys_and_is_thread_independent() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();
@@ -909,9 +942,14 @@ mod render {
         std::fs::write(d.join("missing.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n[[texel]]\npatches = \"nope.vpatch\"\n").unwrap();
         std::fs::write(d.join("light.toml"), "[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n[[light]]\nkind = \"spot\"\n").unwrap();
         std::fs::write(d.join("skip.toml"), "shadow_skip = -1.0\n[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n").unwrap();
+        std::fs::write(d.join("lookup.toml"), "lookup = \"cubic\"\n[camera]\neye = [0.0, 0.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nup = [0.0, 1.0, 0.0]\n").unwrap();
         let cases: &[(&[&str], &str)] = &[
             (&["render", "syntax.toml", "-o", "o.png"], "syntax.toml:"),
             (&["render", "skip.toml", "-o", "o.png"], "shadow_skip -1"),
+            (
+                &["render", "lookup.toml", "-o", "o.png"],
+                "lookup.toml:1: unknown variant `cubic`",
+            ),
             (&["render", "unknown.toml", "-o", "o.png"], "zoom"),
             (&["render", "missing.toml", "-o", "o.png"], "nope.vpatch"),
             (&["render", "light.toml", "-o", "o.png"], "spot"),

@@ -1,7 +1,10 @@
 //! The texel as a medium for the tracer: the octree in a layout for the walk, and the one
 //! question the integrator asks of it (as in pbrt's media) — the constant segments along a
 //! straight texture-space path, each at the octree level whose voxel matches the cone's
-//! footprint there, blended between the two nearest levels.
+//! footprint there, blended between the two nearest levels — and what a sample reads there: the
+//! nearest cells (`Taps::nearest`) or a trilinear interpolation of 8 cells per level
+//! (`RenderTexel::trilinear`), clamped to the occupied cells or, for `walk_filtered`, reaching
+//! half a voxel into empty ones.
 //!
 //! Texture space is the texel's reference volume repeated with period 1 in `s` and `t` (tiles);
 //! `w` in [0, 1] is height. Octree cell `(x, y, z)` of level `m` covers

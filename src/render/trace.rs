@@ -3,7 +3,8 @@
 //! the `--reference` mode that traces the texel's source triangles through the same mapping.
 //!
 //! Per shell interval the path is straight in texture space between the entry and exit points
-//! (paper §2.1). Each constant segment of the octree walk contributes
+//! (paper §2.1). Each step of the octree walk is sampled once, at its middle (by the scene's
+//! `lookup`: trilinear by default, formats/scene.md), and contributes
 //! `alpha = 1 - exp(-tau rho sigma(w_t) dL_t)` with `w_t`, `dL_t` the texture-space direction and
 //! length: optical depth is that of the deformed sample geometry, whatever the mapping's scale
 //! (it equals `tau rho' sigma dL` in world lengths with `rho' = rho dL_t / dL`). Local light is

@@ -40,9 +40,12 @@ const SLAB_MAX: f64 = 4.0;
 /// Transmittance under which a primary path stops.
 const T_MIN: f64 = 1e-3;
 /// A shading part whose weight `T alpha` is below this reuses the last shadow transmittance
-/// computed along the same primary ray (per light) instead of tracing a new shadow ray (0.01
-/// rather than 0.002: 27% fewer shadow rays on figure 4 for an image change of RMSE 0.0011).
-const SHADOW_REUSE_BELOW: f64 = 0.01;
+/// computed along the same primary ray (per light) instead of tracing a new shadow ray. Fitted
+/// on the four fitted fidelity views with trilinear lookups: 0.03 against 0.01 changes their
+/// 1-spp RMSE by -0.0001 to +0.0005 and lowers FLIP on three, with 44% fewer shadow rays on the
+/// peer benchmark's near bush field (16% less time); 0.05 and 0.1 cost the bush views (0.1: bush
+/// middle RMSE 0.037 to 0.059).
+const SHADOW_REUSE_BELOW: f64 = 0.03;
 /// Lights whose shadows can be reused that way (further lights always trace).
 const REUSE_LIGHTS: usize = 8;
 /// Optical depth over which a shadow ray counts as blocked (transmittance under 0.7%: on the

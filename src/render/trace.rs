@@ -40,7 +40,8 @@ const SLAB_MAX: f64 = 4.0;
 /// Transmittance under which a primary path stops.
 const T_MIN: f64 = 1e-3;
 /// A shading part whose weight `T alpha` is below this reuses the last shadow transmittance
-/// computed along the same primary ray (per light) instead of tracing a new shadow ray. Fitted
+/// (and reflectance) computed along the same primary ray (per light) instead of tracing a new
+/// shadow ray. Fitted
 /// on the four fitted fidelity views with trilinear lookups: 0.03 against 0.01 changes their
 /// 1-spp RMSE by -0.0001 to +0.0005 and lowers FLIP on three, with 44% fewer shadow rays on the
 /// peer benchmark's near bush field (16% less time); 0.05 and 0.1 cost the bush views (0.1: bush
@@ -633,6 +634,7 @@ impl<'a> Tracer<'a> {
         let mut transmittance = 1.0;
         let v = -d;
         let mut last_shadow = [None::<f64>; REUSE_LIGHTS];
+        let mut last_refl = [None::<f64>; REUSE_LIGHTS];
         'intervals: for iv in &primary {
             if transmittance < T_MIN {
                 break;
@@ -726,8 +728,10 @@ impl<'a> Tracer<'a> {
                     let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
                     let r = slope * t;
                     let mut local = s.ambient * albedo;
-                    // Parts that add little light reuse the last shadow computed along
-                    // this ray for the light (nearby, so nearly the same).
+                    // Parts that add little light reuse the last shadow and reflectance
+                    // computed along this ray for the light (nearby, so nearly the same;
+                    // reflectance too: fitted views' RMSE within 0.0001, held out within
+                    // 0.0009, 18% less time on the peer benchmark's near bush field).
                     let cheap = transmittance * alpha < SHADOW_REUSE_BELOW;
                     for (li, light) in s.lights.iter().enumerate() {
                         let (l, e, dist) = light.toward(x);
@@ -756,8 +760,17 @@ impl<'a> Tracer<'a> {
                             }
                         };
                         if ts > 0.0 {
-                            local +=
-                                e * albedo * (ts * reflectance_fast(&a_world, v, l, &texel.phong));
+                            let f = match last_refl.get(li).copied().flatten().filter(|_| cheap) {
+                                Some(f) => f,
+                                None => {
+                                    let f = reflectance_fast(&a_world, v, l, &texel.phong);
+                                    if let Some(slot) = last_refl.get_mut(li) {
+                                        *slot = Some(f);
+                                    }
+                                    f
+                                }
+                            };
+                            local += e * albedo * (ts * f);
                         }
                     }
                     radiance += local * (transmittance * alpha);

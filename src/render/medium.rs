@@ -182,7 +182,7 @@ pub struct Finder {
     empty: bool,
     valid: bool,
     /// Nodes from the root down, valid to `reached`.
-    pub path: [u32; 17],
+    path: [u32; 17],
     /// The last 8 cells a trilinear sample read (`find_corners`), from cell `corners_of`.
     corners: [u32; 8],
     corners_of: [i64; 3],
@@ -649,6 +649,15 @@ mod tests {
     use crate::voxelize::VoxelizeOptions;
     use std::path::Path;
 
+    /// A point in texture space over a 5 x 5 block of tiles, inside the slab.
+    fn random_point(rng: &mut crate::math::Rng) -> DVec3 {
+        DVec3::new(
+            rng.range(-2.0, 3.0),
+            rng.range(-2.0, 3.0),
+            rng.range(0.0, 1.0),
+        )
+    }
+
     fn lawn() -> RenderTexel {
         lawn_with_octree().0
     }
@@ -700,16 +709,8 @@ mod tests {
         let texel = lawn();
         let mut rng = crate::math::Rng::new(71);
         for _ in 0..50 {
-            let a = DVec3::new(
-                rng.range(-2.0, 3.0),
-                rng.range(-2.0, 3.0),
-                rng.range(0.0, 1.0),
-            );
-            let b = DVec3::new(
-                rng.range(-2.0, 3.0),
-                rng.range(-2.0, 3.0),
-                rng.range(0.0, 1.0),
-            );
+            let a = random_point(&mut rng);
+            let b = random_point(&mut rng);
             let w = (b - a).normalize();
             let len = (b - a).length();
             let mut covered = 0.0;
@@ -1000,16 +1001,8 @@ mod tests {
         let (mut missed, mut total, mut middles) = (0.0, 0.0, 0.0);
         for level in [3u32, 5] {
             for _ in 0..25 {
-                let a = DVec3::new(
-                    rng.range(-2.0, 3.0),
-                    rng.range(-2.0, 3.0),
-                    rng.range(0.0, 1.0),
-                );
-                let b = DVec3::new(
-                    rng.range(-2.0, 3.0),
-                    rng.range(-2.0, 3.0),
-                    rng.range(0.0, 1.0),
-                );
+                let a = random_point(&mut rng);
+                let b = random_point(&mut rng);
                 let (w, len) = ((b - a).normalize(), (b - a).length());
                 let dense = |f0: f64, f1: f64, samples: usize| -> f64 {
                     (0..samples)

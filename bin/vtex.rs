@@ -199,7 +199,7 @@ enum BenchWhat {
     Voxelize,
     Filter,
     Map,
-    /// The paper's render figures (4, 6, 7) and the apparent-complexity pair.
+    /// The paper's render figures (4, 6, 7), the apparent-complexity pair and the patch-count pairs.
     Render,
     /// Fidelity against a converged (1024-spp) --reference, and shift variance over 16 sub-pixel camera offsets (slow: about 17 minutes).
     Fidelity,

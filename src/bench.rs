@@ -370,6 +370,63 @@ fn bench_scenes(size: u32) -> Vec<(&'static str, String)> {
     ]
 }
 
+/// Grid bases of the patch-count pairs: `(file, quads along x, along y)` over a 10 x 100 plane.
+const GRIDS: [(&str, u32, u32); 2] = [("grid50x500.obj", 50, 500), ("grid5x50.obj", 5, 50)];
+
+/// The patch-count pairs (issue 14): lawn and bush fields on a 10 x 100 plane subdivided into
+/// one patch per tile, 50 x 500 tiles against 5 x 50 (texels 10x larger, as tall as wide), at
+/// 160 x 160, from three views: across the field from above the large texels' tops
+/// ("grazing"), from inside the large texels' layer ("low"), and looking down ("steep").
+fn patch_count_scenes() -> Vec<(String, String)> {
+    let soil = [0.2, 0.15, 0.08];
+    let views = [
+        ("grazing", [5.0, -2.0, 2.5], [5.0, 60.0, 0.0]),
+        ("low", [5.0, -2.0, 0.5], [5.0, 40.0, 0.0]),
+        ("steep", [5.0, -4.0, 10.0], [5.0, 25.0, 0.0]),
+    ];
+    let mut out = Vec::new();
+    for (texel, file) in [("lawn", "lawn128.vtex"), ("bush", "bush256.vtex")] {
+        for (view, eye, target) in views {
+            for (grid, nx, _) in GRIDS {
+                let height = 10.0 / nx as f64;
+                out.push((
+                    format!("patches-{texel}-{view}-{nx}x{}", nx * 10),
+                    format!(
+                        "{SKY}{}{SUN}{}",
+                        camera(eye, target, 40.0, 160),
+                        texel_on(grid, file, height, (1.0, 1.0), soil)
+                    ),
+                ));
+            }
+        }
+    }
+    out
+}
+
+/// A flat grid of `nx` by `ny` quads over `[0, 10] x [0, 100]`, as OBJ text (no UVs: one tile
+/// per patch).
+fn grid_obj(nx: u32, ny: u32) -> String {
+    use std::fmt::Write;
+    let mut s = String::new();
+    for j in 0..=ny {
+        for i in 0..=nx {
+            let _ = writeln!(
+                s,
+                "v {} {} 0",
+                i as f32 * 10.0 / nx as f32,
+                j as f32 * 100.0 / ny as f32
+            );
+        }
+    }
+    for j in 0..ny {
+        for i in 0..nx {
+            let a = j * (nx + 1) + i + 1;
+            let _ = writeln!(s, "f {a} {} {} {}", a + 1, a + nx + 2, a + nx + 1);
+        }
+    }
+    s
+}
+
 /// Write the bases and bake the texels the benchmark scenes use (skipped when present).
 fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir)
@@ -382,6 +439,9 @@ fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
     ] {
         let bytes = crate::io::read_input(&inputs.fixtures.join("bases").join(base))?;
         crate::io::write_atomic(&dir.join(name), &bytes)?;
+    }
+    for (name, nx, ny) in GRIDS {
+        crate::io::write_atomic(&dir.join(name), grid_obj(nx, ny).as_bytes())?;
     }
     // Baked afresh every run (a second each): a texel left from an earlier vtex would measure
     // that vtex's filtering.
@@ -431,7 +491,11 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
     prepare(inputs, dir)?;
     let mut out = Vec::new();
     let mut times = std::collections::BTreeMap::new();
-    for (name, text) in bench_scenes(444) {
+    let scenes = bench_scenes(444)
+        .into_iter()
+        .map(|(n, t)| (n.to_string(), t))
+        .chain(patch_count_scenes());
+    for (name, text) in scenes {
         let scene = dir.join(format!("{name}.toml"));
         crate::io::write_atomic(&scene, text.as_bytes())?;
         let mut best: Option<Value> = None;
@@ -445,7 +509,7 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
             }
         }
         let v = best.unwrap_or_default();
-        times.insert(name, v["render_seconds"].as_f64().unwrap_or(0.0));
+        times.insert(name.clone(), v["render_seconds"].as_f64().unwrap_or(0.0));
         out.push(BenchResult::new(
             format!("render {name}"),
             json!({
@@ -455,6 +519,8 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
                 "shadow_rays": v["shadow_rays"],
                 "voxel_steps": v["voxel_steps"],
                 "shells": v["shells"],
+                "merged_shells": v["merged_shells"],
+                "shading_points": v["shading_points"],
                 "peak_rss_mb": v["peak_rss_bytes"].as_f64().unwrap_or(0.0) / 1048576.0,
             }),
         ));
@@ -467,6 +533,16 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
         "apparent complexity".into(),
         json!({ "ratio_50x500_over_5x50": fine / coarse.max(1e-9) }),
     ));
+    for (name, _) in patch_count_scenes() {
+        let Some(pair) = name.strip_suffix("-50x500") else {
+            continue;
+        };
+        let (fine, coarse) = (times[&name], times[&format!("{pair}-5x50")]);
+        out.push(BenchResult::new(
+            format!("apparent complexity {pair}"),
+            json!({ "ratio_50x500_over_5x50": fine / coarse.max(1e-9) }),
+        ));
+    }
     Ok(out)
 }
 

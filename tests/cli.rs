@@ -799,6 +799,85 @@ mod render {
     }
 
     #[test]
+    fn a_subdivided_flat_plane_renders_as_the_one_shell_it_tiles() {
+        // A 12 x 8 grid of quads, one tile per patch, merges into one shell: the same bytes as
+        // the single quad with 12 x 8 tiles (its corners, normals and heights are the same
+        // values), at any thread count; unmerged (`merge_shells = false`) it is the same picture
+        // within the rounding of 96 pairs of crossings.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let (nx, ny) = (12u32, 8u32);
+        let mut obj = String::new();
+        for j in 0..=ny {
+            for i in 0..=nx {
+                obj += &format!("v {} {} 0\n", i as f32 * 0.25, j as f32 * 0.25);
+            }
+        }
+        for j in 0..ny {
+            for i in 0..nx {
+                let a = j * (nx + 1) + i + 1;
+                obj += &format!("f {a} {} {} {}\n", a + 1, a + nx + 2, a + nx + 1);
+            }
+        }
+        std::fs::write(d.join("grid.obj"), obj).unwrap();
+        std::fs::write(
+            d.join("quad.obj"),
+            "v 0 0 0\nv 3 0 0\nv 3 2 0\nv 0 2 0\nf 1 2 3 4\n",
+        )
+        .unwrap();
+        let lawn = root().join("fixtures/samples/lawn.obj");
+        let write = |name: &str, mesh: &str, tiles: [u32; 2], extra: &str| {
+            let text = format!(
+                "{extra}background = [0.5, 0.6, 0.8]\n[camera]\neye = [1.5, -0.6, 0.35]\ntarget = [1.5, 2.0, 0.0]\nwidth = 48\nheight = 32\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{mesh}\"\nsample = \"{}\"\nresolution = 16\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.1\ntiles = [{}, {}]\n",
+                lawn.display(),
+                tiles[0],
+                tiles[1]
+            );
+            std::fs::write(d.join(name), text).unwrap();
+        };
+        write("grid.toml", "grid.obj", [1, 1], "");
+        write("apart.toml", "grid.obj", [1, 1], "merge_shells = false\n");
+        write("quad.toml", "quad.obj", [nx, ny], "");
+        let render = |scene: &str, out: &str, threads: usize| {
+            let o = vtex_in(
+                d,
+                &["render", scene, "-o", out, "--json", "-q"],
+                Some(threads),
+            );
+            assert!(o.status.success(), "{scene}: {}", stderr(&o));
+            (json(&o), std::fs::read(d.join(out)).unwrap())
+        };
+        let (g, grid) = render("grid.toml", "grid.exr", 1);
+        let (_, grid2) = render("grid.toml", "grid2.exr", 2);
+        let (q, quad) = render("quad.toml", "quad.exr", 2);
+        let (a, _) = render("apart.toml", "apart.exr", 2);
+        assert_eq!(
+            (g["shells"].as_u64(), g["merged_shells"].as_u64()),
+            (Some(96), Some(1))
+        );
+        assert_eq!(
+            (a["shells"].as_u64(), a["merged_shells"].as_u64()),
+            (Some(96), Some(96))
+        );
+        assert_eq!(q["merged_shells"].as_u64(), Some(1));
+        assert!(grid == grid2, "thread count changes the merged image");
+        assert!(grid == quad, "the merged grid is not the quad's image");
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads").pixels;
+        let (m, u) = (read("grid.exr"), read("apart.exr"));
+        let mut sq = 0.0f64;
+        for (p, q) in m.iter().zip(&u) {
+            for c in 0..3 {
+                sq += ((p[c] - q[c]) as f64).powi(2);
+            }
+        }
+        let rmse = (sq / (3 * m.len()) as f64).sqrt();
+        // Crossings of neighbour shells round differently from one crossing of the merged
+        // shell: texture coordinates move by ~1e-6 of a tile, so a sample on a cell's side may
+        // fall into its neighbour. A pixel or two may change; the picture does not.
+        assert!(rmse < 2e-3, "merged vs unmerged RMSE {rmse}");
+    }
+
+    #[test]
     fn render_reports_the_contract_keys_and_is_thread_independent() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();

@@ -10,6 +10,7 @@
 //! height variation) are seeded by the welded vertex index, so the corners that meet at a vertex
 //! stay together and the shells stay joined. This module reads no files (see `format::vpatch`).
 
+pub mod merge;
 pub mod patch;
 
 use crate::error::{Error, Result};

@@ -117,8 +117,36 @@ pub struct Step {
     pub coarse: Option<u32>,
     pub fine: Option<u32>,
     pub w_fine: f64,
-    /// The fine (`ceil`) level wanted at the step's start.
+    /// The fine (`ceil`) level wanted at the step's start (0 for the blocks of tiles below).
     pub level: u32,
+    /// The texture-space size of the step's fine cell: `2^-level`, or for a footprint wider
+    /// than a tile the side of the block of tiles the step crosses (`2^m` for level `-m`).
+    pub voxel: f64,
+}
+
+/// The coarsest block of tiles a walk step crosses: `2^MAX_BLOCK_LEVEL` tiles on a side.
+const MAX_BLOCK_LEVEL: f64 = 30.0;
+
+/// The fraction of the path `a + dir f` at which it leaves the box `lo..hi`: the nearest face
+/// ahead of `probe` (1 if none). A face at or behind the probe is a rounding artefact (the probe
+/// lies on it, moving along it by a negligible amount): it is not the way out, and taking it
+/// would creep in tiny steps.
+#[inline]
+fn exit_of(a: DVec3, dir: DVec3, inv_dir: DVec3, lo: DVec3, hi: DVec3, probe: f64) -> f64 {
+    let mut exit = 1.0f64;
+    for k in 0..3 {
+        let e = if dir[k] > 0.0 {
+            (hi[k] - a[k]) * inv_dir[k]
+        } else if dir[k] < 0.0 {
+            (lo[k] - a[k]) * inv_dir[k]
+        } else {
+            continue;
+        };
+        if e > probe {
+            exit = exit.min(e);
+        }
+    }
+    exit
 }
 
 /// "No node" (empty space) among a sample's taps.
@@ -414,6 +442,13 @@ impl RenderTexel {
                 (true, Some(n)) => n,
                 (true, None) => return,
             };
+            if level == 0 {
+                // One cell per tile, every tile the root: its 8 corners are the root.
+                taps.node[taps.len] = 0;
+                taps.weight[taps.len] = weight;
+                taps.len += 1;
+                return;
+            }
             self.push_trilinear(
                 level,
                 p,
@@ -512,7 +547,39 @@ impl RenderTexel {
             );
             let probe = (f + tiny).min(f_end);
             let p = a + dir * probe;
-            let lambda = level(probe).clamp(0.0, depth);
+            let wanted = level(probe);
+            // A footprint wider than a tile: every tile is the same texel, so the medium
+            // averaged over a block of `2^m` by `2^m` tiles (level `-m`) is the root's, and
+            // trilinear lookups at level 0 are the root too. One step crosses the block.
+            let block = (-wanted.ceil()).min(MAX_BLOCK_LEVEL);
+            if block >= 1.0 {
+                let size = block.exp2();
+                let lo = DVec3::new(
+                    (p.x / size).floor() * size,
+                    (p.y / size).floor() * size,
+                    0.0,
+                );
+                let hi = lo + DVec3::new(size, size, 1.0);
+                let next = exit_of(a, dir, inv_dir, lo, hi, probe)
+                    .max(f + tiny)
+                    .min(f_end);
+                steps += 1;
+                let step = Step {
+                    f0: f,
+                    f1: next,
+                    coarse: Some(0),
+                    fine: Some(0),
+                    w_fine: 0.0,
+                    level: 0,
+                    voxel: size,
+                };
+                if !visit(&step) {
+                    return steps;
+                }
+                f = next;
+                continue;
+            }
+            let lambda = wanted.clamp(0.0, depth);
             let (lf, lc) = (lambda.floor() as u32, lambda.ceil() as u32);
             let w_fine = lambda - lf as f64;
             let tile = (p.x.floor() as i64, p.y.floor() as i64);
@@ -594,23 +661,9 @@ impl RenderTexel {
                 lo += DVec3::new(inset, inset, if keep_lo_z { 0.0 } else { inset });
                 hi -= DVec3::new(inset, inset, if keep_hi_z { 0.0 } else { inset });
             }
-            // The cell's exit: the nearest face ahead of the probe. A face at or behind the probe
-            // is a rounding artefact (the probe lies on it, moving along it by a negligible
-            // amount): it is not the way out, and taking it would creep in tiny steps.
-            let mut exit = 1.0f64;
-            for k in 0..3 {
-                let e = if dir[k] > 0.0 {
-                    (hi[k] - a[k]) * inv_dir[k]
-                } else if dir[k] < 0.0 {
-                    (lo[k] - a[k]) * inv_dir[k]
-                } else {
-                    continue;
-                };
-                if e > probe {
-                    exit = exit.min(e);
-                }
-            }
-            let next = exit.max(f + tiny).min(f_end);
+            let next = exit_of(a, dir, inv_dir, lo, hi, probe)
+                .max(f + tiny)
+                .min(f_end);
             steps += 1;
             // Coarse: the node at `lf`, or the terminal node that stands for it; fine: the node
             // found, unless the octant was empty.
@@ -630,6 +683,7 @@ impl RenderTexel {
                     fine,
                     w_fine,
                     level: lc,
+                    voxel: 1.0 / (1u64 << lc) as f64,
                 };
                 if !visit(&step) {
                     return steps;
@@ -700,6 +754,63 @@ mod tests {
             |_| true,
         );
         assert_eq!(steps, 0);
+    }
+
+    #[test]
+    fn a_footprint_wider_than_a_tile_walks_blocks_of_tiles_at_the_root() {
+        // Level -m: one step per aligned block of 2^m x 2^m tiles (the whole slab), reading the
+        // root, and the steps cover the path without gaps; between levels 0 and -1 (ceil 0)
+        // steps are single tiles, as before.
+        let texel = lawn();
+        let mut rng = crate::math::Rng::new(72);
+        for _ in 0..40 {
+            let a = DVec3::new(
+                rng.range(-50.0, 50.0),
+                rng.range(-50.0, 50.0),
+                rng.range(0.0, 1.0),
+            );
+            let b = DVec3::new(
+                rng.range(-50.0, 50.0),
+                rng.range(-50.0, 50.0),
+                rng.range(0.0, 1.0),
+            );
+            for (lambda, side) in [(-3.3, 8.0), (-1.0, 2.0), (-5.0, 32.0), (-0.4, 1.0)] {
+                let mut last = 0.0;
+                let mut n = 0u64;
+                let steps = texel.walk(
+                    a,
+                    b,
+                    |_| lambda,
+                    |s| {
+                        assert!((s.f0 - last).abs() < 1e-12, "a gap at {last} .. {}", s.f0);
+                        last = s.f1;
+                        n += 1;
+                        // Both ends and the middle in one block of `side` tiles.
+                        let block = |f: f64| {
+                            let p = a + (b - a) * f;
+                            ((p.x / side).floor(), (p.y / side).floor())
+                        };
+                        let mid = block(0.5 * (s.f0 + s.f1));
+                        let inset = 1e-9;
+                        assert_eq!(block(s.f0 + inset), mid);
+                        assert_eq!(block(s.f1 - inset), mid);
+                        assert_eq!(s.voxel, side);
+                        if side > 1.0 {
+                            assert_eq!((s.coarse, s.fine, s.level), (Some(0), Some(0), 0));
+                        }
+                        true
+                    },
+                );
+                assert!((last - 1.0).abs() < 1e-12, "the path ends at {last}");
+                assert_eq!(steps, n);
+                // At most one step per block line crossed, plus the first.
+                let lines = ((a.x / side).floor() - (b.x / side).floor()).abs()
+                    + ((a.y / side).floor() - (b.y / side).floor()).abs();
+                if side > 1.0 {
+                    assert!(n as f64 <= lines + 1.0, "{n} steps for {lines} block lines");
+                }
+            }
+        }
     }
 
     #[test]
@@ -862,6 +973,7 @@ mod tests {
             fine: None,
             w_fine,
             level,
+            voxel: 1.0 / (1u64 << level) as f64,
         }
     }
 

@@ -5,6 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::format::vtex::Texel;
+use crate::map::merge::{is_affine, merge_affine};
 use crate::map::patch::Patch;
 use crate::map::{FLAG_DEGENERATE, MapOptions, build_patches};
 use crate::render::bvh::Bvh;
@@ -35,6 +36,7 @@ struct SceneFile {
     shadow_skip: Option<f64>,
     shadows: Option<bool>,
     lookup: Option<Lookup>,
+    merge_shells: Option<bool>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -293,6 +295,8 @@ pub struct Shell {
     pub texel: u32,
     /// The material of the opaque base surface, if rendered.
     pub base: Option<u32>,
+    /// Whether the shell map is affine (`map::merge::is_affine`): one Jacobian everywhere.
+    pub affine: bool,
 }
 
 /// An opaque primitive under the opaque BVH.
@@ -341,7 +345,10 @@ pub struct Scene {
     pub lookup: Lookup,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
+    /// The shells rendered: the patches read, neighbours on one affine map merged.
     pub shells: Vec<Shell>,
+    /// The patches read (live ones), before merging.
+    pub patches: usize,
     pub texels: Vec<RenderTexel>,
     /// The opaque primitives: triangles and the shells' bases where rendered.
     pub opaque: Vec<Opaque>,
@@ -638,6 +645,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
 
     // Texel surfaces.
     let mut shells = Vec::new();
+    let mut patch_count = 0usize;
     let mut texels = Vec::new();
     for (i, t) in desc.texel.iter().enumerate() {
         let where_ = |why: String| at("texel", Some(i), format!("texel {i}: {why}"));
@@ -731,7 +739,16 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         };
         let index = texels.len() as u32;
         texels.push(RenderTexel::from_texel(&texel));
-        shells.extend(patches.into_iter().map(|patch| Shell {
+        // Neighbour patches that share one affine shell map become one shell (`map::merge`):
+        // a ray crosses its faces once, not once per patch.
+        patch_count += patches.len();
+        let merged = if desc.merge_shells.unwrap_or(true) {
+            merge_affine(&patches)
+        } else {
+            patches
+        };
+        shells.extend(merged.into_iter().map(|patch| Shell {
+            affine: is_affine(&patch),
             faces: patch.faces(),
             patch,
             texel: index,
@@ -847,6 +864,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         shell_bvh: Bvh::build(&shell_boxes),
         triangles,
         shells,
+        patches: patch_count,
         texels,
         scale,
     };

@@ -86,7 +86,13 @@ pub struct Image {
 pub struct RenderStats {
     pub primary_rays: u64,
     pub shadow_rays: u64,
+    /// Octree steps of every walk, view and shadow rays together.
     pub voxel_steps: u64,
+    /// Of those, the shadow rays' steps.
+    pub shadow_steps: u64,
+    /// Points of the medium shaded (each with its lights' shadow and reflectance, computed or
+    /// reused from the ray's last).
+    pub shading_points: u64,
 }
 
 impl RenderStats {
@@ -94,6 +100,8 @@ impl RenderStats {
         self.primary_rays += o.primary_rays;
         self.shadow_rays += o.shadow_rays;
         self.voxel_steps += o.voxel_steps;
+        self.shadow_steps += o.shadow_steps;
+        self.shading_points += o.shading_points;
     }
 }
 
@@ -486,6 +494,7 @@ impl<'a> Tracer<'a> {
                 },
             );
             stats.voxel_steps += nsteps;
+            stats.shadow_steps += nsteps;
             if depth >= SHADOW_DEPTH_MAX {
                 return 0.0;
             }
@@ -674,7 +683,11 @@ impl<'a> Tracer<'a> {
                 continue;
             }
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
-            let kappa = footprint_scale(&texture_jacobian(&shell.patch, mid), d);
+            let j_mid = texture_jacobian(&shell.patch, mid);
+            let kappa = footprint_scale(&j_mid, d);
+            // An affine shell (one merged from a flat grid, or any flat parallelogram) has one
+            // Jacobian everywhere.
+            let j_const = shell.affine.then_some(j_mid);
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
@@ -682,7 +695,10 @@ impl<'a> Tracer<'a> {
             let mut finders = Finders::new();
             let visit = |step: &Step| {
                 // The medium at the step's middle: the nearest cells, or trilinear.
+                // (Level 0 is one cell per tile, every tile the same: its trilinear
+                // interpolation is the cell's own value.)
                 let taps = match lookup {
+                    _ if step.level == 0 => Taps::nearest(step),
                     Lookup::Nearest => Taps::nearest(step),
                     Lookup::Trilinear | Lookup::Smooth => {
                         let p = a + (b - a) * (0.5 * (step.f0 + step.f1));
@@ -696,9 +712,8 @@ impl<'a> Tracer<'a> {
                 }
                 // A step through a uniform (collapsed) cell larger than the wanted voxel is
                 // shaded once per wanted voxel, so lighting can vary along it.
-                let voxel = 1.0 / (1u64 << step.level) as f64;
                 let span = (step.f1 - step.f0) * len;
-                let parts = ((span / voxel).ceil() as usize).clamp(1, 64);
+                let parts = ((span / step.voxel).ceil() as usize).clamp(1, 64);
                 // The step's SGGX matrix, for its shadow rays' slab factor (only if it has any;
                 // from its nearest cells: the factor is a clamped estimate anyway).
                 let mut s_tex: Option<Sym3> = None;
@@ -724,8 +739,12 @@ impl<'a> Tracer<'a> {
                     let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * fm;
                     let t = iv.t0 + dt * fm;
                     let x = o + d * t;
-                    let jt = texture_jacobian(&shell.patch, uvw);
-                    let a_world = Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()));
+                    // The Jacobian and the world-space matrix only where a shadow ray or a
+                    // reflectance is computed, not where both are reused.
+                    let mut jt_at: Option<DMat3> = j_const;
+                    let mut jt =
+                        || *jt_at.get_or_insert_with(|| texture_jacobian(&shell.patch, uvw));
+                    let mut a_world: Option<Sym3> = None;
                     let r = slope * t;
                     let mut local = s.ambient * albedo;
                     // Parts that add little light reuse the last shadow and reflectance
@@ -733,6 +752,7 @@ impl<'a> Tracer<'a> {
                     // reflectance too: fitted views' RMSE within 0.0001, held out within
                     // 0.0009, 18% less time on the peer benchmark's near bush field).
                     let cheap = transmittance * alpha < SHADOW_REUSE_BELOW;
+                    stats.shading_points += 1;
                     for (li, light) in s.lights.iter().enumerate() {
                         let (l, e, dist) = light.toward(x);
                         let reuse = last_shadow.get(li).copied().flatten().filter(|_| cheap);
@@ -748,7 +768,7 @@ impl<'a> Tracer<'a> {
                                     skip: None,
                                     slab: slab_factor(
                                         s_tex.get_or_insert_with(|| blend_sggx(texel, step)),
-                                        &jt,
+                                        &jt(),
                                         l,
                                     ),
                                 };
@@ -763,7 +783,11 @@ impl<'a> Tracer<'a> {
                             let f = match last_refl.get(li).copied().flatten().filter(|_| cheap) {
                                 Some(f) => f,
                                 None => {
-                                    let f = reflectance_fast(&a_world, v, l, &texel.phong);
+                                    let a_world = a_world.get_or_insert_with(|| {
+                                        let jt = jt();
+                                        Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()))
+                                    });
+                                    let f = reflectance_fast(a_world, v, l, &texel.phong);
                                     if let Some(slot) = last_refl.get_mut(li) {
                                         *slot = Some(f);
                                     }

@@ -11,7 +11,7 @@
 //! `[x, x + 1] / 2^m` in `s`, `y` in `t`, `z` in `w` (of its tile).
 
 use crate::format::vtex::Texel;
-use crate::math::Sym3;
+use crate::math::{Sym3, ceil, floor};
 use crate::render::shading::PhongParams;
 use crate::voxelize::SourceTriangle;
 use glam::DVec3;
@@ -336,7 +336,7 @@ impl RenderTexel {
     ) {
         let n = 1i64 << level;
         let q = p * n as f64 - DVec3::splat(0.5);
-        let i = q.floor();
+        let i = DVec3::new(floor(q.x), floor(q.y), floor(q.z));
         let f = q - i;
         let i = (i.x as i64, i.y as i64, i.z as i64);
         let wx = [1.0 - f.x, f.x];
@@ -551,12 +551,12 @@ impl RenderTexel {
             // A footprint wider than a tile: every tile is the same texel, so the medium
             // averaged over a block of `2^m` by `2^m` tiles (level `-m`) is the root's, and
             // trilinear lookups at level 0 are the root too. One step crosses the block.
-            let block = (-wanted.ceil()).min(MAX_BLOCK_LEVEL);
+            let block = (-ceil(wanted)).min(MAX_BLOCK_LEVEL);
             if block >= 1.0 {
                 let size = block.exp2();
                 let lo = DVec3::new(
-                    (p.x / size).floor() * size,
-                    (p.y / size).floor() * size,
+                    floor(p.x / size) * size,
+                    floor(p.y / size) * size,
                     0.0,
                 );
                 let hi = lo + DVec3::new(size, size, 1.0);
@@ -580,9 +580,9 @@ impl RenderTexel {
                 continue;
             }
             let lambda = wanted.clamp(0.0, depth);
-            let (lf, lc) = (lambda.floor() as u32, lambda.ceil() as u32);
+            let (lf, lc) = (floor(lambda) as u32, ceil(lambda) as u32);
             let w_fine = lambda - lf as f64;
-            let tile = (p.x.floor() as i64, p.y.floor() as i64);
+            let tile = (floor(p.x) as i64, floor(p.y) as i64);
             let leaf = |x: f64| ((x * full as f64).max(0.0) as u64).min(full - 1);
             let (x, y, z) = (
                 leaf(p.x - tile.0 as f64),

@@ -713,7 +713,7 @@ impl<'a> Tracer<'a> {
                 // A step through a uniform (collapsed) cell larger than the wanted voxel is
                 // shaded once per wanted voxel, so lighting can vary along it.
                 let span = (step.f1 - step.f0) * len;
-                let parts = ((span / step.voxel).ceil() as usize).clamp(1, 64);
+                let parts = (crate::math::ceil(span / step.voxel) as usize).clamp(1, 64);
                 // The step's SGGX matrix, for its shadow rays' slab factor (only if it has any;
                 // from its nearest cells: the factor is a clamped estimate anyway).
                 let mut s_tex: Option<Sym3> = None;

@@ -260,7 +260,8 @@ pub fn carlson_rg(x: f64, y: f64, z: f64) -> f64 {
 /// for the sign of a zero result (`floor(-0.0)` is `0.0` here).
 #[inline]
 pub fn floor(x: f64) -> f64 {
-    if !(x.abs() < 4.0e15) {
+    // (NaN fails the comparison and is returned as it is.)
+    if x.abs() >= 4.0e15 || x.is_nan() {
         return x;
     }
     let t = x as i64 as f64;
@@ -345,8 +346,26 @@ mod tests {
     #[test]
     fn floor_and_ceil_match_the_library_ones() {
         let mut rng = Rng::new(3);
-        let mut xs = vec![0.0, -0.5, 0.5, -1.0, 1.0, 2.0 - 1e-16, -1e-300, 4.0e15 - 0.5, -4.0e15 + 0.5];
-        xs.extend([5e15, -9e18, 1e300, f64::INFINITY, f64::NEG_INFINITY, f64::MAX, f64::MIN]);
+        let mut xs = vec![
+            0.0,
+            -0.5,
+            0.5,
+            -1.0,
+            1.0,
+            2.0 - 1e-16,
+            -1e-300,
+            4.0e15 - 0.5,
+            -4.0e15 + 0.5,
+        ];
+        xs.extend([
+            5e15,
+            -9e18,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MAX,
+            f64::MIN,
+        ]);
         for _ in 0..10000 {
             let e = rng.range(-20.0, 50.0);
             xs.push(rng.range(-1.0, 1.0) * e.exp2());

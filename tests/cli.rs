@@ -878,6 +878,65 @@ mod render {
     }
 
     #[test]
+    fn shell_level_of_detail_keeps_the_picture_and_leaves_the_reference_alone() {
+        // The hill's 578 curved patches are a grid: a tree of merged shells, used where a node
+        // is within a quarter of the cone's radius of its patches. The picture stays that of
+        // the patches (a shift of a fraction of a footprint where a ray crosses a node: RMSE
+        // well under the 1-spp error, which is about 0.03 here), the same at any thread count;
+        // the reference traces the patches whatever `shell_lod` says.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let write = |name: &str, lod: &str| {
+            let text = format!(
+                "shell_lod = {lod}\nbackground = [0.5, 0.6, 0.8]\n[camera]\neye = [1.0, -1.6, 1.1]\ntarget = [1.0, 0.6, 0.1]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 16\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.06\ntiles = [12.0, 12.0]\n",
+                fixture("bases/hill.obj").display(),
+                fixture("samples/lawn.obj").display()
+            );
+            std::fs::write(d.join(name), text).unwrap();
+        };
+        write("lod.toml", "0.25");
+        write("off.toml", "0");
+        write("bad.toml", "-1");
+        let render = |scene: &str, out: &str, threads: usize, extra: &[&str]| {
+            let mut args = vec!["render", scene, "-o", out, "--json", "-q"];
+            args.extend(extra);
+            let o = vtex_in(d, &args, Some(threads));
+            assert!(o.status.success(), "{scene}: {}", stderr(&o));
+            (json(&o), std::fs::read(d.join(out)).unwrap())
+        };
+        let (v, a) = render("lod.toml", "lod1.exr", 1, &[]);
+        let (_, b) = render("lod.toml", "lod2.exr", 2, &[]);
+        let (w, _) = render("off.toml", "off.exr", 2, &[]);
+        assert!(a == b, "thread count changes the image");
+        assert_eq!(v["shells"].as_u64(), Some(578));
+        assert!(v["lod_shells"].as_u64().unwrap() > 100, "{v}");
+        assert_eq!(w["lod_shells"].as_u64(), Some(0));
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads").pixels;
+        let (m, u) = (read("lod1.exr"), read("off.exr"));
+        let sq: f64 = m
+            .iter()
+            .zip(&u)
+            .flat_map(|(p, q)| (0..3).map(move |c| ((p[c] - q[c]) as f64).powi(2)))
+            .sum();
+        let rmse = (sq / (3 * m.len()) as f64).sqrt();
+        assert!(
+            rmse > 0.0 && rmse < 0.01,
+            "with and without the tree: RMSE {rmse}"
+        );
+        let (_, r1) = render("lod.toml", "r1.exr", 2, &["--reference", "--spp", "2"]);
+        let (_, r2) = render("off.toml", "r2.exr", 2, &["--reference", "--spp", "2"]);
+        assert!(r1 == r2, "the reference depends on shell_lod");
+        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("bad.toml") && stderr(&o).contains("shell_lod"),
+            "{}",
+            stderr(&o)
+        );
+        assert!(!d.join("bad.exr").exists());
+    }
+
+    #[test]
     fn render_reports_the_contract_keys_and_is_thread_independent() {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();

@@ -163,28 +163,22 @@ fn chains(
     out
 }
 
-/// Merge the patches of one texel surface: every maximal rectangle of neighbour patches that
-/// share one affine shell map (rows along `u` first, then rows of equal length along `v`)
-/// becomes one patch. The others are kept as they are. The result covers the same shells with
-/// the same texel coordinates (up to whole tiles), in the order of each merge's first patch.
-pub fn merge_affine(patches: &[Patch]) -> Vec<Patch> {
-    if patches.len() < 2 {
-        return patches.to_vec();
-    }
-    let (mut p_mag, mut st_mag) = (0.0f64, 0.0f64);
-    for q in patches {
-        for c in 0..4 {
-            p_mag = p_mag.max(q.p[c].abs().max_element());
-            st_mag = st_mag.max(q.st[c].abs().max_element());
-        }
-    }
-    let tol = tolerances(p_mag, st_mag);
-    let flat: Vec<bool> = patches.iter().map(|q| affine(q, &tol)).collect();
-
-    // Rows along u: patch j follows i when j's side 0-3 is i's side 1-2.
+/// Maximal rectangles of neighbour patches: rows along `u` (patch `b` follows `a` when `b`'s
+/// side 0-3 is `a`'s side 1-2, bitwise, and `link_u(a, b)`), then rows of equal length along `v`
+/// (row `s` follows row `r` when each of its patches' side 0-1 is the one below's side 3-2 and
+/// `link_v(below, above)`), at most `MAX_SPAN` tiles along each side. Each rectangle is its rows
+/// bottom to top, each row its patches along `u`, in the order of their first patch; every
+/// patch is in one rectangle (a patch on its own is a 1 x 1 rectangle). Only `eligible`
+/// patches are linked.
+pub fn rectangles(
+    patches: &[Patch],
+    eligible: &[bool],
+    link_u: impl Fn(&Patch, &Patch) -> bool,
+    link_v: impl Fn(&Patch, &Patch) -> bool,
+) -> Vec<Vec<Vec<usize>>> {
     let mut by_left: HashMap<Key, usize> = HashMap::new();
     for (i, q) in patches.iter().enumerate() {
-        if flat[i] {
+        if eligible[i] {
             by_left.entry(key(q.p[0], q.p[3])).or_insert(i);
         }
     }
@@ -193,69 +187,98 @@ pub fn merge_affine(patches: &[Patch]) -> Vec<Patch> {
         .enumerate()
         .map(|(i, a)| {
             let j = *by_left.get(&key(a.p[1], a.p[2]))?;
-            (flat[i] && j != i && continues(a, &patches[j], &tol, (1, 0))).then_some(j)
+            (eligible[i] && j != i && link_u(a, &patches[j])).then_some(j)
         })
         .collect();
     let span = |q: &Patch, k: usize, uv: usize| (q.st[uv] - q.st[0]).abs().max_element() * k as f64;
     let rows = chains(patches.len(), &next_u, |chain, _| {
         span(&patches[chain[0]], chain.len() + 1, 1) <= MAX_SPAN
     });
-    let row_patch: Vec<Patch> = rows
-        .iter()
-        .map(|r| {
-            let (a, z) = (&patches[r[0]], &patches[r[r.len() - 1]]);
-            spanning(a, [a.p[0], z.p[1], z.p[2], a.p[3]], r.len(), 1)
-        })
-        .collect();
-
-    // Rows of equal length along v: row s follows row r when s's bottom side is r's top side.
     let mut by_bottom: HashMap<Key, usize> = HashMap::new();
-    for (r, m) in row_patch.iter().enumerate() {
-        if flat[rows[r][0]] {
-            by_bottom.entry(key(m.p[0], m.p[1])).or_insert(r);
+    for (r, row) in rows.iter().enumerate() {
+        let q = &patches[row[0]];
+        if eligible[row[0]] {
+            by_bottom.entry(key(q.p[0], q.p[1])).or_insert(r);
         }
     }
-    let next_v: Vec<Option<usize>> = row_patch
+    let next_v: Vec<Option<usize>> = rows
         .iter()
         .enumerate()
-        .map(|(r, m)| {
-            let s = *by_bottom.get(&key(m.p[3], m.p[2]))?;
-            (flat[rows[r][0]]
-                && s != r
-                && rows[s].len() == rows[r].len()
-                && continues(m, &row_patch[s], &tol, (3, 0)))
-            .then_some(s)
+        .map(|(r, row)| {
+            let q = &patches[row[0]];
+            let s = *by_bottom.get(&key(q.p[3], q.p[2]))?;
+            let above = &rows[s];
+            let joined = s != r
+                && above.len() == row.len()
+                && row.iter().zip(above).all(|(&a, &b)| {
+                    let (a, b) = (&patches[a], &patches[b]);
+                    key(a.p[3], a.p[2]) == key(b.p[0], b.p[1]) && link_v(a, b)
+                });
+            joined.then_some(s)
         })
         .collect();
     let blocks = chains(rows.len(), &next_v, |chain, _| {
         span(&patches[rows[chain[0]][0]], chain.len() + 1, 3) <= MAX_SPAN
     });
+    blocks
+        .into_iter()
+        .map(|b| b.into_iter().map(|r| rows[r].clone()).collect())
+        .collect()
+}
 
+/// Merge the patches of one texel surface: every maximal rectangle of neighbour patches that
+/// share one affine shell map (rows along `u` first, then rows of equal length along `v`)
+/// becomes one patch. The others are kept as they are. The result covers the same shells with
+/// the same texel coordinates (up to whole tiles), in the order of each merge's first patch.
+pub fn merge_affine(patches: &[Patch]) -> Vec<Patch> {
+    if patches.len() < 2 {
+        return patches.to_vec();
+    }
+    let tol = tolerance_of(patches);
+    let flat: Vec<bool> = patches.iter().map(|q| affine(q, &tol)).collect();
+    let blocks = rectangles(
+        patches,
+        &flat,
+        |a, b| continues(a, b, &tol, (1, 0)),
+        |a, b| continues(a, b, &tol, (3, 0)),
+    );
     let mut out: Vec<(usize, Patch)> = Vec::with_capacity(blocks.len());
     for b in &blocks {
-        let (k, l) = (rows[b[0]].len(), b.len());
-        let first = &patches[rows[b[0]][0]];
-        let (bottom, top) = (&row_patch[b[0]], &row_patch[b[l - 1]]);
-        let m = spanning(first, [bottom.p[0], bottom.p[1], top.p[2], top.p[3]], k, l);
+        let (k, l) = (b[0].len(), b.len());
+        let first = &patches[b[0][0]];
+        let (bl, br) = (&patches[b[0][0]], &patches[b[0][k - 1]]);
+        let (tl, tr) = (&patches[b[l - 1][0]], &patches[b[l - 1][k - 1]]);
+        let m = spanning(first, [bl.p[0], br.p[1], tr.p[2], tl.p[3]], k, l);
         let exact = (k, l) == (1, 1)
-            || b.iter().enumerate().all(|(j, &r)| {
-                rows[r]
-                    .iter()
+            || b.iter().enumerate().all(|(j, row)| {
+                row.iter()
                     .enumerate()
                     .all(|(i, &q)| fits(&m, &patches[q], (i, j), (k, l), &tol))
             });
         if exact {
-            out.push((rows[b[0]][0], if (k, l) == (1, 1) { *first } else { m }));
+            out.push((b[0][0], if (k, l) == (1, 1) { *first } else { m }));
         } else {
             // A run that drifts off its own map (unequal spacing within the tolerance per
             // patch): keep its patches.
-            for &r in b {
-                out.extend(rows[r].iter().map(|&q| (q, patches[q])));
+            for row in b {
+                out.extend(row.iter().map(|&q| (q, patches[q])));
             }
         }
     }
     out.sort_by_key(|(first, _)| *first);
     out.into_iter().map(|(_, q)| q).collect()
+}
+
+/// The tolerances for a patch set, from the magnitude of its coordinates.
+fn tolerance_of(patches: &[Patch]) -> Tol {
+    let (mut p_mag, mut st_mag) = (0.0f64, 0.0f64);
+    for q in patches {
+        for c in 0..4 {
+            p_mag = p_mag.max(q.p[c].abs().max_element());
+            st_mag = st_mag.max(q.st[c].abs().max_element());
+        }
+    }
+    tolerances(p_mag, st_mag)
 }
 
 #[cfg(test)]

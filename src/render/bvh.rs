@@ -225,6 +225,23 @@ fn slab_range(n: &BvhNode, o: Vec3, inv: Vec3) -> (Vec3, Vec3) {
     )
 }
 
+/// The ray's parameter range `(near, far)` inside the box `lo..hi` (`near > far`: missed), with
+/// the same care for rays on a slab's plane as the walk (`inv` is `1 / d`).
+#[inline]
+pub fn box_range(lo: Vec3, hi: Vec3, o: Vec3, inv: Vec3) -> (f32, f32) {
+    let (a, b) = slab_range(
+        &BvhNode {
+            lo,
+            hi,
+            first: 0,
+            count: 0,
+        },
+        o,
+        inv,
+    );
+    (a.max_element(), b.min_element())
+}
+
 fn entry(n: &BvhNode, o: Vec3, inv: Vec3) -> f32 {
     slab_range(n, o, inv).0.max_element()
 }

@@ -554,11 +554,7 @@ impl RenderTexel {
             let block = (-ceil(wanted)).min(MAX_BLOCK_LEVEL);
             if block >= 1.0 {
                 let size = block.exp2();
-                let lo = DVec3::new(
-                    floor(p.x / size) * size,
-                    floor(p.y / size) * size,
-                    0.0,
-                );
+                let lo = DVec3::new(floor(p.x / size) * size, floor(p.y / size) * size, 0.0);
                 let hi = lo + DVec3::new(size, size, 1.0);
                 let next = exit_of(a, dir, inv_dir, lo, hi, probe)
                     .max(f + tiny)

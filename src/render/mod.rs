@@ -2,6 +2,7 @@
 
 pub mod bvh;
 pub mod image;
+pub mod lod;
 pub mod medium;
 pub mod scene;
 pub mod shading;

@@ -37,6 +37,7 @@ struct SceneFile {
     shadows: Option<bool>,
     lookup: Option<Lookup>,
     merge_shells: Option<bool>,
+    shell_lod: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -299,6 +300,14 @@ pub struct Shell {
     pub affine: bool,
 }
 
+/// What the shell BVH holds: a shell, or the root of a level-of-detail tree over a grid of
+/// shells (`render::lod`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ShellItem {
+    Shell(u32),
+    Tree(u32),
+}
+
 /// An opaque primitive under the opaque BVH.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Opaque {
@@ -345,7 +354,8 @@ pub struct Scene {
     pub lookup: Lookup,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
-    /// The shells rendered: the patches read, neighbours on one affine map merged.
+    /// The shells rendered: the patches read, neighbours on one affine map merged, and the
+    /// inner nodes of the level-of-detail trees.
     pub shells: Vec<Shell>,
     /// The patches read (live ones), before merging.
     pub patches: usize,
@@ -353,7 +363,16 @@ pub struct Scene {
     /// The opaque primitives: triangles and the shells' bases where rendered.
     pub opaque: Vec<Opaque>,
     pub opaque_bvh: Bvh,
+    /// Over `shell_items`.
     pub shell_bvh: Bvh,
+    pub shell_items: Vec<ShellItem>,
+    /// The nodes of every level-of-detail tree.
+    pub lod: Vec<crate::render::lod::LodNode>,
+    /// How many of `shells` are the trees' inner nodes (the last of each texel's).
+    pub lod_shells: usize,
+    /// A tree node stands for its shells where its error is at most this fraction of the cone's
+    /// radius (0: never).
+    pub shell_lod: f64,
     /// A length scale of the scene (its bounding box diagonal), for ray offsets.
     pub scale: f64,
 }
@@ -646,6 +665,17 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     // Texel surfaces.
     let mut shells = Vec::new();
     let mut patch_count = 0usize;
+    let mut shell_items = Vec::new();
+    let mut lod = Vec::new();
+    let mut lod_shells = 0usize;
+    let shell_lod = desc.shell_lod.unwrap_or(crate::render::lod::DEFAULT_LOD);
+    if !(shell_lod.is_finite() && shell_lod >= 0.0) {
+        return Err(Error::input(
+            path,
+            None,
+            format!("shell_lod {shell_lod}: expected a finite number >= 0"),
+        ));
+    }
     let mut texels = Vec::new();
     for (i, t) in desc.texel.iter().enumerate() {
         let where_ = |why: String| at("texel", Some(i), format!("texel {i}: {why}"));
@@ -747,12 +777,56 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         } else {
             patches
         };
-        shells.extend(merged.into_iter().map(|patch| Shell {
+        // Level-of-detail trees over the grids among them; their inner nodes' shells follow
+        // this texel's own.
+        let first = shells.len() as u32;
+        let base_of_nodes = first + merged.len() as u32;
+        let mut node_patches = Vec::new();
+        let mut in_tree = vec![false; merged.len()];
+        if shell_lod > 0.0 {
+            let all = vec![true; merged.len()];
+            let continues = |a: DVec2, b: DVec2, c: DVec2, e: DVec2| {
+                let (d1, d2) = (a - b, c - e);
+                (d1 - d1.round()).abs().max_element() < 1e-6 * (1.0 + a.abs().max_element())
+                    && (d1 - d2).abs().max_element() < 1e-6 * (1.0 + a.abs().max_element())
+            };
+            let grids = crate::map::merge::rectangles(
+                &merged,
+                &all,
+                |a, b| continues(a.st[1], b.st[0], a.st[2], b.st[3]),
+                |a, b| continues(a.st[3], b.st[0], a.st[2], b.st[1]),
+            );
+            for g in &grids {
+                if let Some(root) = crate::render::lod::build_tree(
+                    &merged,
+                    g,
+                    first,
+                    base_of_nodes,
+                    &mut node_patches,
+                    &mut lod,
+                ) {
+                    shell_items.push(ShellItem::Tree(root));
+                    for &q in g.iter().flatten() {
+                        in_tree[q] = true;
+                    }
+                }
+            }
+        }
+        for (q, inside) in in_tree.iter().enumerate() {
+            if !inside {
+                shell_items.push(ShellItem::Shell(first + q as u32));
+            }
+        }
+        // The tree nodes' shells have no base: the patches' bases are the opaque surface.
+        lod_shells += node_patches.len();
+        let with_base = merged.into_iter().map(|q| (q, base_material));
+        let nodes = node_patches.into_iter().map(|q| (q, None));
+        shells.extend(with_base.chain(nodes).map(|(patch, base)| Shell {
             affine: is_affine(&patch),
             faces: patch.faces(),
             patch,
             texel: index,
-            base: base_material,
+            base,
         }));
     }
 
@@ -861,7 +935,19 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         materials,
         opaque,
         opaque_bvh: Bvh::build(&opaque_boxes),
-        shell_bvh: Bvh::build(&shell_boxes),
+        shell_bvh: Bvh::build(
+            &shell_items
+                .iter()
+                .map(|item| match *item {
+                    ShellItem::Shell(i) => shell_boxes[i as usize],
+                    ShellItem::Tree(root) => (lod[root as usize].lo, lod[root as usize].hi),
+                })
+                .collect::<Vec<_>>(),
+        ),
+        shell_items,
+        lod,
+        lod_shells,
+        shell_lod,
         triangles,
         shells,
         patches: patch_count,

@@ -28,7 +28,7 @@ use crate::math::{Rng, Sym3};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
 use crate::render::medium::{Finders, RenderTexel, Step, Taps};
-use crate::render::scene::{Lookup, Opaque, Scene, Triangle};
+use crate::render::scene::{Lookup, Opaque, Scene, ShellItem, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use glam::{DMat3, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
@@ -349,12 +349,15 @@ impl<'a> Tracer<'a> {
 
     /// The shell intervals along the ray within `(0, t_max)`, sorted by entry. For the shell
     /// `origin.0` the point `t = 0` has shell coordinates `origin.1` (the ray starts inside it).
+    /// `radius = (r0, slope)`: the cone's radius at `t` is `r0 + slope t`, which picks the
+    /// level of detail of grids of shells (`lod`).
     fn intervals(
         &self,
         o: DVec3,
         d: DVec3,
         t_max: f64,
         origin: Option<(u32, DVec3)>,
+        radius: (f64, f64),
         out: &mut Vec<Interval>,
     ) {
         out.clear();
@@ -364,49 +367,117 @@ impl<'a> Tracer<'a> {
         } else {
             f32::INFINITY
         };
-        s.shell_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
-            let shell = &s.shells[i as usize];
-            let mut c = [Crossing::NONE; 12];
-            let n = shell.patch.crossings_with(&shell.faces, o, d, &mut c);
-            for (ca, cb) in inside_intervals(&c[..n]) {
-                let (ta, tb) = (ca.t, cb.t);
-                if tb <= 0.0 || ta >= t_max || tb <= ta {
-                    continue;
+        let lod = if self.mode == Mode::Reference {
+            0.0
+        } else {
+            s.shell_lod
+        };
+        let (of, inv) = (o.as_vec3(), Vec3::ONE / d.as_vec3());
+        s.shell_bvh.walk(of, d.as_vec3(), tm, |item, limit| {
+            match s.shell_items[item as usize] {
+                ShellItem::Shell(i) => self.push_shell(i, o, d, 0.0, t_max, origin, out),
+                ShellItem::Tree(root) => {
+                    // Down the tree: a node's own shell where its error is within `lod` of the
+                    // cone's radius, its children before that.
+                    let mut stack = [(0u32, 0.0f64); 128];
+                    stack[0] = (root, t_max);
+                    let mut sp = 1;
+                    while sp > 0 {
+                        sp -= 1;
+                        let (n, t_hi) = stack[sp];
+                        let node = &s.lod[n as usize];
+                        let (near, far) = crate::render::bvh::box_range(node.lo, node.hi, of, inv);
+                        let (near, far) = (near.max(0.0) as f64, (far as f64).min(t_hi));
+                        if near > far * (1.0 + 4.0 * f32::EPSILON as f64) {
+                            continue;
+                        }
+                        let switch = if node.count == 0 {
+                            f64::NEG_INFINITY
+                        } else if lod <= 0.0 || !node.error.is_finite() {
+                            f64::INFINITY
+                        } else {
+                            let (r0, slope) = radius;
+                            let need = node.error / lod;
+                            if r0 >= need {
+                                f64::NEG_INFINITY
+                            } else if slope > 0.0 {
+                                (need - r0) / slope
+                            } else {
+                                f64::INFINITY
+                            }
+                        };
+                        if switch < far {
+                            self.push_shell(node.shell, o, d, switch.max(0.0), t_hi, origin, out);
+                        }
+                        if switch > near && sp + node.count as usize <= stack.len() {
+                            for c in node.first..node.first + node.count {
+                                stack[sp] = (c, t_hi.min(switch));
+                                sp += 1;
+                            }
+                        }
+                    }
                 }
-                // A ray that starts inside: its shell coordinates at t = 0 are given for the
-                // origin shell, else found by the inverse map (or, failing that, the exit's).
-                let (ta, ua) = if ta.is_finite() {
-                    (ta, ca.uvw)
-                } else {
-                    let at_origin = match origin {
-                        Some((sh, uvw)) if sh == i => uvw,
-                        _ => shell
-                            .patch
-                            .inverse(o)
-                            .map_or(cb.uvw, |u| u.clamp(DVec3::ZERO, DVec3::ONE)),
-                    };
-                    (0.0, at_origin)
-                };
-                let ub = cb.uvw;
-                // Clip to (0, t_max), moving straight in shell coordinates.
-                let lerp = |t: f64| ua + (ub - ua) * ((t - ta) / (tb - ta));
-                let (t0, uvw0) = if ta < 0.0 { (0.0, lerp(0.0)) } else { (ta, ua) };
-                let (t1, uvw1) = if tb > t_max {
-                    (t_max, lerp(t_max))
-                } else {
-                    (tb, ub)
-                };
-                out.push(Interval {
-                    t0,
-                    t1,
-                    uvw0,
-                    uvw1,
-                    shell: i,
-                });
             }
             Some(limit)
         });
         out.sort_by(|a, b| a.t0.total_cmp(&b.t0).then(a.shell.cmp(&b.shell)));
+    }
+
+    /// Push the intervals of shell `i` along the ray clipped to `(t_from, t_to)`.
+    #[allow(clippy::too_many_arguments)]
+    fn push_shell(
+        &self,
+        i: u32,
+        o: DVec3,
+        d: DVec3,
+        t_from: f64,
+        t_to: f64,
+        origin: Option<(u32, DVec3)>,
+        out: &mut Vec<Interval>,
+    ) {
+        let shell = &self.scene.shells[i as usize];
+        let mut c = [Crossing::NONE; 12];
+        let n = shell.patch.crossings_with(&shell.faces, o, d, &mut c);
+        for (ca, cb) in inside_intervals(&c[..n]) {
+            let (ta, tb) = (ca.t, cb.t);
+            if tb <= t_from || ta >= t_to || tb <= ta {
+                continue;
+            }
+            // A ray that starts inside: its shell coordinates at t = 0 are given for the
+            // origin shell, else found by the inverse map (or, failing that, the exit's).
+            let (ta, ua) = if ta.is_finite() {
+                (ta, ca.uvw)
+            } else {
+                let at_origin = match origin {
+                    Some((sh, uvw)) if sh == i => uvw,
+                    _ => shell
+                        .patch
+                        .inverse(o)
+                        .map_or(cb.uvw, |u| u.clamp(DVec3::ZERO, DVec3::ONE)),
+                };
+                (0.0, at_origin)
+            };
+            let ub = cb.uvw;
+            // Clip to (t_from, t_to), moving straight in shell coordinates.
+            let lerp = |t: f64| ua + (ub - ua) * ((t - ta) / (tb - ta));
+            let (t0, uvw0) = if ta < t_from {
+                (t_from, lerp(t_from))
+            } else {
+                (ta, ua)
+            };
+            let (t1, uvw1) = if tb > t_to {
+                (t_to, lerp(t_to))
+            } else {
+                (tb, ub)
+            };
+            out.push(Interval {
+                t0,
+                t1,
+                uvw0,
+                uvw1,
+                shell: i,
+            });
+        }
     }
 
     /// The fractional octree level for a cone of world radius `r` in a shell whose texture
@@ -434,7 +505,7 @@ impl<'a> Tracer<'a> {
         if self.any_opaque(x, l, eps, dist) {
             return 0.0;
         }
-        self.intervals(x, l, dist, origin, scratch);
+        self.intervals(x, l, dist, origin, (r, 0.0), scratch);
         // The world distance the ray leaves out: `shadow_skip` leaf voxels times the slab
         // factor, so that the surface the light leaves, smeared over a voxel or two by the
         // voxelization, does not shadow itself.
@@ -638,7 +709,7 @@ impl<'a> Tracer<'a> {
         let hit = self.closest_opaque(o, d, 0.0, f64::INFINITY);
         let t_opaque = hit.as_ref().map_or(f64::INFINITY, |h| h.0);
         let mut primary = std::mem::take(&mut scratch.primary);
-        self.intervals(o, d, t_opaque, None, &mut primary);
+        self.intervals(o, d, t_opaque, None, (0.0, slope), &mut primary);
         let mut radiance = DVec3::ZERO;
         let mut transmittance = 1.0;
         let v = -d;

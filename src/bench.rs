@@ -370,13 +370,20 @@ fn bench_scenes(size: u32) -> Vec<(&'static str, String)> {
     ]
 }
 
-/// Grid bases of the patch-count pairs: `(file, quads along x, along y)` over a 10 x 100 plane.
-const GRIDS: [(&str, u32, u32); 2] = [("grid50x500.obj", 50, 500), ("grid5x50.obj", 5, 50)];
+/// Grid bases of the patch-count pairs: `(file, quads along x, along y, rolling)` over a 10 x
+/// 100 plane, flat or rolling (`grid_obj`).
+const GRIDS: [(&str, u32, u32, bool); 4] = [
+    ("grid50x500.obj", 50, 500, false),
+    ("grid5x50.obj", 5, 50, false),
+    ("rolling50x500.obj", 50, 500, true),
+    ("rolling5x50.obj", 5, 50, true),
+];
 
 /// The patch-count pairs (issue 14): lawn and bush fields on a 10 x 100 plane subdivided into
 /// one patch per tile, 50 x 500 tiles against 5 x 50 (texels 10x larger, as tall as wide), at
 /// 160 x 160, from three views: across the field from above the large texels' tops
-/// ("grazing"), from inside the large texels' layer ("low"), and looking down ("steep").
+/// ("grazing"), from inside the large texels' layer ("low"), and looking down ("steep"); flat,
+/// and over a gently rolling field ("-rolling": curved patches, level-of-detail trees).
 fn patch_count_scenes() -> Vec<(String, String)> {
     let soil = [0.2, 0.15, 0.08];
     let views = [
@@ -387,10 +394,11 @@ fn patch_count_scenes() -> Vec<(String, String)> {
     let mut out = Vec::new();
     for (texel, file) in [("lawn", "lawn128.vtex"), ("bush", "bush256.vtex")] {
         for (view, eye, target) in views {
-            for (grid, nx, _) in GRIDS {
+            for (grid, nx, _, rolling) in GRIDS {
                 let height = 10.0 / nx as f64;
+                let kind = if rolling { "-rolling" } else { "" };
                 out.push((
-                    format!("patches-{texel}-{view}-{nx}x{}", nx * 10),
+                    format!("patches-{texel}-{view}{kind}-{nx}x{}", nx * 10),
                     format!(
                         "{SKY}{}{SUN}{}",
                         camera(eye, target, 40.0, 160),
@@ -403,19 +411,20 @@ fn patch_count_scenes() -> Vec<(String, String)> {
     out
 }
 
-/// A flat grid of `nx` by `ny` quads over `[0, 10] x [0, 100]`, as OBJ text (no UVs: one tile
-/// per patch).
-fn grid_obj(nx: u32, ny: u32) -> String {
+/// A grid of `nx` by `ny` quads over `[0, 10] x [0, 100]`, as OBJ text (no UVs: one tile per
+/// patch): flat, or `rolling` over `z = 0.4 sin(0.6 x) cos(0.2 y)`.
+fn grid_obj(nx: u32, ny: u32, rolling: bool) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     for j in 0..=ny {
         for i in 0..=nx {
-            let _ = writeln!(
-                s,
-                "v {} {} 0",
-                i as f32 * 10.0 / nx as f32,
-                j as f32 * 100.0 / ny as f32
-            );
+            let (x, y) = (i as f32 * 10.0 / nx as f32, j as f32 * 100.0 / ny as f32);
+            let z = if rolling {
+                0.4 * (0.6 * x).sin() * (0.2 * y).cos()
+            } else {
+                0.0
+            };
+            let _ = writeln!(s, "v {x} {y} {z}");
         }
     }
     for j in 0..ny {
@@ -440,8 +449,8 @@ fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
         let bytes = crate::io::read_input(&inputs.fixtures.join("bases").join(base))?;
         crate::io::write_atomic(&dir.join(name), &bytes)?;
     }
-    for (name, nx, ny) in GRIDS {
-        crate::io::write_atomic(&dir.join(name), grid_obj(nx, ny).as_bytes())?;
+    for (name, nx, ny, rolling) in GRIDS {
+        crate::io::write_atomic(&dir.join(name), grid_obj(nx, ny, rolling).as_bytes())?;
     }
     // Baked afresh every run (a second each): a texel left from an earlier vtex would measure
     // that vtex's filtering.
@@ -520,6 +529,7 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
                 "voxel_steps": v["voxel_steps"],
                 "shells": v["shells"],
                 "merged_shells": v["merged_shells"],
+                "lod_shells": v["lod_shells"],
                 "shading_points": v["shading_points"],
                 "peak_rss_mb": v["peak_rss_bytes"].as_f64().unwrap_or(0.0) / 1048576.0,
             }),

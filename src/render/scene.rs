@@ -298,6 +298,51 @@ pub struct Shell {
     pub base: Option<u32>,
     /// Whether the shell map is affine (`map::merge::is_affine`): one Jacobian everywhere.
     pub affine: bool,
+    /// For an affine shell, its inverse map `uvw = m (x - origin)`: `(m, origin)`. A ray's
+    /// interval is then a slab test in shell coordinates, not six ray/patch crossings.
+    pub inverse: Option<(glam::DMat3, DVec3)>,
+}
+
+impl Shell {
+    pub fn new(patch: Patch, texel: u32, base: Option<u32>) -> Shell {
+        let affine = is_affine(&patch);
+        let inverse = affine
+            .then(|| {
+                let j = patch.jacobian(0.5, 0.5, 0.5);
+                let det = j.determinant();
+                let scale = j.x_axis.length() * j.y_axis.length() * j.z_axis.length();
+                (det.abs() > 1e-9 * scale && det.is_finite()).then(|| (j.inverse(), patch.p[0]))
+            })
+            .flatten();
+        Shell {
+            faces: patch.faces(),
+            patch,
+            texel,
+            base,
+            affine,
+            inverse,
+        }
+    }
+
+    /// An affine shell's stretch of the ray `o + t d`: `(t_in, t_out, a, b)` with shell
+    /// coordinates `a + b t` along it (the shell is the unit cube there, the ray straight), or
+    /// `None` where it misses (or the shell is not affine). A ray with a zero component on a
+    /// face of the cube counts as inside that slab.
+    pub fn affine_interval(&self, o: DVec3, d: DVec3) -> Option<(f64, f64, DVec3, DVec3)> {
+        let (m, origin) = self.inverse?;
+        let (a, b) = (m * (o - origin), m * d);
+        let (mut ta, mut tb) = (f64::NEG_INFINITY, f64::INFINITY);
+        for k in 0..3 {
+            if b[k] != 0.0 {
+                let (e0, e1) = (-a[k] / b[k], (1.0 - a[k]) / b[k]);
+                ta = ta.max(e0.min(e1));
+                tb = tb.min(e0.max(e1));
+            } else if !(0.0..=1.0).contains(&a[k]) {
+                return None;
+            }
+        }
+        (tb > ta).then_some((ta, tb, a, b))
+    }
 }
 
 /// What the shell BVH holds: a shell, or the root of a level-of-detail tree over a grid of
@@ -821,13 +866,11 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         lod_shells += node_patches.len();
         let with_base = merged.into_iter().map(|q| (q, base_material));
         let nodes = node_patches.into_iter().map(|q| (q, None));
-        shells.extend(with_base.chain(nodes).map(|(patch, base)| Shell {
-            affine: is_affine(&patch),
-            faces: patch.faces(),
-            patch,
-            texel: index,
-            base,
-        }));
+        shells.extend(
+            with_base
+                .chain(nodes)
+                .map(|(patch, base)| Shell::new(patch, index, base)),
+        );
     }
 
     let background = v3(desc.background.unwrap_or([0.0; 3]));
@@ -996,6 +1039,84 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::map::patch::{Crossing, inside_intervals};
+
+    #[test]
+    fn an_affine_shells_slab_interval_is_its_face_crossings_interval() {
+        // Random sheared parallelepipeds (a parallelogram base, one oblique normal and height):
+        // the slab test in shell coordinates gives the interval, and the shell coordinates at
+        // its ends, that the six ray/patch crossings give.
+        let mut rng = crate::math::Rng::new(11);
+        let mut hits = 0;
+        for _ in 0..2000 {
+            let p0 = DVec3::new(
+                rng.range(-2.0, 2.0),
+                rng.range(-2.0, 2.0),
+                rng.range(-1.0, 1.0),
+            );
+            let du = DVec3::new(
+                rng.range(0.5, 2.0),
+                rng.range(-0.3, 0.3),
+                rng.range(-0.2, 0.2),
+            );
+            let dv = DVec3::new(
+                rng.range(-0.3, 0.3),
+                rng.range(0.5, 2.0),
+                rng.range(-0.2, 0.2),
+            );
+            let n = (du.cross(dv).normalize() + rng.unit_vector() * 0.3).normalize();
+            let h = rng.range(0.05, 0.5);
+            let patch = Patch {
+                p: [p0, p0 + du, p0 + du + dv, p0 + dv],
+                n: [n; 4],
+                h: [h; 4],
+                st: [DVec2::ZERO, DVec2::X, DVec2::ONE, DVec2::Y],
+            };
+            let shell = Shell::new(patch, 0, None);
+            assert!(shell.inverse.is_some(), "a parallelepiped is affine");
+            // Rays from outside and from inside, toward random points of the shell.
+            let target = patch.map(
+                rng.range(0.0, 1.0),
+                rng.range(0.0, 1.0),
+                rng.range(0.0, 1.0),
+            );
+            let o = if rng.range(0.0, 1.0) < 0.7 {
+                target + rng.unit_vector() * rng.range(0.5, 4.0)
+            } else {
+                patch.map(
+                    rng.range(0.1, 0.9),
+                    rng.range(0.1, 0.9),
+                    rng.range(0.1, 0.9),
+                )
+            };
+            let d = (target - o + rng.unit_vector() * 0.3).normalize();
+            let mut c = [Crossing::NONE; 12];
+            let k = patch.crossings_with(&shell.faces, o, d, &mut c);
+            let bilinear: Vec<_> = inside_intervals(&c[..k]).collect();
+            match (shell.affine_interval(o, d), bilinear.as_slice()) {
+                (None, []) => {}
+                (Some((ta, tb, a, b)), [(ca, cb)]) => {
+                    hits += 1;
+                    assert!((tb - cb.t).abs() < 1e-9, "exit {tb} vs {}", cb.t);
+                    assert!((a + b * tb - cb.uvw).length() < 1e-7);
+                    if ca.t.is_finite() {
+                        assert!((ta - ca.t).abs() < 1e-9, "entry {ta} vs {}", ca.t);
+                        assert!((a + b * ta - ca.uvw).length() < 1e-7);
+                    } else {
+                        assert!(ta < 0.0, "starts inside");
+                    }
+                }
+                (slab, faces) => {
+                    // A ray that only grazes an edge or corner may be counted by one and not
+                    // the other: its stretch inside is a rounding error long.
+                    let len = slab.map_or(0.0, |(a, b, _, _)| b - a)
+                        + faces.iter().map(|(a, b)| b.t - a.t.max(-1e9)).sum::<f64>();
+                    assert!(len < 1e-6, "slab {slab:?} vs crossings {faces:?}");
+                }
+            }
+        }
+        assert!(hits > 1000, "{hits}");
+    }
 
     #[test]
     fn keyed_values_interpolate_between_keys_and_hold_outside() {

@@ -436,6 +436,28 @@ impl<'a> Tracer<'a> {
         out: &mut Vec<Interval>,
     ) {
         let shell = &self.scene.shells[i as usize];
+        if shell.inverse.is_some() {
+            let Some((ta, tb, a, b)) = shell.affine_interval(o, d) else {
+                return;
+            };
+            let (t0, t1) = (ta.max(t_from), tb.min(t_to));
+            if t1 <= t0 {
+                return;
+            }
+            let at = |t: f64| (a + b * t).clamp(DVec3::ZERO, DVec3::ONE);
+            let uvw0 = match origin {
+                Some((sh, uvw)) if sh == i && ta < 0.0 && t0 == 0.0 => uvw,
+                _ => at(t0),
+            };
+            out.push(Interval {
+                t0,
+                t1,
+                uvw0,
+                uvw1: at(t1),
+                shell: i,
+            });
+            return;
+        }
         let mut c = [Crossing::NONE; 12];
         let n = shell.patch.crossings_with(&shell.faces, o, d, &mut c);
         for (ca, cb) in inside_intervals(&c[..n]) {

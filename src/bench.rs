@@ -508,7 +508,10 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
         let scene = dir.join(format!("{name}.toml"));
         crate::io::write_atomic(&scene, text.as_bytes())?;
         let mut best: Option<Value> = None;
-        for _ in 0..repeat.max(1) {
+        // The patch-count pairs take a tenth of a second each, where this machine's noise is
+        // largest: three times the repeats.
+        let runs = repeat.max(1) * if name.starts_with("patches-") { 3 } else { 1 };
+        for _ in 0..runs {
             let v = render_step(&scene, &dir.join(format!("{name}.png")), None, false)?;
             let better = best
                 .as_ref()

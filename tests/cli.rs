@@ -955,9 +955,17 @@ mod render {
             "primary_rays",
             "shadow_rays",
             "voxel_steps",
+            "shadow_steps",
+            "shading_points",
+            "shells",
+            "merged_shells",
+            "lod_shells",
         ] {
             assert!(v.get(key).is_some(), "missing {key}");
         }
+        // Shadow steps are part of all steps; a lit, shadowed texel has shading points.
+        assert!(v["shadow_steps"].as_u64() <= v["voxel_steps"].as_u64());
+        assert!(v["shading_points"].as_u64().unwrap() > 0);
         assert_eq!(
             (v["width"].as_u64(), v["height"].as_u64(), v["spp"].as_u64()),
             (Some(40), Some(30), Some(1))

@@ -813,7 +813,9 @@ impl<'a> Tracer<'a> {
                 for k in 0..parts {
                     let f0 = step.f0 + (step.f1 - step.f0) * k as f64 / parts as f64;
                     let f1 = step.f0 + (step.f1 - step.f0) * (k + 1) as f64 / parts as f64;
-                    let alpha = 1.0 - (-ext * (f1 - f0) * len).exp();
+                    let tau_part = ext * (f1 - f0) * len;
+                    let e = (-tau_part).exp();
+                    let alpha = 1.0 - e;
                     if transmittance * alpha < 1e-5 {
                         transmittance *= 1.0 - alpha;
                         continue;
@@ -821,11 +823,9 @@ impl<'a> Tracer<'a> {
                     // Shade where the light scatters on average within the part: the
                     // T-alpha weighted mean depth, 1/2 for thin parts, near the front of
                     // dense ones.
-                    let tau_part = ext * (f1 - f0) * len;
                     let g = if tau_part < 1e-4 {
                         0.5
                     } else {
-                        let e = (-tau_part).exp();
                         ((1.0 - (1.0 + tau_part) * e) / (tau_part * (1.0 - e))).clamp(0.0, 0.5)
                     };
                     let fm = f0 + (f1 - f0) * g;

@@ -104,6 +104,58 @@ fn node_error(
     if err.is_finite() { err } else { f64::INFINITY }
 }
 
+/// The trees over one texel surface's shells.
+pub struct Trees {
+    /// The roots (indices into the node list).
+    pub roots: Vec<u32>,
+    /// The inner nodes' shells, to be appended after the surface's own.
+    pub patches: Vec<Patch>,
+    /// Per shell of the surface, whether a tree holds it.
+    pub in_tree: Vec<bool>,
+}
+
+impl Trees {
+    /// No trees over `n` shells.
+    pub fn none(n: usize) -> Trees {
+        Trees {
+            roots: Vec::new(),
+            patches: Vec::new(),
+            in_tree: vec![false; n],
+        }
+    }
+}
+
+/// Trees over every grid among the shells `patches` of one texel surface (scene shells
+/// `first_shell ..`): rectangles of neighbour patches whose texel coordinates continue across
+/// their sides up to whole tiles (the same whole shift at both shared corners). Nodes go into
+/// `nodes`; the inner nodes' shells will be `first_shell + patches.len() ..`.
+pub fn build_trees(patches: &[Patch], first_shell: u32, nodes: &mut Vec<LodNode>) -> Trees {
+    let mut trees = Trees::none(patches.len());
+    let all = vec![true; patches.len()];
+    // `a` meets `b` and `c` meets `e` (texel coordinates at the two shared corners).
+    let continues = |a: DVec2, b: DVec2, c: DVec2, e: DVec2| {
+        let (d1, d2) = (a - b, c - e);
+        let tol = 1e-6 * (1.0 + a.abs().max_element());
+        (d1 - d1.round()).abs().max_element() < tol && (d1 - d2).abs().max_element() < tol
+    };
+    let grids = crate::map::merge::rectangles(
+        patches,
+        &all,
+        |a, b| continues(a.st[1], b.st[0], a.st[2], b.st[3]),
+        |a, b| continues(a.st[3], b.st[0], a.st[2], b.st[1]),
+    );
+    let base = first_shell + patches.len() as u32;
+    for g in &grids {
+        if let Some(root) = build_tree(patches, g, first_shell, base, &mut trees.patches, nodes) {
+            trees.roots.push(root);
+            for &q in g.iter().flatten() {
+                trees.in_tree[q] = true;
+            }
+        }
+    }
+    trees
+}
+
 /// Build the tree over one grid (`rows[j][i]`: indices into `patches`, whose scene shells are
 /// `first_shell + index`) into `nodes`, appending inner nodes' patches to `new_patches` (their
 /// shells will be `shell_base + position` there). `None` when the texel coordinates do not

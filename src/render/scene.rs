@@ -825,43 +825,18 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         // Level-of-detail trees over the grids among them; their inner nodes' shells follow
         // this texel's own.
         let first = shells.len() as u32;
-        let base_of_nodes = first + merged.len() as u32;
-        let mut node_patches = Vec::new();
-        let mut in_tree = vec![false; merged.len()];
-        if shell_lod > 0.0 {
-            let all = vec![true; merged.len()];
-            let continues = |a: DVec2, b: DVec2, c: DVec2, e: DVec2| {
-                let (d1, d2) = (a - b, c - e);
-                (d1 - d1.round()).abs().max_element() < 1e-6 * (1.0 + a.abs().max_element())
-                    && (d1 - d2).abs().max_element() < 1e-6 * (1.0 + a.abs().max_element())
-            };
-            let grids = crate::map::merge::rectangles(
-                &merged,
-                &all,
-                |a, b| continues(a.st[1], b.st[0], a.st[2], b.st[3]),
-                |a, b| continues(a.st[3], b.st[0], a.st[2], b.st[1]),
-            );
-            for g in &grids {
-                if let Some(root) = crate::render::lod::build_tree(
-                    &merged,
-                    g,
-                    first,
-                    base_of_nodes,
-                    &mut node_patches,
-                    &mut lod,
-                ) {
-                    shell_items.push(ShellItem::Tree(root));
-                    for &q in g.iter().flatten() {
-                        in_tree[q] = true;
-                    }
-                }
-            }
-        }
-        for (q, inside) in in_tree.iter().enumerate() {
+        let trees = if shell_lod > 0.0 {
+            crate::render::lod::build_trees(&merged, first, &mut lod)
+        } else {
+            crate::render::lod::Trees::none(merged.len())
+        };
+        shell_items.extend(trees.roots.iter().map(|&r| ShellItem::Tree(r)));
+        for (q, inside) in trees.in_tree.iter().enumerate() {
             if !inside {
                 shell_items.push(ShellItem::Shell(first + q as u32));
             }
         }
+        let node_patches = trees.patches;
         // The tree nodes' shells have no base: the patches' bases are the opaque surface.
         lod_shells += node_patches.len();
         let with_base = merged.into_iter().map(|q| (q, base_material));

@@ -414,26 +414,15 @@ fn patch_count_scenes() -> Vec<(String, String)> {
 /// A grid of `nx` by `ny` quads over `[0, 10] x [0, 100]`, as OBJ text (no UVs: one tile per
 /// patch): flat, or `rolling` over `z = 0.4 sin(0.6 x) cos(0.2 y)`.
 fn grid_obj(nx: u32, ny: u32, rolling: bool) -> String {
-    use std::fmt::Write;
-    let mut s = String::new();
-    for j in 0..=ny {
-        for i in 0..=nx {
-            let (x, y) = (i as f32 * 10.0 / nx as f32, j as f32 * 100.0 / ny as f32);
-            let z = if rolling {
-                0.4 * (0.6 * x).sin() * (0.2 * y).cos()
-            } else {
-                0.0
-            };
-            let _ = writeln!(s, "v {x} {y} {z}");
+    let z = |x: f64, y: f64| {
+        if rolling {
+            0.4 * (0.6 * x).sin() * (0.2 * y).cos()
+        } else {
+            0.0
         }
-    }
-    for j in 0..ny {
-        for i in 0..nx {
-            let a = j * (nx + 1) + i + 1;
-            let _ = writeln!(s, "f {a} {} {} {}", a + 1, a + nx + 2, a + nx + 1);
-        }
-    }
-    s
+    };
+    let title = format!("bench grid: {nx} x {ny} quads over [0,10] x [0,100]");
+    crate::samples::height_grid(&title, (nx, ny), (10.0, 100.0), z, false)
 }
 
 /// Write the bases and bake the texels the benchmark scenes use (skipped when present).

@@ -78,12 +78,18 @@ impl Obj {
     /// A closed axis-aligned box from `lo` to `hi`, faces outward.
     /// The quads of an `(nx + 1) x (ny + 1)` grid of vertices (and texture coordinates of the
     /// same index) written row by row as the first of the file.
-    fn grid_quads(&mut self, nx: u32, ny: u32) {
+    /// The quads of a grid of `(nx + 1) * (ny + 1)` vertices written row by row (each with its
+    /// UV, of the same index, when `uvs`).
+    fn grid_quads(&mut self, nx: u32, ny: u32, uvs: bool) {
         for j in 0..ny {
             for i in 0..nx {
                 let a = j * (nx + 1) + i + 1;
                 let q = [a, a + 1, a + nx + 2, a + nx + 1];
-                self.f_uv(&q.map(|k| (k, k)));
+                if uvs {
+                    self.f_uv(&q.map(|k| (k, k)));
+                } else {
+                    self.f(&q);
+                }
             }
         }
     }
@@ -439,45 +445,51 @@ pub fn plane() -> String {
     o.text
 }
 
-/// A hill of 34 x 17 = 578 bilinear quads over [0,2] x [0,1], with UVs (fig. 8).
-pub fn hill() -> String {
-    let mut o = Obj::new(
-        "hill: 578 quads (34 x 17) over [0,2] x [0,1] (Neyret 1995, fig. 8)",
-        None,
-    );
-    let (nx, ny) = (34u32, 17u32);
+/// A grid of `nx` x `ny` quads over `[0, sx] x [0, sy]` at heights `z(x, y)`, as OBJ text; UVs
+/// equal to `x, y` when `uvs` (without, a map puts one tile on each patch).
+pub fn height_grid(
+    title: &str,
+    (nx, ny): (u32, u32),
+    (sx, sy): (f64, f64),
+    z: impl Fn(f64, f64) -> f64,
+    uvs: bool,
+) -> String {
+    let mut o = Obj::new(title, None);
     for j in 0..=ny {
         for i in 0..=nx {
-            let x = 2.0 * i as f64 / nx as f64;
-            let y = j as f64 / ny as f64;
-            let z = 0.35 * (-((x - 1.0).powi(2) + (y - 0.5).powi(2)) / 0.18).exp();
-            o.v(DVec3::new(x, y, z));
-            o.vt(x, y);
+            let x = sx * i as f64 / nx as f64;
+            let y = sy * j as f64 / ny as f64;
+            o.v(DVec3::new(x, y, z(x, y)));
+            if uvs {
+                o.vt(x, y);
+            }
         }
     }
-    o.grid_quads(nx, ny);
+    o.grid_quads(nx, ny, uvs);
     o.text
+}
+
+/// A hill of 34 x 17 = 578 bilinear quads over [0,2] x [0,1], with UVs (fig. 8).
+pub fn hill() -> String {
+    height_grid(
+        "hill: 578 quads (34 x 17) over [0,2] x [0,1] (Neyret 1995, fig. 8)",
+        (34, 17),
+        (2.0, 1.0),
+        |x, y| 0.35 * (-((x - 1.0).powi(2) + (y - 0.5).powi(2)) / 0.18).exp(),
+        true,
+    )
 }
 
 /// A rolling field of 52 x 27 = 1404 quads over [0, 5.2] x [0, 2.7], UVs equal to x, y (the
 /// 1404 patches of fig. 7).
 pub fn field() -> String {
-    let mut o = Obj::new(
+    height_grid(
         "field: 1404 quads (52 x 27) over [0,5.2] x [0,2.7] (Neyret 1995, fig. 7)",
-        None,
-    );
-    let (nx, ny) = (52u32, 27u32);
-    for j in 0..=ny {
-        for i in 0..=nx {
-            let x = 5.2 * i as f64 / nx as f64;
-            let y = 2.7 * j as f64 / ny as f64;
-            let z = 0.15 * (1.3 * x).sin() * (0.9 * y + 0.5).cos();
-            o.v(DVec3::new(x, y, z));
-            o.vt(x, y);
-        }
-    }
-    o.grid_quads(nx, ny);
-    o.text
+        (52, 27),
+        (5.2, 2.7),
+        |x, y| 0.15 * (1.3 * x).sin() * (0.9 * y + 0.5).cos(),
+        true,
+    )
 }
 
 /// One flat quad of 5 x 50, UVs equal to x, y: 10 tiles per unit give fig. 6's 50 x 500 texels.

@@ -284,31 +284,9 @@ fn tolerance_of(patches: &[Patch]) -> Tol {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::{MapOptions, build_patches};
+    use crate::map::{MapOptions, build_patches, quad_grid_mesh};
     use crate::math::Rng;
     use crate::mesh::Mesh;
-
-    /// A flat grid of `nx * ny` quads over `[0, sx] x [0, sy]` (no UVs).
-    fn grid(nx: u32, ny: u32, sx: f32, sy: f32, lift: impl Fn(u32, u32) -> f32) -> Mesh {
-        let mut pos = Vec::new();
-        for j in 0..=ny {
-            for i in 0..=nx {
-                pos.push(glam::Vec3::new(
-                    i as f32 * sx / nx as f32,
-                    j as f32 * sy / ny as f32,
-                    lift(i, j),
-                ));
-            }
-        }
-        let id = |i: u32, j: u32| j * (nx + 1) + i;
-        let mut polys = Vec::new();
-        for j in 0..ny {
-            for i in 0..nx {
-                polys.push(vec![id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1)]);
-            }
-        }
-        Mesh::from_polygons(pos, &polys)
-    }
 
     fn patches_of(mesh: &Mesh, tiles: f64) -> Vec<Patch> {
         let options = MapOptions {
@@ -356,7 +334,7 @@ mod tests {
             (7, 3, 0.7, 100.0),
             (1, 9, 3.0, 3.0),
         ] {
-            let original = patches_of(&grid(nx, ny, sx, sy, |_, _| 0.0), 1.0);
+            let original = patches_of(&quad_grid_mesh(nx, ny, (sx, sy), |_, _| 0.0), 1.0);
             assert_eq!(original.len(), (nx * ny) as usize);
             let merged = merge_affine(&original);
             assert_eq!(merged.len(), 1, "{nx} x {ny}");
@@ -377,13 +355,10 @@ mod tests {
         // A bump at one vertex: the four quads around it are not flat, nor (by their normals)
         // are their neighbours; the rest still merges into rectangles.
         let bumped = patches_of(
-            &grid(
-                12,
-                10,
-                6.0,
-                5.0,
-                |i, j| if (i, j) == (5, 4) { 0.4 } else { 0.0 },
-            ),
+            // (vertex (5, 4) of 12 x 10 quads over 6 x 5)
+            &quad_grid_mesh(12, 10, (6.0, 5.0), |x, y| {
+                if (x, y) == (2.5, 2.0) { 0.4 } else { 0.0 }
+            }),
             1.0,
         );
         let merged = merge_affine(&bumped);
@@ -404,10 +379,10 @@ mod tests {
         }
         // Non-whole tiles per patch: the texel does not continue across the patches' sides
         // (each patch restarts it), so nothing merges.
-        let broken = patches_of(&grid(6, 6, 3.0, 3.0, |_, _| 0.0), 1.5);
+        let broken = patches_of(&quad_grid_mesh(6, 6, (3.0, 3.0), |_, _| 0.0), 1.5);
         assert_eq!(merge_affine(&broken), broken);
         // Whole tiles per patch merge, spanning them.
-        let two = patches_of(&grid(6, 6, 3.0, 3.0, |_, _| 0.0), 2.0);
+        let two = patches_of(&quad_grid_mesh(6, 6, (3.0, 3.0), |_, _| 0.0), 2.0);
         let merged = merge_affine(&two);
         assert_eq!(merged.len(), 1);
         assert!(close2(
@@ -421,7 +396,7 @@ mod tests {
     fn an_l_shaped_region_merges_into_rectangles_covering_it_once() {
         let mut rng = Rng::new(7);
         // A 6 x 6 grid without its top-right 3 x 3 quarter.
-        let full = patches_of(&grid(6, 6, 6.0, 6.0, |_, _| 0.0), 1.0);
+        let full = patches_of(&quad_grid_mesh(6, 6, (6.0, 6.0), |_, _| 0.0), 1.0);
         let l: Vec<Patch> = full
             .into_iter()
             .filter(|q| !(q.p[0].x >= 2.9 && q.p[0].y >= 2.9))

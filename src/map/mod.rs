@@ -391,25 +391,47 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
     ))
 }
 
-/// A regular grid mesh of `nx * ny * 2` triangles over a gentle height field, for benchmarks.
-pub fn grid_mesh(nx: u32, ny: u32) -> Mesh {
+/// The `(nx + 1) * (ny + 1)` vertices of a grid over `[0, sx] x [0, sy]` at heights `z(x, y)`,
+/// row by row, and the index of vertex `(i, j)`.
+fn grid_vertices(
+    nx: u32,
+    ny: u32,
+    (sx, sy): (f32, f32),
+    z: impl Fn(f32, f32) -> f32,
+) -> (Vec<glam::Vec3>, impl Fn(u32, u32) -> u32) {
     let mut pos = Vec::new();
     for j in 0..=ny {
         for i in 0..=nx {
-            let (x, y) = (i as f32 / nx as f32, j as f32 / ny as f32);
-            pos.push(glam::Vec3::new(
-                x,
-                y,
-                0.05 * (6.0 * x).sin() * (5.0 * y).cos(),
-            ));
+            let (x, y) = (i as f32 * sx / nx as f32, j as f32 * sy / ny as f32);
+            pos.push(glam::Vec3::new(x, y, z(x, y)));
         }
     }
-    let id = |i: u32, j: u32| j * (nx + 1) + i;
+    (pos, move |i: u32, j: u32| j * (nx + 1) + i)
+}
+
+/// A regular grid mesh of `nx * ny * 2` triangles over a gentle height field, for benchmarks.
+pub fn grid_mesh(nx: u32, ny: u32) -> Mesh {
+    let (pos, id) = grid_vertices(nx, ny, (1.0, 1.0), |x, y| {
+        0.05 * (6.0 * x).sin() * (5.0 * y).cos()
+    });
     let mut polys = Vec::new();
     for j in 0..ny {
         for i in 0..nx {
             polys.push(vec![id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
             polys.push(vec![id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+        }
+    }
+    Mesh::from_polygons(pos, &polys)
+}
+
+/// A grid of `nx * ny` quads over `[0, sx] x [0, sy]` at heights `z(x, y)`, without UVs (one
+/// tile per patch when mapped).
+pub fn quad_grid_mesh(nx: u32, ny: u32, size: (f32, f32), z: impl Fn(f32, f32) -> f32) -> Mesh {
+    let (pos, id) = grid_vertices(nx, ny, size, z);
+    let mut polys = Vec::new();
+    for j in 0..ny {
+        for i in 0..nx {
+            polys.push(vec![id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1)]);
         }
     }
     Mesh::from_polygons(pos, &polys)

@@ -157,10 +157,11 @@ pub fn build_trees(patches: &[Patch], first_shell: u32, nodes: &mut Vec<LodNode>
 }
 
 /// Build the tree over one grid (`rows[j][i]`: indices into `patches`, whose scene shells are
-/// `first_shell + index`) into `nodes`, appending inner nodes' patches to `new_patches` (their
-/// shells will be `shell_base + position` there). `None` when the texel coordinates do not
-/// continue across the grid (whole tiles) or it is too small to gain. Returns the root.
-pub fn build_tree(
+/// `first_shell + index`; texel coordinates continuing across every shared side up to the same
+/// whole tiles at both its corners, as `build_trees` links them) into `nodes`, appending inner
+/// nodes' patches to `new_patches` (their shells will be `shell_base + position` there). `None`
+/// when the grid is too small to gain. Returns the root.
+fn build_tree(
     patches: &[Patch],
     rows: &[Vec<usize>],
     first_shell: u32,
@@ -172,7 +173,8 @@ pub fn build_tree(
     if k * l < 4 {
         return None;
     }
-    // Whole-tile shifts making the texel coordinates continue from cell (0, 0).
+    // Whole-tile shifts making the texel coordinates continue from cell (0, 0). (Around every
+    // inner vertex the four sides' shifts sum to zero, so any path gives the same shift.)
     let at = |i: usize, j: usize| &patches[rows[j][i]];
     let mut shift = vec![DVec2::ZERO; k * l];
     for j in 0..l {
@@ -184,29 +186,6 @@ pub fn build_tree(
             } else {
                 DVec2::ZERO
             };
-        }
-    }
-    let tol = 1e-6
-        * patches
-            .iter()
-            .flat_map(|q| q.st)
-            .fold(1.0f64, |m, s| m.max(s.abs().max_element()));
-    let same = |a: DVec2, b: DVec2| (a - b).abs().max_element() <= 4.0 * tol;
-    for j in 0..l {
-        for i in 0..k {
-            let (a, sa) = (at(i, j), shift[j * k + i]);
-            if i + 1 < k {
-                let (b, sb) = (at(i + 1, j), shift[j * k + i + 1]);
-                if !same(a.st[1] + sa, b.st[0] + sb) || !same(a.st[2] + sa, b.st[3] + sb) {
-                    return None;
-                }
-            }
-            if j + 1 < l {
-                let (b, sb) = (at(i, j + 1), shift[(j + 1) * k + i]);
-                if !same(a.st[3] + sa, b.st[0] + sb) || !same(a.st[2] + sa, b.st[1] + sb) {
-                    return None;
-                }
-            }
         }
     }
     let cell = |i: usize, j: usize| (*at(i, j), shift[j * k + i]);
@@ -260,18 +239,7 @@ fn build_node(
     let m = node_patch(cell, range);
     let shell = shell_base + new_patches.len() as u32;
     new_patches.push(m);
-    // Children: halves along each side longer than one patch.
-    let split = |a: usize, b: usize| {
-        if b - a > 1 {
-            vec![(a, (a + b) / 2), ((a + b) / 2, b)]
-        } else {
-            vec![(a, b)]
-        }
-    };
-    let parts: Vec<(usize, usize, usize, usize)> = split(j0, j1)
-        .into_iter()
-        .flat_map(|(a, b)| split(i0, i1).into_iter().map(move |(c, d)| (c, d, a, b)))
-        .collect();
+    let parts = quarters(range);
     let first = nodes.len();
     nodes.extend(std::iter::repeat_n(EMPTY, parts.len()));
     let (mut lo, mut hi) = bounds(&m);
@@ -301,6 +269,71 @@ fn build_node(
     };
 }
 
+/// A node's children: the cells `(i0, i1, j0, j1)` halved along each side longer than one
+/// patch, rows of children bottom to top.
+fn quarters((i0, i1, j0, j1): (usize, usize, usize, usize)) -> Vec<(usize, usize, usize, usize)> {
+    let halves = |a: usize, b: usize| {
+        if b - a > 1 {
+            vec![(a, (a + b) / 2), ((a + b) / 2, b)]
+        } else {
+            vec![(a, b)]
+        }
+    };
+    halves(j0, j1)
+        .into_iter()
+        .flat_map(|(a, b)| halves(i0, i1).into_iter().map(move |(c, d)| (c, d, a, b)))
+        .collect()
+}
+
+/// The shells a ray crosses under the tree at `root`, within `(0, t_max)`: `cross(shell, t_from,
+/// t_to)` for each node's own shell over the part of the ray where its error is within `lod` of
+/// the cone's radius `r0 + slope t` and no ancestor's is; its children before that. Leaves are
+/// their patches (error 0); `lod = 0` never uses an inner node. `inv` is `1 / d`.
+#[allow(clippy::too_many_arguments)]
+pub fn cross(
+    nodes: &[LodNode],
+    root: u32,
+    o: glam::Vec3,
+    inv: glam::Vec3,
+    t_max: f64,
+    (r0, slope): (f64, f64),
+    lod: f64,
+    mut cross: impl FnMut(u32, f64, f64),
+) {
+    // Depth is at most 33 for u32 cell counts: 3 per level plus 4 fits.
+    let mut stack = [(0u32, 0.0f64); 128];
+    stack[0] = (root, t_max);
+    let mut sp = 1;
+    while sp > 0 {
+        sp -= 1;
+        let (n, t_hi) = stack[sp];
+        let node = &nodes[n as usize];
+        let (near, far) = crate::render::bvh::box_range(node.lo, node.hi, o, inv);
+        let (near, far) = (near.max(0.0) as f64, (far as f64).min(t_hi));
+        if near > far * (1.0 + 4.0 * f32::EPSILON as f64) {
+            continue;
+        }
+        // From `switch` on, the node's own shell.
+        let need = node.error / lod;
+        let switch = if node.count == 0 || r0 >= need {
+            f64::NEG_INFINITY
+        } else if lod > 0.0 && need.is_finite() && slope > 0.0 {
+            (need - r0) / slope
+        } else {
+            f64::INFINITY
+        };
+        if switch < far {
+            cross(node.shell, switch.max(0.0), t_hi);
+        }
+        if switch > near {
+            for c in node.first..node.first + node.count {
+                stack[sp] = (c, t_hi.min(switch));
+                sp += 1;
+            }
+        }
+    }
+}
+
 const EMPTY: LodNode = LodNode {
     shell: 0,
     error: 0.0,
@@ -313,31 +346,14 @@ const EMPTY: LodNode = LodNode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::{MapOptions, build_patches};
+    use crate::map::{MapOptions, build_patches, quad_grid_mesh};
     use crate::math::Rng;
-    use crate::mesh::Mesh;
 
-    /// A grid of `nx * ny` quads over a smooth hill, with UVs (`tiles` per unit).
+    /// A grid of `nx * ny` quads over a smooth hill, `tiles` per patch.
     fn hill(nx: u32, ny: u32, tiles: f64) -> Vec<Patch> {
-        let mut pos = Vec::new();
-        for j in 0..=ny {
-            for i in 0..=nx {
-                let (x, y) = (i as f32 / nx as f32 * 4.0, j as f32 / ny as f32 * 3.0);
-                pos.push(glam::Vec3::new(
-                    x,
-                    y,
-                    0.4 * (1.3 * x).sin() * (0.9 * y).cos(),
-                ));
-            }
-        }
-        let id = |i: u32, j: u32| j * (nx + 1) + i;
-        let mut polys = Vec::new();
-        for j in 0..ny {
-            for i in 0..nx {
-                polys.push(vec![id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1)]);
-            }
-        }
-        let mesh = Mesh::from_polygons(pos, &polys);
+        let mesh = quad_grid_mesh(nx, ny, (4.0, 3.0), |x, y| {
+            0.4 * (1.3 * x).sin() * (0.9 * y).cos()
+        });
         let options = MapOptions {
             height: 0.1,
             tiles: DVec2::splat(tiles),
@@ -346,14 +362,13 @@ mod tests {
         build_patches(&mesh, &options).unwrap().0.patches
     }
 
+    /// The one tree over `patches` (a grid): its nodes, inner shells and root.
     fn tree_of(patches: &[Patch]) -> (Vec<LodNode>, Vec<Patch>, u32) {
-        let all = vec![true; patches.len()];
-        let grids = crate::map::merge::rectangles(patches, &all, |_, _| true, |_, _| true);
-        assert_eq!(grids.len(), 1, "one grid");
-        let (mut nodes, mut extra) = (Vec::new(), Vec::new());
-        let base = patches.len() as u32;
-        let root = build_tree(patches, &grids[0], 0, base, &mut extra, &mut nodes).expect("a tree");
-        (nodes, extra, root)
+        let mut nodes = Vec::new();
+        let trees = build_trees(patches, 0, &mut nodes);
+        assert_eq!(trees.roots.len(), 1, "one tree");
+        assert!(trees.in_tree.iter().all(|&t| t));
+        (nodes, trees.patches, trees.roots[0])
     }
 
     #[test]
@@ -408,19 +423,7 @@ mod tests {
                 assert!(d.length() * tile <= node.error + 1e-9, "texel offset {d}");
                 checked += 1;
             }
-            let mut child_ranges = Vec::new();
-            let split = |a: usize, b: usize| {
-                if b - a > 1 {
-                    vec![(a, (a + b) / 2), ((a + b) / 2, b)]
-                } else {
-                    vec![(a, b)]
-                }
-            };
-            for (a, b) in split(j0, j1) {
-                for (c, d) in split(i0, i1) {
-                    child_ranges.push((c, d, a, b));
-                }
-            }
+            let child_ranges = quarters((i0, i1, j0, j1));
             assert_eq!(child_ranges.len(), node.count as usize);
             for (c, range) in (node.first..node.first + node.count).zip(child_ranges) {
                 let child = nodes[c as usize];
@@ -451,10 +454,9 @@ mod tests {
                 DVec2::new(0.0, 1.5),
             ];
         }
-        let all = vec![true; patches.len()];
-        let grids = crate::map::merge::rectangles(&patches, &all, |_, _| true, |_, _| true);
-        let (mut nodes, mut extra) = (Vec::new(), Vec::new());
-        assert!(build_tree(&patches, &grids[0], 0, 30, &mut extra, &mut nodes).is_none());
+        let mut nodes = Vec::new();
+        let none = build_trees(&patches, 0, &mut nodes);
+        assert!(none.roots.is_empty() && none.in_tree.iter().all(|&t| !t) && nodes.is_empty());
         // Whole tiles per patch restart it too, but up to whole tiles it continues.
         for q in &mut patches {
             q.st = [
@@ -464,6 +466,6 @@ mod tests {
                 DVec2::new(0.0, 1.0),
             ];
         }
-        assert!(build_tree(&patches, &grids[0], 0, 30, &mut extra, &mut nodes).is_some());
+        assert_eq!(build_trees(&patches, 0, &mut nodes).roots.len(), 1);
     }
 }

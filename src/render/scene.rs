@@ -296,17 +296,15 @@ pub struct Shell {
     pub texel: u32,
     /// The material of the opaque base surface, if rendered.
     pub base: Option<u32>,
-    /// Whether the shell map is affine (`map::merge::is_affine`): one Jacobian everywhere.
-    pub affine: bool,
-    /// For an affine shell, its inverse map `uvw = m (x - origin)`: `(m, origin)`. A ray's
-    /// interval is then a slab test in shell coordinates, not six ray/patch crossings.
+    /// For an affine shell (`map::merge::is_affine`, not degenerate), its inverse map
+    /// `uvw = m (x - origin)`: `(m, origin)`. Its Jacobian is the same everywhere, and a ray's
+    /// interval is a slab test in shell coordinates, not six ray/patch crossings.
     pub inverse: Option<(glam::DMat3, DVec3)>,
 }
 
 impl Shell {
     pub fn new(patch: Patch, texel: u32, base: Option<u32>) -> Shell {
-        let affine = is_affine(&patch);
-        let inverse = affine
+        let inverse = is_affine(&patch)
             .then(|| {
                 let j = patch.jacobian(0.5, 0.5, 0.5);
                 let det = j.determinant();
@@ -319,7 +317,6 @@ impl Shell {
             patch,
             texel,
             base,
-            affine,
             inverse,
         }
     }
@@ -413,13 +410,18 @@ pub struct Scene {
     pub shell_items: Vec<ShellItem>,
     /// The nodes of every level-of-detail tree.
     pub lod: Vec<crate::render::lod::LodNode>,
-    /// How many of `shells` are the trees' inner nodes (the last of each texel's).
-    pub lod_shells: usize,
     /// A tree node stands for its shells where its error is at most this fraction of the cone's
     /// radius (0: never).
     pub shell_lod: f64,
     /// A length scale of the scene (its bounding box diagonal), for ray offsets.
     pub scale: f64,
+}
+
+impl Scene {
+    /// How many of `shells` are the level-of-detail trees' inner nodes (one shell each).
+    pub fn lod_shells(&self) -> usize {
+        self.lod.iter().filter(|n| n.count > 0).count()
+    }
 }
 
 fn v3(a: [f64; 3]) -> DVec3 {
@@ -712,7 +714,6 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let mut patch_count = 0usize;
     let mut shell_items = Vec::new();
     let mut lod = Vec::new();
-    let mut lod_shells = 0usize;
     let shell_lod = desc.shell_lod.unwrap_or(crate::render::lod::DEFAULT_LOD);
     if !(shell_lod.is_finite() && shell_lod >= 0.0) {
         return Err(Error::input(
@@ -836,11 +837,9 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
                 shell_items.push(ShellItem::Shell(first + q as u32));
             }
         }
-        let node_patches = trees.patches;
         // The tree nodes' shells have no base: the patches' bases are the opaque surface.
-        lod_shells += node_patches.len();
         let with_base = merged.into_iter().map(|q| (q, base_material));
-        let nodes = node_patches.into_iter().map(|q| (q, None));
+        let nodes = trees.patches.into_iter().map(|q| (q, None));
         shells.extend(
             with_base
                 .chain(nodes)
@@ -964,7 +963,6 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         ),
         shell_items,
         lod,
-        lod_shells,
         shell_lod,
         triangles,
         shells,

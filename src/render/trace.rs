@@ -376,47 +376,16 @@ impl<'a> Tracer<'a> {
         s.shell_bvh.walk(of, d.as_vec3(), tm, |item, limit| {
             match s.shell_items[item as usize] {
                 ShellItem::Shell(i) => self.push_shell(i, o, d, 0.0, t_max, origin, out),
-                ShellItem::Tree(root) => {
-                    // Down the tree: a node's own shell where its error is within `lod` of the
-                    // cone's radius, its children before that.
-                    let mut stack = [(0u32, 0.0f64); 128];
-                    stack[0] = (root, t_max);
-                    let mut sp = 1;
-                    while sp > 0 {
-                        sp -= 1;
-                        let (n, t_hi) = stack[sp];
-                        let node = &s.lod[n as usize];
-                        let (near, far) = crate::render::bvh::box_range(node.lo, node.hi, of, inv);
-                        let (near, far) = (near.max(0.0) as f64, (far as f64).min(t_hi));
-                        if near > far * (1.0 + 4.0 * f32::EPSILON as f64) {
-                            continue;
-                        }
-                        let switch = if node.count == 0 {
-                            f64::NEG_INFINITY
-                        } else if lod <= 0.0 || !node.error.is_finite() {
-                            f64::INFINITY
-                        } else {
-                            let (r0, slope) = radius;
-                            let need = node.error / lod;
-                            if r0 >= need {
-                                f64::NEG_INFINITY
-                            } else if slope > 0.0 {
-                                (need - r0) / slope
-                            } else {
-                                f64::INFINITY
-                            }
-                        };
-                        if switch < far {
-                            self.push_shell(node.shell, o, d, switch.max(0.0), t_hi, origin, out);
-                        }
-                        if switch > near && sp + node.count as usize <= stack.len() {
-                            for c in node.first..node.first + node.count {
-                                stack[sp] = (c, t_hi.min(switch));
-                                sp += 1;
-                            }
-                        }
-                    }
-                }
+                ShellItem::Tree(root) => crate::render::lod::cross(
+                    &s.lod,
+                    root,
+                    of,
+                    inv,
+                    t_max,
+                    radius,
+                    lod,
+                    |i, a, b| self.push_shell(i, o, d, a, b, origin, out),
+                ),
             }
             Some(limit)
         });
@@ -780,7 +749,7 @@ impl<'a> Tracer<'a> {
             let kappa = footprint_scale(&j_mid, d);
             // An affine shell (one merged from a flat grid, or any flat parallelogram) has one
             // Jacobian everywhere.
-            let j_const = shell.affine.then_some(j_mid);
+            let j_const = shell.inverse.is_some().then_some(j_mid);
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
@@ -788,10 +757,7 @@ impl<'a> Tracer<'a> {
             let mut finders = Finders::new();
             let visit = |step: &Step| {
                 // The medium at the step's middle: the nearest cells, or trilinear.
-                // (Level 0 is one cell per tile, every tile the same: its trilinear
-                // interpolation is the cell's own value.)
                 let taps = match lookup {
-                    _ if step.level == 0 => Taps::nearest(step),
                     Lookup::Nearest => Taps::nearest(step),
                     Lookup::Trilinear | Lookup::Smooth => {
                         let p = a + (b - a) * (0.5 * (step.f0 + step.f1));

@@ -205,6 +205,33 @@ pub struct Tracer<'a> {
     scene: &'a Scene,
     mode: Mode,
     sources: Vec<SourceSet>,
+    /// Per shell, for an affine one (`Shell::inverse`): its texture Jacobian, the same
+    /// everywhere, computed once rather than at every shadow ray and shading point.
+    frames: Vec<Option<Frame>>,
+}
+
+/// The constant texture-space frame of an affine shell: world-per-texture Jacobian `j`, its
+/// inverse, and `|det j|`.
+#[derive(Clone, Copy)]
+struct Frame {
+    j: DMat3,
+    j_inv: DMat3,
+    det: f64,
+}
+
+impl Frame {
+    fn new(j: DMat3) -> Frame {
+        Frame {
+            j,
+            j_inv: j.inverse(),
+            det: j.determinant().abs(),
+        }
+    }
+
+    /// Texture length per world length, `|det J|^(-1/3)` (`texture_scale`).
+    fn scale(&self) -> f64 {
+        self.det.powf(-1.0 / 3.0)
+    }
 }
 
 /// World-per-texture Jacobian of a shell at `uvw`: columns `dX/ds, dX/dt, dX/dw`.
@@ -237,6 +264,15 @@ fn texture_scale(p: &Patch, uvw: DVec3) -> f64 {
         .powf(-1.0 / 3.0)
 }
 
+/// The shell's frame at `uvw`: its constant one (affine shells) or the Jacobian there.
+#[inline]
+fn frame_at(frame: Option<&Frame>, p: &Patch, uvw: DVec3) -> Frame {
+    match frame {
+        Some(f) => *f,
+        None => Frame::new(texture_jacobian(p, uvw)),
+    }
+}
+
 /// Texture length per world length across a ray along unit world `d` in a shell whose
 /// world-per-texture Jacobian is `j`: the square root of the texture-space area of the ray
 /// tube's cross-section per unit world area. A world disc perpendicular to `d` maps to an
@@ -246,11 +282,11 @@ fn texture_scale(p: &Patch, uvw: DVec3) -> f64 {
 /// `J^T d . J^-1 d = 1`). Unlike `|det J|^(-1/3)` it leaves out the stretch along the ray, which
 /// the walk integrates rather than filters: a shell stretched in height seen from above has
 /// the footprint of its `s, t` scale alone.
-fn footprint_scale(j: &DMat3, d: DVec3) -> f64 {
-    let along = (j.inverse() * d).length();
-    let det = j.determinant().abs();
+fn footprint_scale(f: &Frame, d: DVec3) -> f64 {
+    let along = (f.j_inv * d).length();
+    let det = f.det;
     if det > 0.0 && along > 0.0 && along.is_finite() {
-        (det * along).powf(-0.5)
+        1.0 / (det * along).sqrt()
     } else {
         det.powf(-1.0 / 3.0)
     }
@@ -274,10 +310,20 @@ impl<'a> Tracer<'a> {
                 sources.push(SourceSet::new(t));
             }
         }
+        let frames = scene
+            .shells
+            .iter()
+            .map(|sh| {
+                let j = texture_jacobian(&sh.patch, DVec3::splat(0.5));
+                let ok = sh.inverse.is_some() && j.determinant().abs() > 0.0;
+                ok.then(|| Frame::new(j))
+            })
+            .collect();
         Ok(Tracer {
             scene,
             mode,
             sources,
+            frames,
         })
     }
 
@@ -503,8 +549,12 @@ impl<'a> Tracer<'a> {
         let skip_t = match origin {
             Some((sh, uvw)) if self.mode == Mode::Volume => {
                 let shell = &self.scene.shells[sh as usize];
-                let leaf = (-(self.scene.texels[shell.texel as usize].depth as f64)).exp2();
-                self.scene.shadow_skip * slab * leaf / texture_scale(&shell.patch, uvw)
+                let leaf = 1.0 / (1u64 << self.scene.texels[shell.texel as usize].depth) as f64;
+                let scale = match &self.frames[sh as usize] {
+                    Some(f) => f.scale(),
+                    None => texture_scale(&shell.patch, uvw),
+                };
+                self.scene.shadow_skip * slab * leaf / scale
             }
             _ => 0.0,
         };
@@ -530,7 +580,8 @@ impl<'a> Tracer<'a> {
             let texel = &self.scene.texels[shell.texel as usize];
             let w = (b - a) / len;
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
-            let kappa = footprint_scale(&texture_jacobian(&shell.patch, mid), l);
+            let frame = frame_at(self.frames[iv.shell as usize].as_ref(), &shell.patch, mid);
+            let kappa = footprint_scale(&frame, l);
             let lambda = self.level(r, kappa) + self.scene.shadow_lod_bias;
             // Leave out the first `skip_t` of the ray (the shading point's own surface).
             let start = if iv.t1 <= skip_t {
@@ -745,11 +796,10 @@ impl<'a> Tracer<'a> {
                 continue;
             }
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
-            let j_mid = texture_jacobian(&shell.patch, mid);
-            let kappa = footprint_scale(&j_mid, d);
             // An affine shell (one merged from a flat grid, or any flat parallelogram) has one
             // Jacobian everywhere.
-            let j_const = shell.inverse.is_some().then_some(j_mid);
+            let frame = self.frames[iv.shell as usize];
+            let kappa = footprint_scale(&frame_at(frame.as_ref(), &shell.patch, mid), d);
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
@@ -800,9 +850,11 @@ impl<'a> Tracer<'a> {
                     let x = o + d * t;
                     // The Jacobian and the world-space matrix only where a shadow ray or a
                     // reflectance is computed, not where both are reused.
-                    let mut jt_at: Option<DMat3> = j_const;
-                    let mut jt =
-                        || *jt_at.get_or_insert_with(|| texture_jacobian(&shell.patch, uvw));
+                    let mut frame_here: Option<Frame> = frame;
+                    let mut jt = || {
+                        *frame_here
+                            .get_or_insert_with(|| Frame::new(texture_jacobian(&shell.patch, uvw)))
+                    };
                     let mut a_world: Option<Sym3> = None;
                     let r = slope * t;
                     let mut local = s.ambient * albedo;
@@ -827,7 +879,7 @@ impl<'a> Tracer<'a> {
                                     skip: None,
                                     slab: slab_factor(
                                         s_tex.get_or_insert_with(|| blend_sggx(texel, step)),
-                                        &jt(),
+                                        &jt().j_inv,
                                         l,
                                     ),
                                 };
@@ -843,7 +895,7 @@ impl<'a> Tracer<'a> {
                                 Some(f) => f,
                                 None => {
                                     let a_world = a_world.get_or_insert_with(|| {
-                                        let jt = jt();
+                                        let jt = jt().j;
                                         Sym3::from_mat(&(jt * q_inv.to_mat() * jt.transpose()))
                                     });
                                     let f = reflectance_fast(a_world, v, l, &texel.phong);
@@ -921,8 +973,8 @@ impl<'a> Tracer<'a> {
 /// texel point lies on: `sqrt(tr S / (l_t^T S l_t))` with `S` the SGGX matrix there and `l_t` the
 /// texture-space direction, clamped to [1, SLAB_MAX]. For a flat primitive (`S ~ n n^T`) it is
 /// `1 / |n . l_t|`, the slab's exit distance; for a round one about 1.7.
-fn slab_factor(s: &Sym3, jt: &DMat3, l: DVec3) -> f64 {
-    let lt = (jt.inverse() * l).normalize_or_zero();
+fn slab_factor(s: &Sym3, j_inv: &DMat3, l: DVec3) -> f64 {
+    let lt = (*j_inv * l).normalize_or_zero();
     let q = lt.dot(s.to_mat() * lt);
     let tr = s.0[0] + s.0[1] + s.0[2];
     if q > 0.0 && tr > 0.0 {
@@ -1133,15 +1185,17 @@ mod tests {
             let project = |v: DVec3| v - w * v.dot(w);
             let (a, b) = (project(ji * e1), project(ji * e2));
             let area = a.cross(b).length();
-            let kappa = footprint_scale(&j, d);
+            let kappa = footprint_scale(&Frame::new(j), d);
             assert!(
                 (kappa * kappa - area).abs() < 1e-9 * area,
                 "{kappa} vs {area}"
             );
         }
         let j = DMat3::from_diagonal(DVec3::new(0.5, 0.5, 0.05));
-        assert!((footprint_scale(&j, DVec3::Z) - 2.0).abs() < 1e-12);
-        assert!((footprint_scale(&j, DVec3::X) - (0.5f64 * 0.05).powf(-0.5)).abs() < 1e-9);
+        assert!((footprint_scale(&Frame::new(j), DVec3::Z) - 2.0).abs() < 1e-12);
+        assert!(
+            (footprint_scale(&Frame::new(j), DVec3::X) - (0.5f64 * 0.05).powf(-0.5)).abs() < 1e-9
+        );
     }
 
     #[test]
@@ -1169,6 +1223,6 @@ mod tests {
         let l = DVec3::new(1.0, 1.0, 0.0).normalize();
         // l_t = normalize(0.5, 1, 0): |n . l_t| = 0.5 / sqrt(1.25).
         let want = 1.25f64.sqrt() / 0.5;
-        assert!((slab_factor(&x_disc, &stretch, l) - want).abs() < 1e-12);
+        assert!((slab_factor(&x_disc, &stretch.inverse(), l) - want).abs() < 1e-12);
     }
 }

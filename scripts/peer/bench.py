@@ -13,7 +13,7 @@ Then, per view: Mitsuba's time and error at 1-64 spp, vtex's at 1 and 4 spp, all
 Mitsuba image at TRUTH_SPP, and the equal-error speed ratio (the time Mitsuba needs to reach
 vtex's 1-spp error, interpolated over spp in log-log, divided by vtex's 1-spp time). Renders run
 one process at a time; times are render times without scene loading (vtex's `render_seconds`,
-Mitsuba's `mi.render` call).
+Mitsuba's `mi.render` call), each the fastest of `--repeat` runs (default 3) of the same image.
 
 Matched conventions: vertical fov; the light's direction is the direction it travels; vtex's
 diffuse term is `kd albedo E cos` (no 1/pi), so Mitsuba's directional irradiance is pi times
@@ -22,6 +22,7 @@ direct light only (Mitsuba `path`, max_depth 2).
 
 Usage: python3 scripts/peer/bench.py [--vtex target/release/vtex] [--work target/peer]
            [--size 444] [--truth-spp 256] [--fields bush,grass] [--views far,near]
+           [--repeat 3]
 Needs `pip install mitsuba` (not the tests or CI) and a release build of vtex.
 """
 
@@ -170,23 +171,28 @@ def mitsuba_scene(view, parts, bounds, height, tiles=True):
     return scene
 
 
-def mitsuba_render(scene, spp, out, seed=0):
-    start = time.time()
-    img = mi.render(scene, spp=spp, seed=seed)
-    seconds = time.time() - start
+def mitsuba_render(scene, spp, out, seed=0, repeat=1):
+    """Render and write `out`; the fastest of `repeat` runs (the same seed: the same image)."""
+    best = math.inf
+    for _ in range(repeat):
+        start = time.time()
+        img = mi.render(scene, spp=spp, seed=seed)
+        best = min(best, time.time() - start)
     mi.Bitmap(img).write(out)
-    return seconds
+    return best
 
 
 def compare(a, b):
     return json.loads(run([ARGS.vtex, "compare", a, b, "--json"]))
 
 
-def vtex_render(scene, out, spp=1, reference=False):
+def vtex_render(scene, out, spp=1, reference=False, repeat=1):
+    """Render and write `out`; the fastest `render_seconds` of `repeat` runs (vtex's images are
+    the same bytes every run)."""
     cmd = [ARGS.vtex, "render", scene, "-o", out, "--spp", str(spp), "--json", "-q"]
     if reference:
         cmd.append("--reference")
-    return json.loads(run(cmd))["render_seconds"]
+    return min(json.loads(run(cmd))["render_seconds"] for _ in range(repeat))
 
 
 def equal_error_time(series, target):
@@ -256,7 +262,7 @@ def main():
             series = []
             for spp in [1, 2, 4, 8, 16, 32, 64]:
                 out = f"{tag}-mitsuba{spp}.exr"
-                secs = mitsuba_render(loaded, spp, out, seed=1)
+                secs = mitsuba_render(loaded, spp, out, seed=1, repeat=ARGS.repeat)
                 c = compare(out, truth)
                 series.append((spp, secs, c["rmse"]))
                 print(f"{tag}: Mitsuba {spp:>2} spp {secs:7.2f} s RMSE {c['rmse']:.4f} "
@@ -264,7 +270,7 @@ def main():
             vt = {}
             for spp in [1, 4]:
                 out = f"{tag}-vtex{spp}.exr"
-                secs = vtex_render(scene, out, spp=spp)
+                secs = vtex_render(scene, out, spp=spp, repeat=ARGS.repeat)
                 c = compare(out, truth)
                 vt[spp] = (secs, c["rmse"], c["flip"])
                 print(f"{tag}: vtex {spp} spp {secs:7.2f} s RMSE {c['rmse']:.4f} "
@@ -291,6 +297,9 @@ if __name__ == "__main__":
     p.add_argument("--truth-spp", type=int, default=256)
     p.add_argument("--fields", default="bush,grass")
     p.add_argument("--views", default="far,near")
+    p.add_argument("--repeat", type=int, default=3,
+                   help="timed renders per figure, the fastest kept (this machine's times "
+                   "spread by 10-30%% run to run)")
     ARGS = p.parse_args()
     if not os.path.exists(ARGS.vtex):
         sys.exit(f"{ARGS.vtex}: not found; build it with `cargo build --release`")

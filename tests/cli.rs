@@ -878,6 +878,62 @@ mod render {
     }
 
     #[test]
+    fn the_rays_tail_read_coarser_moves_each_pixel_by_under_a_tenth_of_its_light() {
+        // Where less than `tail_lod` (0.1) of a view ray's light is left, the rest is read from
+        // the nearest cells and a level coarser per decade. The walk up to there is the same, so
+        // a pixel moves by at most 0.1 times the radiance of what lies behind that point, which
+        // is bounded here by twice the brightest pixel (a margin for local radiance that no ray
+        // sees first). Dense bushes seen low, so that rays reach it (measured: 0.033 against the
+        // bound 0.12; the rule from the first step, tail_lod = 1, moves a pixel by 0.28).
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let write = |name: &str, tail: &str| {
+            let text = format!(
+                "tail_lod = {tail}\n[camera]\neye = [0.5, -0.6, 0.35]\ntarget = [0.5, 0.6, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\nheight = 0.25\ntiles = [4.0, 4.0]\n",
+                fixture("bases/plane.obj").display(),
+                fixture("samples/bush.obj").display()
+            );
+            std::fs::write(d.join(name), text).unwrap();
+        };
+        write("tail.toml", "0.1");
+        write("exact.toml", "0");
+        write("bad.toml", "1.5");
+        let render = |scene: &str, out: &str, threads: usize| {
+            let o = vtex_in(d, &["render", scene, "-o", out, "-q"], Some(threads));
+            assert!(o.status.success(), "{scene}: {}", stderr(&o));
+            std::fs::read(d.join(out)).unwrap()
+        };
+        let (a, b) = (
+            render("tail.toml", "t1.exr", 1),
+            render("tail.toml", "t2.exr", 2),
+        );
+        assert!(a == b, "thread count changes the image");
+        render("exact.toml", "exact.exr", 2);
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads").pixels;
+        let (t, e) = (read("t1.exr"), read("exact.exr"));
+        let brightest = e
+            .iter()
+            .flat_map(|p| p.iter().take(3))
+            .fold(0f32, |m, &x| m.max(x));
+        let worst = (t.iter().zip(&e))
+            .flat_map(|(p, q)| (0..3).map(move |c| (p[c] - q[c]).abs()))
+            .fold(0f32, f32::max);
+        assert!(worst > 0.0, "the tail rule never engaged");
+        assert!(
+            worst <= 0.1 * 2.0 * brightest,
+            "a pixel moved by {worst}, the brightest is {brightest}"
+        );
+        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains("bad.toml") && stderr(&o).contains("tail_lod"),
+            "{}",
+            stderr(&o)
+        );
+        assert!(!d.join("bad.exr").exists());
+    }
+
+    #[test]
     fn shell_level_of_detail_keeps_the_picture_and_leaves_the_reference_alone() {
         // The hill's 578 curved patches are a grid: a tree of merged shells, used where a node
         // is within a quarter of the cone's radius of its patches. The picture stays that of

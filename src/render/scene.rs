@@ -38,6 +38,7 @@ struct SceneFile {
     lookup: Option<Lookup>,
     merge_shells: Option<bool>,
     shell_lod: Option<f64>,
+    tail_lod: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -413,6 +414,9 @@ pub struct Scene {
     /// A tree node stands for its shells where its error is at most this fraction of the cone's
     /// radius (0: never).
     pub shell_lod: f64,
+    /// Where a view ray's transmittance is under this, it reads the nearest cells and walks
+    /// one level coarser per decade below it (0: never; `trace::tail_coarsening`).
+    pub tail_lod: f64,
     /// A length scale of the scene (its bounding box diagonal), for ray offsets.
     pub scale: f64,
 }
@@ -859,6 +863,16 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
             format!("max_level {max_level}: expected a level >= 0"),
         ));
     }
+    let tail_lod = desc
+        .tail_lod
+        .unwrap_or(crate::render::trace::DEFAULT_TAIL_LOD);
+    if !(0.0..=1.0).contains(&tail_lod) {
+        return Err(Error::input(
+            path,
+            None,
+            format!("tail_lod {tail_lod}: expected a transmittance in [0, 1]"),
+        ));
+    }
     let shadow_lod_bias = desc.shadow_lod_bias.unwrap_or(0.0);
     let shadow_skip = desc.shadow_skip.unwrap_or(2.0);
     check_finite(
@@ -964,6 +978,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         shell_items,
         lod,
         shell_lod,
+        tail_lod,
         triangles,
         shells,
         patches: patch_count,

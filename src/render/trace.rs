@@ -32,6 +32,7 @@ use crate::render::scene::{Lookup, Opaque, Scene, ShellItem, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use glam::{DMat3, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
+use std::cell::Cell;
 
 /// The longest a shadow ray's left-out start may grow for grazing light, in `shadow_skip`s
 /// (4 and 8 measured the same on the fidelity views).
@@ -52,6 +53,18 @@ const REUSE_LIGHTS: usize = 8;
 /// Optical depth over which a shadow ray counts as blocked (transmittance under 0.7%: on the
 /// figure 4 bush this cuts 11% of the voxel steps and changes the image by RMSE 0.0002).
 const SHADOW_DEPTH_MAX: f64 = 5.0;
+
+/// The scene's `tail_lod` by default: where less than a tenth of the light is left along a view
+/// ray, the rest of it is read coarser (`tail_coarsening`).
+pub const DEFAULT_TAIL_LOD: f64 = 0.1;
+
+/// How many levels coarser a view ray walks where its transmittance `t` is under `tail`: one per
+/// decade below it (0 at `tail`, continuous, 2 at the cut-off `T_MIN` for the default 0.1).
+/// What is left there adds at most `t` times the brightest light to the pixel, so its error
+/// scales with `t` too; the walk's cost then follows what the pixel still shows.
+fn tail_coarsening(t: f64, tail: f64) -> f64 {
+    if t < tail { (tail / t).log10() } else { 0.0 }
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -805,10 +818,16 @@ impl<'a> Tracer<'a> {
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
             let lookup = s.lookup;
             let mut finders = Finders::new();
+            // The ray's tail (under `tail_lod` of the light left) is walked coarser, by a level
+            // set as the transmittance falls (read by `level`, below).
+            let tail = s.tail_lod;
+            let coarser = Cell::new(tail_coarsening(transmittance, tail));
             let visit = |step: &Step| {
-                // The medium at the step's middle: the nearest cells, or trilinear.
+                // The medium at the step's middle: the nearest cells, or trilinear (but in the
+                // ray's tail, where a tenth of the difference at most reaches the pixel).
                 let taps = match lookup {
                     Lookup::Nearest => Taps::nearest(step),
+                    _ if transmittance < tail => Taps::nearest(step),
                     Lookup::Trilinear | Lookup::Smooth => {
                         let p = a + (b - a) * (0.5 * (step.f0 + step.f1));
                         texel.trilinear(p, step, lookup == Lookup::Trilinear, &mut finders)
@@ -914,9 +933,10 @@ impl<'a> Tracer<'a> {
                         return false;
                     }
                 }
+                coarser.set(tail_coarsening(transmittance, tail));
                 true
             };
-            let level = |f| self.level(slope * (iv.t0 + dt * f), kappa);
+            let level = |f| self.level(slope * (iv.t0 + dt * f), kappa) - coarser.get();
             stats.voxel_steps += match lookup {
                 Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
                 Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),

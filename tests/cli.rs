@@ -877,6 +877,34 @@ mod render {
         assert!(rmse < 2e-3, "merged vs unmerged RMSE {rmse}");
     }
 
+    /// Render `scene` in `d` to `out` at `threads` threads: its `--json` report and the bytes.
+    fn render_in(
+        d: &Path,
+        scene: &str,
+        out: &str,
+        threads: usize,
+        extra: &[&str],
+    ) -> (Value, Vec<u8>) {
+        let mut args = vec!["render", scene, "-o", out, "--json", "-q"];
+        args.extend(extra);
+        let o = vtex_in(d, &args, Some(threads));
+        assert!(o.status.success(), "{scene}: {}", stderr(&o));
+        (json(&o), std::fs::read(d.join(out)).unwrap())
+    }
+
+    /// A scene whose value of `key` is out of range is refused: exit 2, naming the file and the
+    /// key, nothing written.
+    fn assert_key_refused(d: &Path, scene: &str, key: &str) {
+        let o = vtex(d, &["render", scene, "-o", "bad.exr"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(
+            stderr(&o).contains(scene) && stderr(&o).contains(key),
+            "{}",
+            stderr(&o)
+        );
+        assert!(!d.join("bad.exr").exists());
+    }
+
     #[test]
     fn the_rays_tail_read_coarser_moves_each_pixel_by_under_a_tenth_of_its_light() {
         // Where less than `tail_lod` (0.1) of a view ray's light is left, the rest is read from
@@ -898,11 +926,8 @@ mod render {
         write("tail.toml", "0.1");
         write("exact.toml", "0");
         write("bad.toml", "1.5");
-        let render = |scene: &str, out: &str, threads: usize| {
-            let o = vtex_in(d, &["render", scene, "-o", out, "-q"], Some(threads));
-            assert!(o.status.success(), "{scene}: {}", stderr(&o));
-            std::fs::read(d.join(out)).unwrap()
-        };
+        let render =
+            |scene: &str, out: &str, threads: usize| render_in(d, scene, out, threads, &[]).1;
         let (a, b) = (
             render("tail.toml", "t1.exr", 1),
             render("tail.toml", "t2.exr", 2),
@@ -923,14 +948,7 @@ mod render {
             worst <= 0.1 * 2.0 * brightest,
             "a pixel moved by {worst}, the brightest is {brightest}"
         );
-        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
-        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-        assert!(
-            stderr(&o).contains("bad.toml") && stderr(&o).contains("tail_lod"),
-            "{}",
-            stderr(&o)
-        );
-        assert!(!d.join("bad.exr").exists());
+        assert_key_refused(d, "bad.toml", "tail_lod");
     }
 
     #[test]
@@ -954,11 +972,7 @@ mod render {
         write("off.toml", "0");
         write("bad.toml", "-1");
         let render = |scene: &str, out: &str, threads: usize, extra: &[&str]| {
-            let mut args = vec!["render", scene, "-o", out, "--json", "-q"];
-            args.extend(extra);
-            let o = vtex_in(d, &args, Some(threads));
-            assert!(o.status.success(), "{scene}: {}", stderr(&o));
-            (json(&o), std::fs::read(d.join(out)).unwrap())
+            render_in(d, scene, out, threads, extra)
         };
         let (v, a) = render("lod.toml", "lod1.exr", 1, &[]);
         let (_, b) = render("lod.toml", "lod2.exr", 2, &[]);
@@ -982,14 +996,7 @@ mod render {
         let (_, r1) = render("lod.toml", "r1.exr", 2, &["--reference", "--spp", "2"]);
         let (_, r2) = render("off.toml", "r2.exr", 2, &["--reference", "--spp", "2"]);
         assert!(r1 == r2, "the reference depends on shell_lod");
-        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
-        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-        assert!(
-            stderr(&o).contains("bad.toml") && stderr(&o).contains("shell_lod"),
-            "{}",
-            stderr(&o)
-        );
-        assert!(!d.join("bad.exr").exists());
+        assert_key_refused(d, "bad.toml", "shell_lod");
     }
 
     #[test]

@@ -477,6 +477,35 @@ fn render_step(scene: &Path, out: &Path, spp: Option<u32>, reference: bool) -> R
     render_with(scene, out, &params)
 }
 
+/// The converged truth of `scene` (and of `reseeded`, the same with its own sampling seed):
+/// the mean of two `TRUTH_HALF_SPP` references written to `{tag}-a`, `{tag}-b` and `{tag}`
+/// by `img`, and its own noise (half the halves' RMSE difference). `world`: the world-space
+/// reference (`--reference --world`).
+fn converged_truth(
+    scene: &Path,
+    reseeded: &Path,
+    img: &dyn Fn(&str) -> PathBuf,
+    tag: &str,
+    world: bool,
+) -> Result<(crate::render::trace::Image, f64)> {
+    let mut halves = Vec::new();
+    for (s, half) in [(scene, "a"), (reseeded, "b")] {
+        let path = img(&format!("{tag}-{half}"));
+        let params = crate::steps::RenderParams {
+            spp: Some(TRUTH_HALF_SPP),
+            reference: true,
+            world,
+            ..Default::default()
+        };
+        render_with(s, &path, &params)?;
+        halves.push(crate::render::image::read(&path)?);
+    }
+    let noise = crate::render::image::compare(&halves[0], &halves[1])?.rmse / 2.0;
+    let truth = crate::render::image::mean(&halves)?;
+    crate::render::image::write(&img(tag), &truth)?;
+    Ok((truth, noise))
+}
+
 fn render_with(scene: &Path, out: &Path, params: &crate::steps::RenderParams) -> Result<Value> {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
     let source = crate::render::scene::Source::file(scene);
@@ -555,7 +584,9 @@ const SHIFTS: u32 = 4;
 
 /// Fidelity on far and middle views of the lawn and bush fields and on held-out views, at 222 x
 /// 222, against a converged reference: `--reference` at 1024 spp, rendered as two halves of 512
-/// with different seeds (their mean is the truth, half their RMSE difference its own noise).
+/// with different seeds (their mean is the truth, half their RMSE difference its own noise);
+/// where the scene has curved shells, also against the world-space reference (`--world`, the
+/// same way), which counts the volume's mapping and curvature errors too.
 /// Per view: vtex at 1 spp (RMSE, FLIP, mean colour), at 16 spp (the converged bias: the
 /// prefilter's error without its noise), and shift variance, vtex's and the reference's, each
 /// at 1 spp over 16 sub-pixel camera offsets (cones stay a pixel wide, so a perfect prefilter
@@ -632,12 +663,26 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         let read = |tag: &str| crate::render::image::read(&img(tag));
         let vol1 = render_step(&scene, &img("vtex1"), Some(1), false)?;
         render_step(&scene, &img("vtex16"), Some(16), false)?;
-        render_step(&scene, &img("truth-a"), Some(TRUTH_HALF_SPP), true)?;
-        render_step(&reseeded, &img("truth-b"), Some(TRUTH_HALF_SPP), true)?;
-        let (half_a, half_b) = (read("truth-a")?, read("truth-b")?);
-        let noise = crate::render::image::compare(&half_a, &half_b)?.rmse / 2.0;
-        let truth = crate::render::image::mean(&[half_a, half_b])?;
-        crate::render::image::write(&img("truth"), &truth)?;
+        let (truth, noise) = converged_truth(&scene, &reseeded, &img, "truth", false)?;
+        // The world-space truth, where a shell is curved (on affine ones it is the same).
+        let curved =
+            crate::render::scene::load_source(&crate::render::scene::Source::file(&scene))?
+                .scene
+                .shells
+                .iter()
+                .filter(|s| s.inverse.is_none())
+                .count();
+        let world = if curved > 0 {
+            Some(converged_truth(
+                &scene,
+                &reseeded,
+                &img,
+                "truth-world",
+                true,
+            )?)
+        } else {
+            None
+        };
         // Shift variance: 1 spp with the camera moved over a grid of sub-pixel offsets.
         let mut shifted = (Vec::new(), Vec::new());
         for k in 0..SHIFTS * SHIFTS {
@@ -661,6 +706,10 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         let shift_ref = crate::render::image::shift_variance(&shifted.1)?;
         let one = crate::render::image::compare(&read("vtex1")?, &truth)?;
         let bias = crate::render::image::compare(&read("vtex16")?, &truth)?;
+        let world_truth = world.as_ref().map_or(&truth, |w| &w.0);
+        let one_world = crate::render::image::compare(&read("vtex1")?, world_truth)?;
+        let bias_world = crate::render::image::compare(&read("vtex16")?, world_truth)?;
+        let chord_vs_world = crate::render::image::compare(&truth, world_truth)?;
         out.push(BenchResult::new(
             format!("fidelity {name}"),
             json!({
@@ -674,6 +723,12 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 "shift_variance_reference": shift_ref,
                 "shift_variance_ratio": shift_vtex / shift_ref.max(1e-12),
                 "reference_noise_rmse": noise,
+                "curved_shells": curved,
+                "rmse_vs_world_reference": one_world.rmse,
+                "flip_vs_world_reference": one_world.flip,
+                "rmse_vtex_16spp_vs_world_reference": bias_world.rmse,
+                "world_reference_vs_reference_rmse": chord_vs_world.rmse,
+                "world_reference_noise_rmse": world.map_or(noise, |w| w.1),
                 "vtex_1spp_seconds": vol1["render_seconds"],
             }),
         ));

@@ -499,6 +499,12 @@ pub struct RenderParams {
     #[arg(long)]
     #[serde(default)]
     pub reference: bool,
+    /// With --reference: the source triangles pushed through each shell's trilinear map (a
+    /// world-straight ray follows its curved path in texture space), so that the volume's
+    /// mapping and curvature errors count against it; on flat shells the same image.
+    #[arg(long)]
+    #[serde(default)]
+    pub world: bool,
     /// Render only band K of N horizontal bands (1-based) into an .exr part whose data window
     /// is the band; `vtex merge` joins the parts into the image an unsplit render gives.
     #[arg(long)]
@@ -779,6 +785,11 @@ pub fn render(
     params: &RenderParams,
     progress: &dyn Progress,
 ) -> Result<Outcome> {
+    if params.world && !params.reference {
+        return Err(Error::usage(
+            "world: only with reference (the world-space reference)",
+        ));
+    }
     let Some(range) = params.frames else {
         let mut source = source.clone();
         source.frame = params.frame.or(source.frame);
@@ -868,7 +879,9 @@ fn render_one(
         width: params.width,
         height: params.height,
         spp: params.spp,
-        mode: if params.reference {
+        mode: if params.reference && params.world {
+            crate::render::trace::Mode::ReferenceWorld
+        } else if params.reference {
             crate::render::trace::Mode::Reference
         } else {
             crate::render::trace::Mode::Volume
@@ -897,7 +910,11 @@ fn render_one(
     let json = json!({
         "scene": source.origin().display().to_string(),
         "output": output.display().to_string(),
-        "mode": if params.reference { "reference" } else { "volume" },
+        "mode": match (params.reference, params.world) {
+            (true, true) => "reference-world",
+            (true, false) => "reference",
+            _ => "volume",
+        },
         "width": full_width,
         "height": full_height,
         "rows": rows.map(|(a, b)| [a, b]),

@@ -906,6 +906,24 @@ mod render {
     }
 
     #[test]
+    fn the_world_reference_is_the_reference_on_a_flat_plane_and_needs_reference() {
+        // On the plane's flat shell the world-straight ray's texture-space path is the chord:
+        // the same bytes as `--reference`. `--world` alone is a usage error, nothing written.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        scene(d, "");
+        let (c, chord) = render_in(d, "scene.toml", "chord.exr", 2, &["--reference"]);
+        let (w, world) = render_in(d, "scene.toml", "world.exr", 2, &["--reference", "--world"]);
+        assert_eq!(c["mode"], "reference");
+        assert_eq!(w["mode"], "reference-world");
+        assert!(chord == world, "a flat shell's world reference differs");
+        let o = vtex(d, &["render", "scene.toml", "-o", "bad.exr", "--world"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("reference"), "{}", stderr(&o));
+        assert!(!d.join("bad.exr").exists());
+    }
+
+    #[test]
     fn the_rays_tail_read_coarser_moves_each_pixel_by_under_a_tenth_of_its_light() {
         // Where less than `tail_lod` (0.1) of a view ray's light is left, the rest is read from
         // the nearest cells and a level coarser per decade. The walk up to there is the same, so

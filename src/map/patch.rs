@@ -271,6 +271,28 @@ impl Patch {
         best.filter(|(e, _)| *e <= 1e-9 * scale).map(|(_, uvw)| uvw)
     }
 
+    /// `inverse` from a guess close to the answer (a few Newton steps; the full search when
+    /// they do not converge).
+    pub fn inverse_near(&self, x: DVec3, guess: DVec3) -> Option<DVec3> {
+        let tol = 1e-12 * self.size().max(1e-300);
+        let mut uvw = guess;
+        for _ in 0..8 {
+            let f = self.map(uvw.x, uvw.y, uvw.z) - x;
+            if f.length() <= tol {
+                return Some(uvw);
+            }
+            let j = self.jacobian(uvw.x, uvw.y, uvw.z);
+            if j.determinant().abs() < 1e-300 {
+                break;
+            }
+            uvw -= j.inverse() * f;
+            if !uvw.is_finite() {
+                break;
+            }
+        }
+        self.inverse(x)
+    }
+
     /// A length scale of the shell: the largest extent of its 8 corners.
     pub fn size(&self) -> f64 {
         let (lo, hi) = self.bounds();

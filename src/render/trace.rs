@@ -70,9 +70,30 @@ fn tail_coarsening(t: f64, tail: f64) -> f64 {
 pub enum Mode {
     /// Volumetric texels (the paper's renderer).
     Volume,
-    /// The texels' source triangles through the same mapping: the ground truth.
+    /// The texels' source triangles through the same mapping: the ground truth. Each ray
+    /// crosses a shell along the straight texture-space chord between its entry and exit, the
+    /// path the volume walks, so the truth differs from the volume by the volume's own error.
     Reference,
+    /// The same triangles pushed through each shell's trilinear map (`--reference --world`):
+    /// a world-straight ray follows its curved texture-space path (a polyline within
+    /// `WORLD_PATH_TOL` of it), so the volume's mapping and curvature errors count too.
+    /// On an affine shell the path is the chord and the two references agree.
+    ReferenceWorld,
 }
+
+impl Mode {
+    pub fn is_reference(self) -> bool {
+        self != Mode::Volume
+    }
+}
+
+/// How far (texture units: tiles, the slab's height) the world reference's polyline may stray
+/// from a ray's curved texture-space path, measured at each chord's middle: an eighth of a
+/// leaf voxel at N = 128.
+const WORLD_PATH_TOL: f64 = 1e-3;
+
+/// The most halvings of a chord for the world reference (4096 pieces).
+const WORLD_PATH_DEPTH: u32 = 12;
 
 #[derive(Debug, Clone, Copy)]
 pub struct RenderOptions {
@@ -313,7 +334,7 @@ fn texture_point(p: &Patch, uvw: DVec3) -> DVec3 {
 impl<'a> Tracer<'a> {
     pub fn new(scene: &'a Scene, mode: Mode) -> Result<Tracer<'a>> {
         let mut sources = Vec::new();
-        if mode == Mode::Reference {
+        if mode.is_reference() {
             for (i, t) in scene.texels.iter().enumerate() {
                 if t.source.is_empty() {
                     return Err(Error::usage(format!(
@@ -426,7 +447,7 @@ impl<'a> Tracer<'a> {
         } else {
             f32::INFINITY
         };
-        let lod = if self.mode == Mode::Reference {
+        let lod = if self.mode.is_reference() {
             0.0
         } else {
             s.shell_lod
@@ -580,12 +601,12 @@ impl<'a> Tracer<'a> {
             if len <= 0.0 {
                 continue;
             }
-            if self.mode == Mode::Reference {
+            if self.mode.is_reference() {
                 let skip = match origin {
                     Some((sh, _)) if sh == iv.shell && iv.t0 == 0.0 => skip,
                     _ => None,
                 };
-                if self.source_hit(shell.texel, a, b, skip).is_some() {
+                if self.reference_hit(iv, x, l, skip).is_some() {
                     return 0.0;
                 }
                 continue;
@@ -626,6 +647,75 @@ impl<'a> Tracer<'a> {
             }
         }
         (-depth).exp()
+    }
+
+    /// Reference modes: the first hit of the ray `o + d t` inside interval `iv` with its
+    /// shell's source triangles, never the triangle `skip` of the start tile: `(t, shell
+    /// coordinates, texture-space normal, albedo, triangle)`.
+    fn reference_hit(
+        &self,
+        iv: &Interval,
+        o: DVec3,
+        d: DVec3,
+        skip: Option<usize>,
+    ) -> Option<(f64, DVec3, DVec3, DVec3, usize)> {
+        let shell = &self.scene.shells[iv.shell as usize];
+        let curved = self.mode == Mode::ReferenceWorld && shell.inverse.is_none();
+        self.path_hit(
+            shell,
+            o,
+            d,
+            (iv.t0, iv.uvw0),
+            (iv.t1, iv.uvw1),
+            skip,
+            if curved { WORLD_PATH_DEPTH } else { 0 },
+        )
+    }
+
+    /// `reference_hit` on the piece `a..b` (ray parameter and shell coordinates) of the path:
+    /// the chord between them, or while `depth` allows and the path's point at the middle
+    /// parameter (the shell's inverse map of the world point) is further than `WORLD_PATH_TOL`
+    /// from the chord's middle, its two halves in order.
+    #[allow(clippy::too_many_arguments)]
+    fn path_hit(
+        &self,
+        shell: &crate::render::scene::Shell,
+        o: DVec3,
+        d: DVec3,
+        a: (f64, DVec3),
+        b: (f64, DVec3),
+        skip: Option<usize>,
+        depth: u32,
+    ) -> Option<(f64, DVec3, DVec3, DVec3, usize)> {
+        let (pa, pb) = (
+            texture_point(&shell.patch, a.1),
+            texture_point(&shell.patch, b.1),
+        );
+        if depth > 0 {
+            let tm = 0.5 * (a.0 + b.0);
+            let guess = 0.5 * (a.1 + b.1);
+            if let Some(um) = shell.patch.inverse_near(o + d * tm, guess) {
+                let um = um.clamp(DVec3::ZERO, DVec3::ONE);
+                let off = texture_point(&shell.patch, um) - 0.5 * (pa + pb);
+                if off.length() > WORLD_PATH_TOL {
+                    let m = (tm, um);
+                    return self
+                        .path_hit(shell, o, d, a, m, skip, depth - 1)
+                        .or_else(|| self.path_hit(shell, o, d, m, b, None, depth - 1));
+                }
+            }
+        }
+        if (pb - pa).length() <= 0.0 {
+            return None;
+        }
+        let (f, n_t, albedo, tri) = self.source_hit(shell.texel, pa, pb, skip)?;
+        Some((
+            a.0 + (b.0 - a.0) * f,
+            a.1 + (b.1 - a.1) * f,
+            n_t,
+            albedo,
+            tri,
+        ))
     }
 
     /// First hit of the texture-space segment `a -> b` with the texel's source triangles:
@@ -783,10 +873,9 @@ impl<'a> Tracer<'a> {
                 continue;
             }
             let w = (b - a) / len;
-            if self.mode == Mode::Reference {
-                if let Some((f, n_t, albedo, tri)) = self.source_hit(shell.texel, a, b, None) {
-                    let uvw = iv.uvw0 + (iv.uvw1 - iv.uvw0) * f;
-                    let x = o + d * (iv.t0 + (iv.t1 - iv.t0) * f);
+            if self.mode.is_reference() {
+                if let Some((t, uvw, n_t, albedo, tri)) = self.reference_hit(iv, o, d, None) {
+                    let x = o + d * t;
                     let jt = texture_jacobian(&shell.patch, uvw);
                     let mut n = (jt.inverse().transpose() * n_t).normalize_or_zero();
                     if n.dot(v) < 0.0 {
@@ -1114,7 +1203,7 @@ pub fn render(
     let slope = match options.mode {
         // Each sample's cone covers its share of the pixel.
         Mode::Volume => camera.pixel_half_angle() / (spp as f64).sqrt(),
-        Mode::Reference => 0.0,
+        Mode::Reference | Mode::ReferenceWorld => 0.0,
     };
     progress.start("render", (y1 - y0) as u64);
     let rows: Vec<(Vec<[f32; 3]>, RenderStats)> = (y0..y1)
@@ -1179,6 +1268,80 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_world_reference_hits_the_surface_the_shell_map_bends_the_triangles_into() {
+        // One horizontal square at w = 0.5 in the texel, on a strongly bent patch: its world
+        // image is the surface map(u, v, 0.5). Every world-reference hit of a camera ray lies on
+        // it (its inverse-mapped w is 0.5 to within the path's tolerance), while the straight
+        // texture-space chord's hits leave it by far more; on a flat patch the two agree.
+        // (Measured: 0.0009 against the chord's 0.12.)
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        std::fs::write(
+            d.join("square.obj"),
+            "v 0 0 0.5\nv 1 0 0.5\nv 1 1 0.5\nv 0 1 0.5\nf 1 2 3 4\n",
+        )
+        .unwrap();
+        std::fs::write(
+            d.join("bent.obj"),
+            "v 0 0 0\nv 2 0 0.8\nv 2 1 0\nv 0 1 0.8\nf 1 2 3 4\n",
+        )
+        .unwrap();
+        std::fs::write(
+            d.join("flat.obj"),
+            "v 0 0 0\nv 2 0 0\nv 2 1 0\nv 0 1 0\nf 1 2 3 4\n",
+        )
+        .unwrap();
+        let worst = |mesh: &str, mode: Mode| -> (f64, usize) {
+            let text = format!(
+                "[camera]\neye = [1.0, -1.2, 1.6]\ntarget = [1.0, 0.5, 0.2]\nwidth = 24\nheight = 16\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 8\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.5\ntiles = [1.0, 1.0]\nbase = false\n",
+                d.join(mesh).display(),
+                d.join("square.obj").display()
+            );
+            std::fs::write(d.join("s.toml"), text).unwrap();
+            let scene = crate::render::scene::load(&d.join("s.toml")).expect("loads");
+            let tracer = Tracer::new(&scene, mode).expect("tracer");
+            let (mut worst, mut hits) = (0f64, 0);
+            let mut ivs = Vec::new();
+            for y in 0..16 {
+                for x in 0..24 {
+                    let o = scene.camera.eye;
+                    let dir = scene.camera.direction(x as f64 + 0.5, y as f64 + 0.5);
+                    tracer.intervals(o, dir, f64::INFINITY, None, (0.0, 0.0), &mut ivs);
+                    let Some((t, uvw, ..)) = ivs
+                        .iter()
+                        .find_map(|iv| tracer.reference_hit(iv, o, dir, None))
+                    else {
+                        continue;
+                    };
+                    let shell = &scene.shells[0];
+                    let found = shell.patch.inverse(o + dir * t).expect("inverts");
+                    assert!((found - uvw).length() < 0.05 || mode == Mode::Reference);
+                    worst = worst.max((found.z - 0.5).abs());
+                    hits += 1;
+                }
+            }
+            (worst, hits)
+        };
+        let (world, n) = worst("bent.obj", Mode::ReferenceWorld);
+        let (chord, m) = worst("bent.obj", Mode::Reference);
+        assert!(n > 100 && m > 100, "{n} and {m} rays hit the square");
+        assert!(
+            world < 2.0 * WORLD_PATH_TOL,
+            "world reference off the surface by {world}"
+        );
+        assert!(
+            chord > 20.0 * world,
+            "chord {chord} against world {world}: no curvature seen"
+        );
+        let (flat_world, _) = worst("flat.obj", Mode::ReferenceWorld);
+        let (flat_chord, _) = worst("flat.obj", Mode::Reference);
+        assert!(
+            flat_world < 1e-9 && flat_chord < 1e-9,
+            "{flat_world} {flat_chord}"
+        );
+    }
 
     #[test]
     fn footprint_scale_is_the_ray_tubes_cross_section() {

@@ -924,6 +924,55 @@ mod render {
     }
 
     #[test]
+    fn light_from_the_eye_lights_every_texel_point_the_eye_sees() {
+        // The hot spot's limit: with a point light at the camera, each texel point's shadow ray
+        // runs back along the view ray that reached it through a gap, so nothing shadows it:
+        // the picture is the unshadowed one (to rounding: the two directions agree to 1e-16).
+        // Without the hot spot (`hot_spot = 0`) the volume shadows itself and is darker.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let write = |name: &str, extra: &str| {
+            let text = format!(
+                "{extra}\n[camera]\neye = [0.5, -0.7, 0.6]\ntarget = [0.5, 0.6, 0.0]\nwidth = 48\nheight = 36\n[[light]]\nkind = \"point\"\nposition = [0.5, -0.7, 0.6]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\nheight = 0.25\ntiles = [4.0, 4.0]\nbase = false\n",
+                fixture("bases/plane.obj").display(),
+                fixture("samples/bush.obj").display()
+            );
+            std::fs::write(d.join(name), text).unwrap();
+        };
+        write("hot.toml", "");
+        write("unshadowed.toml", "shadows = false");
+        write("cold.toml", "hot_spot = 0.0");
+        write("bad.toml", "hot_spot = -1.0");
+        for (scene, out) in [
+            ("hot.toml", "hot.exr"),
+            ("unshadowed.toml", "un.exr"),
+            ("cold.toml", "cold.exr"),
+        ] {
+            render_in(d, scene, out, 2, &[]);
+        }
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads").pixels;
+        let (hot, un, cold) = (read("hot.exr"), read("un.exr"), read("cold.exr"));
+        let mean =
+            |img: &[[f32; 3]]| img.iter().map(|p| p[1] as f64).sum::<f64>() / img.len() as f64;
+        for (a, b) in hot.iter().zip(&un) {
+            for c in 0..3 {
+                assert!(
+                    (a[c] - b[c]).abs() <= 1e-5 * b[c].max(1e-3),
+                    "{a:?} vs unshadowed {b:?}"
+                );
+            }
+        }
+        assert!(mean(&un) > 0.01, "the bushes are seen");
+        assert!(
+            mean(&cold) < 0.97 * mean(&un),
+            "without the hot spot: {} against {}",
+            mean(&cold),
+            mean(&un)
+        );
+        assert_key_refused(d, "bad.toml", "hot_spot");
+    }
+
+    #[test]
     fn the_rays_tail_read_coarser_moves_each_pixel_by_under_a_tenth_of_its_light() {
         // Where less than `tail_lod` (0.1) of a view ray's light is left, the rest is read from
         // the nearest cells and a level coarser per decade. The walk up to there is the same, so

@@ -39,6 +39,7 @@ struct SceneFile {
     merge_shells: Option<bool>,
     shell_lod: Option<f64>,
     tail_lod: Option<f64>,
+    hot_spot: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -417,6 +418,9 @@ pub struct Scene {
     /// Where a view ray's transmittance is under this, it reads the nearest cells and walks
     /// one level coarser per decade below it (0: never; `trace::tail_coarsening`).
     pub tail_lod: f64,
+    /// The correlation length of a texel point's view and light paths, in leaf voxels
+    /// (`trace::hot_spot_weight`; 0: none).
+    pub hot_spot: f64,
     /// A length scale of the scene (its bounding box diagonal), for ray offsets.
     pub scale: f64,
 }
@@ -873,6 +877,16 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
             format!("tail_lod {tail_lod}: expected a transmittance in [0, 1]"),
         ));
     }
+    let hot_spot = desc
+        .hot_spot
+        .unwrap_or(crate::render::trace::DEFAULT_HOT_SPOT);
+    if !(hot_spot.is_finite() && hot_spot >= 0.0) {
+        return Err(Error::input(
+            path,
+            None,
+            format!("hot_spot {hot_spot}: expected a length in leaf voxels >= 0"),
+        ));
+    }
     let shadow_lod_bias = desc.shadow_lod_bias.unwrap_or(0.0);
     let shadow_skip = desc.shadow_skip.unwrap_or(2.0);
     check_finite(
@@ -979,6 +993,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         lod,
         shell_lod,
         tail_lod,
+        hot_spot,
         triangles,
         shells,
         patches: patch_count,

@@ -66,6 +66,30 @@ fn tail_coarsening(t: f64, tail: f64) -> f64 {
     if t < tail { (tail / t).log10() } else { 0.0 }
 }
 
+/// The scene's `hot_spot` by default: the correlation length of the view and light paths, in
+/// leaf voxels (fitted on the four fitted `bench fidelity` views at 1 and 16 spp among 2, 3, 4,
+/// 6 and 16; formats/scene.md).
+pub const DEFAULT_HOT_SPOT: f64 = 3.0;
+
+/// The hot spot: the share of a shadow ray's extinction between world distances `s0` and `s1`
+/// from a texel point that the view ray, which reached the point through a gap, has not
+/// already shown to be empty. Near the point the two paths are closer than the medium's
+/// correlation length `ell` (leaves block both or neither); they part as `s sin(theta)`, so
+/// the shadow's extinction counts with weight `1 - exp(-k s)`, `k = sin(theta) / ell`,
+/// averaged over the step. `k` infinite: weight 1; light from the viewer (`k = 0`): weight 0,
+/// every point seen is lit, as with opaque leaves.
+fn hot_spot_weight(k: f64, s0: f64, s1: f64) -> f64 {
+    if k.is_infinite() {
+        return 1.0;
+    }
+    let kd = k * (s1 - s0);
+    if kd > 1e-9 {
+        1.0 - ((-k * s0).exp() - (-k * s1).exp()) / kd
+    } else {
+        1.0 - (-k * s0).exp()
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
     /// Volumetric texels (the paper's renderer).
@@ -209,6 +233,8 @@ struct ShadowRay {
     origin: Option<(u32, DVec3)>,
     /// The left-out start's length in `shadow_skip` leaf voxels (`slab_factor`).
     slab: f64,
+    /// Texel points: the unit direction to the viewer there, for the hot spot (`hot_spot_weight`).
+    view: Option<DVec3>,
     /// Reference mode: the source triangle (index in the tile set) the ray starts on, which
     /// it cannot hit again; testing it would only find the start point's rounding error.
     skip: Option<usize>,
@@ -570,6 +596,7 @@ impl<'a> Tracer<'a> {
             origin,
             skip,
             slab,
+            view,
         } = *q;
         stats.shadow_rays += 1;
         let eps = 1e-7 * self.scene.scale;
@@ -580,7 +607,9 @@ impl<'a> Tracer<'a> {
         // The world distance the ray leaves out: `shadow_skip` leaf voxels times the slab
         // factor, so that the surface the light leaves, smeared over a voxel or two by the
         // voxelization, does not shadow itself.
-        let skip_t = match origin {
+        // And the hot spot's rate: `sin(view, light)` over the correlation length, `hot_spot`
+        // leaf voxels (infinite: none).
+        let (skip_t, hot) = match origin {
             Some((sh, uvw)) if self.mode == Mode::Volume => {
                 let shell = &self.scene.shells[sh as usize];
                 let leaf = 1.0 / (1u64 << self.scene.texels[shell.texel as usize].depth) as f64;
@@ -588,9 +617,14 @@ impl<'a> Tracer<'a> {
                     Some(f) => f.scale(),
                     None => texture_scale(&shell.patch, uvw),
                 };
-                self.scene.shadow_skip * slab * leaf / scale
+                let ell = self.scene.hot_spot * leaf / scale;
+                let hot = match view {
+                    Some(v) if ell > 0.0 => l.cross(v).length() / ell,
+                    _ => f64::INFINITY,
+                };
+                (self.scene.shadow_skip * slab * leaf / scale, hot)
             }
-            _ => 0.0,
+            _ => (0.0, f64::INFINITY),
         };
         let mut depth = 0.0;
         for iv in scratch.iter() {
@@ -636,7 +670,10 @@ impl<'a> Tracer<'a> {
                 b,
                 |_| lambda,
                 |s: &Step| {
-                    depth += tau * blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
+                    // The step's world distances from the shading point, for the hot spot.
+                    let at = |f: f64| iv.t0 + (iv.t1 - iv.t0) * (start + (1.0 - start) * f);
+                    let seen = hot_spot_weight(hot, at(s.f0), at(s.f1));
+                    depth += seen * tau * blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
                     depth < SHADOW_DEPTH_MAX
                 },
             );
@@ -829,6 +866,7 @@ impl<'a> Tracer<'a> {
                     origin,
                     skip,
                     slab: 1.0,
+                    view: None,
                 },
                 scratch,
                 stats,
@@ -985,6 +1023,7 @@ impl<'a> Tracer<'a> {
                                     r,
                                     origin: Some((iv.shell, uvw)),
                                     skip: None,
+                                    view: Some(v),
                                     slab: slab_factor(
                                         s_tex.get_or_insert_with(|| blend_sggx(texel, step)),
                                         &jt().j_inv,
@@ -1268,6 +1307,30 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_hot_spot_weight_is_the_mean_of_one_minus_the_paths_correlation() {
+        // Against a midpoint rule over the step, for steps near and far from the start.
+        for (k, s0, s1) in [
+            (3.0, 0.0, 0.1),
+            (3.0, 0.2, 0.9),
+            (50.0, 0.0, 1e-3),
+            (0.5, 1.0, 1.0 + 1e-12),
+        ] {
+            let n = 100_000;
+            let brute = (0..n)
+                .map(|i| 1.0 - (-k * (s0 + (s1 - s0) * (i as f64 + 0.5) / n as f64)).exp())
+                .sum::<f64>()
+                / n as f64;
+            let got = hot_spot_weight(k, s0, s1);
+            assert!(
+                (got - brute).abs() < 1e-6,
+                "k {k} [{s0}, {s1}]: {got} vs {brute}"
+            );
+        }
+        assert_eq!(hot_spot_weight(f64::INFINITY, 0.0, 0.1), 1.0);
+        assert_eq!(hot_spot_weight(0.0, 0.0, 0.1), 0.0);
+    }
 
     #[test]
     fn the_world_reference_hits_the_surface_the_shell_map_bends_the_triangles_into() {

@@ -880,18 +880,11 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let hot_spot = desc
         .hot_spot
         .unwrap_or(crate::render::trace::DEFAULT_HOT_SPOT);
-    if !(hot_spot.is_finite() && hot_spot >= 0.0) {
-        return Err(Error::input(
-            path,
-            None,
-            format!("hot_spot {hot_spot}: expected a length in leaf voxels >= 0"),
-        ));
-    }
     let shadow_lod_bias = desc.shadow_lod_bias.unwrap_or(0.0);
     let shadow_skip = desc.shadow_skip.unwrap_or(2.0);
     check_finite(
         path,
-        "background, ambient, tau, lod_bias, shadow_lod_bias, shadow_skip",
+        "background, ambient, tau, lod_bias, shadow_lod_bias, shadow_skip, hot_spot",
         &[
             background.x,
             background.y,
@@ -903,9 +896,14 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
             lod_bias,
             shadow_lod_bias,
             shadow_skip,
+            hot_spot,
         ],
     )?;
-    for (name, value) in [("tau", tau), ("shadow_skip", shadow_skip)] {
+    for (name, value) in [
+        ("tau", tau),
+        ("shadow_skip", shadow_skip),
+        ("hot_spot", hot_spot),
+    ] {
         if value < 0.0 {
             return Err(Error::input(
                 path,

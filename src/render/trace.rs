@@ -288,7 +288,8 @@ impl Frame {
         }
     }
 
-    /// Texture length per world length, `|det J|^(-1/3)` (`texture_scale`).
+    /// Texture length per world length, `|det J|^(-1/3)`: the volume-preserving mean of the
+    /// anisotropic footprint (the length of a leaf voxel in world units for the shadow skip).
     fn scale(&self) -> f64 {
         self.det.powf(-1.0 / 3.0)
     }
@@ -313,15 +314,6 @@ fn texture_jacobian(p: &Patch, uvw: DVec3) -> DMat3 {
     let col_s = j.x_axis * g_inv[0][0] + j.y_axis * g_inv[1][0];
     let col_t = j.x_axis * g_inv[0][1] + j.y_axis * g_inv[1][1];
     DMat3::from_cols(col_s, col_t, j.z_axis)
-}
-
-/// Texture length per world length of a shell at `uvw`, `|det J|^(-1/3)`: the volume-preserving
-/// mean of the anisotropic footprint, which sets the octree level (formats/scene.md).
-fn texture_scale(p: &Patch, uvw: DVec3) -> f64 {
-    texture_jacobian(p, uvw)
-        .determinant()
-        .abs()
-        .powf(-1.0 / 3.0)
 }
 
 /// The shell's frame at `uvw`: its constant one (affine shells) or the Jacobian there.
@@ -613,10 +605,7 @@ impl<'a> Tracer<'a> {
             Some((sh, uvw)) if self.mode == Mode::Volume => {
                 let shell = &self.scene.shells[sh as usize];
                 let leaf = 1.0 / (1u64 << self.scene.texels[shell.texel as usize].depth) as f64;
-                let scale = match &self.frames[sh as usize] {
-                    Some(f) => f.scale(),
-                    None => texture_scale(&shell.patch, uvw),
-                };
+                let scale = frame_at(self.frames[sh as usize].as_ref(), &shell.patch, uvw).scale();
                 let ell = self.scene.hot_spot * leaf / scale;
                 let hot = match view {
                     Some(v) if ell > 0.0 => l.cross(v).length() / ell,

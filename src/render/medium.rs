@@ -270,6 +270,14 @@ impl Finders {
     pub const fn new() -> Finders {
         Finders([Finder::NONE; 17])
     }
+
+    /// Forget every level's last descent (for another texel or path), as `new` but in place.
+    pub fn reset(&mut self) {
+        for f in &mut self.0 {
+            f.valid = false;
+            f.corners_valid = false;
+        }
+    }
 }
 
 impl Default for Finders {

@@ -259,6 +259,8 @@ struct SurfaceHit {
 struct Scratch {
     primary: Vec<Interval>,
     shadow: Vec<Interval>,
+    /// The trilinear lookups' last descents, reset per interval (not rebuilt: 2.7 kB).
+    finders: Finders,
 }
 
 pub struct Tracer<'a> {
@@ -933,7 +935,8 @@ impl<'a> Tracer<'a> {
             let tau = s.tau;
             let mut shadow_buf = std::mem::take(&mut scratch.shadow);
             let lookup = s.lookup;
-            let mut finders = Finders::new();
+            let finders = &mut scratch.finders;
+            finders.reset();
             // The ray's tail (under `tail_lod` of the light left) is walked coarser, by a level
             // set as the transmittance falls (read by `level`, below).
             let tail = s.tail_lod;
@@ -946,7 +949,7 @@ impl<'a> Tracer<'a> {
                     _ if transmittance < tail => Taps::nearest(step),
                     Lookup::Trilinear | Lookup::Smooth => {
                         let p = a + (b - a) * (0.5 * (step.f0 + step.f1));
-                        texel.trilinear(p, step, lookup == Lookup::Trilinear, &mut finders)
+                        texel.trilinear(p, step, lookup == Lookup::Trilinear, finders)
                     }
                 };
                 let Blend { ext, q_inv, albedo } = blend(texel, &taps, w);
@@ -1240,6 +1243,7 @@ pub fn render(
             || Scratch {
                 primary: Vec::with_capacity(64),
                 shadow: Vec::with_capacity(64),
+                finders: Finders::new(),
             },
             |scratch, y| {
                 let mut stats = RenderStats::default();

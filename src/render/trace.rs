@@ -79,7 +79,9 @@ pub const DEFAULT_HOT_SPOT: f64 = 3.0;
 /// averaged over the step. `k` infinite: weight 1; light from the viewer (`k = 0`): weight 0,
 /// every point seen is lit, as with opaque leaves.
 fn hot_spot_weight(k: f64, s0: f64, s1: f64) -> f64 {
-    if k.is_infinite() {
+    // Past 40 correlation lengths `exp(-k s)` is under 5e-18: the weight is 1 to f64's
+    // precision, without the two exponentials (most steps of a shadow ray).
+    if k.is_infinite() || k * s0 > 40.0 {
         return 1.0;
     }
     let kd = k * (s1 - s0);

@@ -928,6 +928,7 @@ fn render_one(
         "shadow_rays": stats.shadow_rays,
         "voxel_steps": stats.voxel_steps,
         "shadow_steps": stats.shadow_steps,
+        "shadow_lookups": stats.shadow_lookups,
         "shading_points": stats.shading_points,
         "shells": scene.patches,
         "merged_shells": scene.shells.len() - scene.lod_shells(),

@@ -700,7 +700,7 @@ impl RenderTexel {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::format::vtex::Phong;
     use crate::octree::{BuildOptions, bake};
@@ -716,7 +716,8 @@ mod tests {
         )
     }
 
-    fn lawn() -> RenderTexel {
+    /// The lawn sample baked at 32^3, cyclic (also for the light-depth tables' tests).
+    pub(crate) fn lawn() -> RenderTexel {
         lawn_with_octree().0
     }
 

@@ -6,6 +6,7 @@ pub mod lod;
 pub mod medium;
 pub mod scene;
 pub mod shading;
+pub mod shadow_table;
 pub mod trace;
 
 #[cfg(test)]

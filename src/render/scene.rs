@@ -35,6 +35,7 @@ struct SceneFile {
     shadow_lod_bias: Option<f64>,
     shadow_skip: Option<f64>,
     shadows: Option<bool>,
+    shadow_tables: Option<bool>,
     lookup: Option<Lookup>,
     merge_shells: Option<bool>,
     shell_lod: Option<f64>,
@@ -390,6 +391,9 @@ pub struct Scene {
     pub max_level: f64,
     /// Whether lights are shadowed (default true; false gives a fast preview).
     pub shadows: bool,
+    /// Whether shadow rays toward directional lights read light-depth tables on affine
+    /// shells (`render::shadow_table`; default true; false walks every shadow ray).
+    pub shadow_tables: bool,
     /// Added to the level of shadow rays (default 0; negative is coarser: faster, blurrier).
     pub shadow_lod_bias: f64,
     /// Leaf voxels a shadow ray from a texel point leaves out at its start (default 2).
@@ -974,6 +978,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         shadow_lod_bias,
         shadow_skip,
         shadows: desc.shadows.unwrap_or(true),
+        shadow_tables: desc.shadow_tables.unwrap_or(true),
         lookup: desc.lookup.unwrap_or(Lookup::Trilinear),
         materials,
         opaque,

@@ -28,8 +28,9 @@ use crate::math::{Rng, Sym3};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
 use crate::render::medium::{Finders, RenderTexel, Step, Taps};
-use crate::render::scene::{Lookup, Opaque, Scene, ShellItem, Triangle};
+use crate::render::scene::{LightKind, Lookup, Opaque, Scene, ShellItem, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
+use crate::render::shadow_table::{self, DepthTable};
 use glam::{DMat3, DVec2, DVec3, Vec3};
 use rayon::prelude::*;
 use std::cell::Cell;
@@ -50,6 +51,13 @@ const T_MIN: f64 = 1e-3;
 const SHADOW_REUSE_BELOW: f64 = 0.03;
 /// Lights whose shadows can be reused that way (further lights always trace).
 const REUSE_LIGHTS: usize = 8;
+/// Light-depth tables a render builds at most (texel and light direction pairs; shells and
+/// lights beyond walk their shadow rays).
+const MAX_TABLES: usize = 16;
+/// Where a shadow ray from a texel point may read a light-depth table: past the world
+/// distance at which the hot spot's weight `1 - exp(-k s)` is within `exp(-HOT_SPOT_END)`
+/// (0.1%) of 1, since the tables hold the unweighted depth.
+const HOT_SPOT_END: f64 = 6.9;
 /// Optical depth over which a shadow ray counts as blocked (transmittance under 0.7%: on the
 /// figure 4 bush this cuts 11% of the voxel steps and changes the image by RMSE 0.0002).
 const SHADOW_DEPTH_MAX: f64 = 5.0;
@@ -150,6 +158,8 @@ pub struct RenderStats {
     pub voxel_steps: u64,
     /// Of those, the shadow rays' steps.
     pub shadow_steps: u64,
+    /// Shadow rays that finished by reading a light-depth table (`shadow_table`).
+    pub shadow_lookups: u64,
     /// Points of the medium shaded (each with its lights' shadow and reflectance, computed or
     /// reused from the ray's last).
     pub shading_points: u64,
@@ -161,6 +171,7 @@ impl RenderStats {
         self.shadow_rays += o.shadow_rays;
         self.voxel_steps += o.voxel_steps;
         self.shadow_steps += o.shadow_steps;
+        self.shadow_lookups += o.shadow_lookups;
         self.shading_points += o.shading_points;
     }
 }
@@ -237,6 +248,8 @@ struct ShadowRay {
     slab: f64,
     /// Texel points: the unit direction to the viewer there, for the hot spot (`hot_spot_weight`).
     view: Option<DVec3>,
+    /// The light's index in the scene (for its light-depth tables).
+    light: usize,
     /// Reference mode: the source triangle (index in the tile set) the ray starts on, which
     /// it cannot hit again; testing it would only find the start point's rounding error.
     skip: Option<usize>,
@@ -272,6 +285,10 @@ pub struct Tracer<'a> {
     /// Per shell, for an affine one (`Shell::inverse`): its texture Jacobian, the same
     /// everywhere, computed once rather than at every shadow ray and shading point.
     frames: Vec<Option<Frame>>,
+    /// Light-depth tables (`shadow_tables`), and per shell and light (`shell * lights +
+    /// light`) the one its shadow rays read, if any.
+    tables: Vec<Option<DepthTable>>,
+    table_of: Vec<Option<u32>>,
 }
 
 /// The constant texture-space frame of an affine shell: world-per-texture Jacobian `j`, its
@@ -380,7 +397,53 @@ impl<'a> Tracer<'a> {
             mode,
             sources,
             frames,
+            tables: Vec::new(),
+            table_of: Vec::new(),
         })
+    }
+
+    /// Light-depth tables for the shadow rays of a render of `samples` pixel samples: one per
+    /// texel and texture-space light direction met on affine shells (directional lights; the
+    /// first `MAX_TABLES` such pairs), levels within `shadow_table::max_level`'s budget.
+    fn with_shadow_tables(mut self, samples: u64) -> Tracer<'a> {
+        let s = self.scene;
+        if self.mode != Mode::Volume || !s.shadows || !s.shadow_tables {
+            return self;
+        }
+        let lights = s.lights.len();
+        let mut keys: Vec<(u32, [u64; 3])> = Vec::new();
+        let mut table_of = vec![None; s.shells.len() * lights];
+        for (i, shell) in s.shells.iter().enumerate() {
+            let Some(frame) = &self.frames[i] else {
+                continue;
+            };
+            for (li, light) in s.lights.iter().enumerate() {
+                let LightKind::Directional(l) = light.kind else {
+                    continue;
+                };
+                let w = (frame.j_inv * l).normalize_or_zero();
+                let key = (shell.texel, w.to_array().map(f64::to_bits));
+                let k = match keys.iter().position(|k| *k == key) {
+                    Some(k) => k,
+                    None if keys.len() < MAX_TABLES => {
+                        keys.push(key);
+                        keys.len() - 1
+                    }
+                    None => continue,
+                };
+                table_of[i * lights + li] = Some(k as u32);
+            }
+        }
+        let max_level = shadow_table::max_level(samples, keys.len());
+        self.tables = keys
+            .iter()
+            .map(|&(texel, w)| {
+                let w = DVec3::from_array(w.map(f64::from_bits));
+                DepthTable::new(texel, &s.texels[texel as usize], w, max_level)
+            })
+            .collect();
+        self.table_of = table_of;
+        self
     }
 
     /// The closest opaque hit along the ray within `(t_min, t_max)`.
@@ -593,6 +656,7 @@ impl<'a> Tracer<'a> {
             skip,
             slab,
             view,
+            light,
         } = *q;
         stats.shadow_rays += 1;
         let eps = 1e-7 * self.scene.scale;
@@ -658,18 +722,50 @@ impl<'a> Tracer<'a> {
             let a = a + (b - a) * start;
             let len = len * (1.0 - start);
             let tau = self.scene.tau;
-            let nsteps = texel.walk(
-                a,
-                b,
-                |_| lambda,
-                |s: &Step| {
-                    // The step's world distances from the shading point, for the hot spot.
-                    let at = |f: f64| iv.t0 + (iv.t1 - iv.t0) * (start + (1.0 - start) * f);
-                    let seen = hot_spot_weight(hot, at(s.f0), at(s.f1));
-                    depth += seen * tau * blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
-                    depth < SHADOW_DEPTH_MAX
-                },
-            );
+            // The path's world distance from the ray's start at fraction `f`.
+            let at = |f: f64| iv.t0 + (iv.t1 - iv.t0) * (start + (1.0 - start) * f);
+            // Past the hot spot, a path that leaves its shell through the slab's face toward
+            // the light reads the rest from its light-depth table: the walk stops there.
+            let (end, table_depth) = match self.table(iv.shell, light, shell.texel) {
+                Some(table) if exits_through_face(b, table.w) => {
+                    let hot_end = if hot.is_infinite() {
+                        0.0
+                    } else {
+                        HOT_SPOT_END / hot
+                    };
+                    let f_end = ((hot_end - at(0.0)) / (at(1.0) - at(0.0))).max(0.0);
+                    if f_end < 1.0 {
+                        let p = a + (b - a) * f_end;
+                        table
+                            .depth(texel, p, lambda)
+                            .map_or((1.0, None), |d| (f_end, Some(d)))
+                    } else {
+                        (1.0, None)
+                    }
+                }
+                _ => (1.0, None),
+            };
+            if let Some(d) = table_depth {
+                stats.shadow_lookups += 1;
+                depth += tau * d;
+            }
+            let nsteps = if end > 0.0 && depth < SHADOW_DEPTH_MAX {
+                let b = if end < 1.0 { a + (b - a) * end } else { b };
+                let len = len * end;
+                texel.walk(
+                    a,
+                    b,
+                    |_| lambda,
+                    |s: &Step| {
+                        // The step's world distances from the shading point, for the hot spot.
+                        let seen = hot_spot_weight(hot, at(s.f0 * end), at(s.f1 * end));
+                        depth += seen * tau * blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
+                        depth < SHADOW_DEPTH_MAX
+                    },
+                )
+            } else {
+                0
+            };
             stats.voxel_steps += nsteps;
             stats.shadow_steps += nsteps;
             if depth >= SHADOW_DEPTH_MAX {
@@ -677,6 +773,17 @@ impl<'a> Tracer<'a> {
             }
         }
         (-depth).exp()
+    }
+
+    /// The light-depth table the shadow rays toward `light` read in shell `shell` (of texel
+    /// `texel`), if it has one.
+    #[inline]
+    fn table(&self, shell: u32, light: usize, texel: u32) -> Option<&DepthTable> {
+        let lights = self.scene.lights.len();
+        let k = (*self.table_of.get(shell as usize * lights + light)?)?;
+        self.tables[k as usize]
+            .as_ref()
+            .filter(|t| t.texel() == texel)
     }
 
     /// Reference modes: the first hit of the ray `o + d t` inside interval `iv` with its
@@ -845,7 +952,7 @@ impl<'a> Tracer<'a> {
         } = *h;
         let mut out = self.scene.ambient * color;
         let x = x + n * (1e-6 * self.scene.scale);
-        for light in &self.scene.lights {
+        for (li, light) in self.scene.lights.iter().enumerate() {
             let (l, e, dist) = light.toward(x);
             if n.dot(l) <= 0.0 {
                 continue;
@@ -860,6 +967,7 @@ impl<'a> Tracer<'a> {
                     skip,
                     slab: 1.0,
                     view: None,
+                    light: li,
                 },
                 scratch,
                 stats,
@@ -1018,6 +1126,7 @@ impl<'a> Tracer<'a> {
                                     origin: Some((iv.shell, uvw)),
                                     skip: None,
                                     view: Some(v),
+                                    light: li,
                                     slab: slab_factor(
                                         s_tex.get_or_insert_with(|| blend_sggx(texel, step)),
                                         &jt().j_inv,
@@ -1108,6 +1217,18 @@ impl<'a> Tracer<'a> {
             radiance += behind * transmittance;
         }
         radiance
+    }
+}
+
+/// Whether a path inside a shell that ends at texture point `b` ends on the slab's face toward
+/// `w` (so that a light-depth table holds the rest of its way): `w = 1` going up, `w = 0` going
+/// down, not a side of the shell.
+#[inline]
+fn exits_through_face(b: DVec3, w: DVec3) -> bool {
+    if w.z > 0.0 {
+        b.z >= 1.0 - 1e-9
+    } else {
+        b.z <= 1e-9
     }
 }
 
@@ -1232,7 +1353,7 @@ pub fn render(
             crate::limits::max_samples()
         )));
     }
-    let tracer = Tracer::new(scene, options.mode)?;
+    let tracer = Tracer::new(scene, options.mode)?.with_shadow_tables(samples);
     let slope = match options.mode {
         // Each sample's cone covers its share of the pixel.
         Mode::Volume => camera.pixel_half_angle() / (spp as f64).sqrt(),

@@ -973,6 +973,54 @@ mod render {
     }
 
     #[test]
+    fn light_depth_tables_stand_in_for_the_shadow_walk_past_the_hot_spot() {
+        // Bushes on a flat plane (one affine shell) under a directional light: shadow rays
+        // read the light-depth tables where their level has one, and the picture is the
+        // walked one but for the interpolation within a cell of the shadow's level (measured
+        // RMSE 0.0029, mean green 0.16% apart; the bound is 3x that). Off: no lookups. The
+        // same bytes at 1 and 2 threads.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let write = |name: &str, tables: &str| {
+            let text = format!(
+                "shadow_tables = {tables}\n[camera]\neye = [0.5, -0.6, 0.5]\ntarget = [0.5, 0.6, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\nheight = 0.06\ntiles = [16.0, 16.0]\n",
+                fixture("bases/plane.obj").display(),
+                fixture("samples/bush.obj").display()
+            );
+            std::fs::write(d.join(name), text).unwrap();
+        };
+        write("tables.toml", "true");
+        write("walked.toml", "false");
+        write("bad.toml", "\"yes\"");
+        let (j1, a) = render_in(d, "tables.toml", "t1.exr", 1, &[]);
+        let (_, b) = render_in(d, "tables.toml", "t2.exr", 2, &[]);
+        assert!(a == b, "thread count changes the image");
+        let (j0, _) = render_in(d, "walked.toml", "walked.exr", 2, &[]);
+        let lookups = j1["shadow_lookups"].as_u64().unwrap();
+        assert!(lookups > 0, "no shadow ray read a table: {j1}");
+        assert_eq!(j0["shadow_lookups"], 0);
+        assert!(j1["shadow_steps"].as_u64() < j0["shadow_steps"].as_u64());
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads").pixels;
+        let (t, w) = (read("t1.exr"), read("walked.exr"));
+        let sq: f64 = (t.iter().zip(&w))
+            .flat_map(|(p, q)| (0..3).map(move |c| ((p[c] - q[c]) as f64).powi(2)))
+            .sum();
+        let rmse = (sq / (3 * t.len()) as f64).sqrt();
+        let green = |img: &[[f32; 3]]| img.iter().map(|p| p[1] as f64).sum::<f64>();
+        assert!(rmse < 0.009, "tables vs walk RMSE {rmse}");
+        assert!(
+            (green(&t) / green(&w) - 1.0).abs() < 0.005,
+            "mean green {} vs {}",
+            green(&t),
+            green(&w)
+        );
+        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("bad.toml"), "{}", stderr(&o));
+        assert!(!d.join("bad.exr").exists());
+    }
+
+    #[test]
     fn the_rays_tail_read_coarser_moves_each_pixel_by_under_a_tenth_of_its_light() {
         // Where less than `tail_lod` (0.1) of a view ray's light is left, the rest is read from
         // the nearest cells and a level coarser per decade. The walk up to there is the same, so

@@ -4,7 +4,8 @@
 //! texture-space direction `w`, so the optical depth a shadow ray walks from a point to the
 //! slab's face toward the light (`w = 1` for a light above) depends only on where the point
 //! lies in its tile and on the walk's level: the same integral, tile after tile. A table per
-//! level holds it at the level's cell centres (walked once, by the same walk as a shadow ray),
+//! level holds it at the level's cell centres and on the slab's two faces (walked once, by the
+//! same walk as a shadow ray),
 //! and a shadow ray that would leave its shell through that face reads it by trilinear
 //! interpolation instead of walking the rest of its way (Lokovic and Veach's deep shadow maps,
 //! 2000, in the texel's own space, where the tiling makes one map serve every tile).
@@ -35,8 +36,7 @@ pub struct DepthTable {
     texel: u32,
     /// `rho sigma(w)` of the root (levels at or above the tile: the medium is uniform there).
     root: f64,
-    /// Levels `1..=max_level` (index `L - 1`): the depth from each cell centre (index
-    /// `x + n (y + n z)`, `n = 2^L`).
+    /// Levels `1..=max_level` (index `L - 1`): the depth from each node (`build`).
     levels: Vec<Vec<f32>>,
 }
 
@@ -94,42 +94,58 @@ impl DepthTable {
     }
 
     /// Trilinear interpolation of `level`'s table at `p`: cell centres wrap with the tiles in
-    /// `s` and `t`; along `w` the depth is 0 on the exit face and the end centre's beyond the
-    /// other one.
+    /// `s` and `t`; along `w` the planes are the slab's two faces and the centres between.
     fn lookup(&self, level: u32, p: DVec3) -> f64 {
         let table = &self.levels[level as usize - 1];
         let n = 1i64 << level;
-        let q = DVec3::new(p.x - floor(p.x), p.y - floor(p.y), p.z) * n as f64 - 0.5;
-        let (ix, iy, iz) = (floor(q.x), floor(q.y), floor(q.z));
-        let f = q - DVec3::new(ix, iy, iz);
-        let (ix, iy, iz) = (ix as i64, iy as i64, iz as i64);
+        let qx = (p.x - floor(p.x)) * n as f64 - 0.5;
+        let qy = (p.y - floor(p.y)) * n as f64 - 0.5;
+        let (ix, iy) = (floor(qx), floor(qy));
+        let (fx, fy) = (qx - ix, qy - iy);
+        let (ix, iy) = (ix as i64, iy as i64);
         let xs = [ix & (n - 1), (ix + 1) & (n - 1)];
         let ys = [iy & (n - 1), (iy + 1) & (n - 1)];
-        // Along `w`: a plane of centres, or the exit face (depth 0), or the end plane again.
-        let up = self.w.z > 0.0;
-        let plane = |z: i64| -> Option<i64> {
-            if z >= n {
-                (!up).then_some(n - 1)
-            } else if z < 0 {
-                up.then_some(0)
-            } else {
-                Some(z)
-            }
-        };
+        let (kz, fz) = plane_of(p.z, n);
         let mut sum = 0.0;
-        for (dz, wz) in [(0, 1.0 - f.z), (1, f.z)] {
-            let Some(z) = plane(iz + dz).filter(|_| wz > 0.0) else {
+        for (z, wz) in [(kz, 1.0 - fz), (kz + 1, fz)] {
+            if wz <= 0.0 {
                 continue;
-            };
+            }
             let mut layer = 0.0;
-            for (y, wy) in ys.iter().zip([1.0 - f.y, f.y]) {
+            for (y, wy) in ys.iter().zip([1.0 - fy, fy]) {
                 let row = &table[(n * (y + n * z)) as usize..][..n as usize];
                 layer += wy
-                    * ((1.0 - f.x) * row[xs[0] as usize] as f64 + f.x * row[xs[1] as usize] as f64);
+                    * ((1.0 - fx) * row[xs[0] as usize] as f64 + fx * row[xs[1] as usize] as f64);
             }
             sum += wz * layer;
         }
         sum
+    }
+}
+
+/// The planes of a level of `n` cells along `w`: the slab's floor (plane 0), the cell centres
+/// (planes `1..=n`), its top (plane `n + 1`), at these heights.
+fn plane_height(k: i64, n: i64) -> f64 {
+    if k == 0 {
+        0.0
+    } else if k > n {
+        1.0
+    } else {
+        (k as f64 - 0.5) / n as f64
+    }
+}
+
+/// The plane `k` at or below height `z` and the fraction of the way to plane `k + 1`.
+fn plane_of(z: f64, n: i64) -> (i64, f64) {
+    let t = (z * n as f64).clamp(0.0, n as f64);
+    if t < 0.5 {
+        (0, t / 0.5)
+    } else if t >= n as f64 - 0.5 {
+        (n, ((t - (n as f64 - 0.5)) / 0.5).min(1.0))
+    } else {
+        let u = t - 0.5;
+        let k = floor(u);
+        (k as i64 + 1, u - k)
     }
 }
 
@@ -139,14 +155,19 @@ fn to_face(p: DVec3, w: DVec3) -> f64 {
     ((face - p.z) / w.z).max(0.0)
 }
 
-/// The depth toward `w` from each cell centre of `level`, walked in parallel.
+/// The depth toward `w` from each node of `level` (cell centres across, `plane_height` up;
+/// index `x + n (y + n k)`), walked in parallel.
 fn build(texel: &RenderTexel, w: DVec3, level: u32) -> Vec<f32> {
     let n = 1usize << level;
-    (0..n * n * n)
+    (0..n * n * (n + 2))
         .into_par_iter()
         .map(|i| {
-            let (x, y, z) = (i % n, (i / n) % n, i / (n * n));
-            let c = (DVec3::new(x as f64, y as f64, z as f64) + 0.5) / n as f64;
+            let (x, y, k) = (i % n, (i / n) % n, i / (n * n));
+            let c = DVec3::new(
+                (x as f64 + 0.5) / n as f64,
+                (y as f64 + 0.5) / n as f64,
+                plane_height(k as i64, n as i64),
+            );
             walk_depth(texel, c, w, to_face(c, w), level as f64) as f32
         })
         .collect()
@@ -155,6 +176,9 @@ fn build(texel: &RenderTexel, w: DVec3, level: u32) -> Vec<f32> {
 /// What a shadow ray's walk integrates from texture point `a` along unit `w` for texture
 /// length `len` at level `lambda`: `∫ rho sigma(w) dl`.
 pub fn walk_depth(texel: &RenderTexel, a: DVec3, w: DVec3, len: f64, lambda: f64) -> f64 {
+    if len <= 0.0 {
+        return 0.0;
+    }
     let mut depth = 0.0;
     texel.walk(
         a,
@@ -229,21 +253,22 @@ mod tests {
     }
 
     #[test]
-    fn between_centres_the_table_is_the_trilinear_blend_of_the_centres_walks() {
-        // At random points (every tile, both slab faces' half-cells included) the table reads
-        // the textbook trilinear interpolation of the walks from the 8 surrounding cell
-        // centres: wrapped along s and t, depth 0 on the exit face above the top centres, the
-        // bottom centres' own depth below them.
+    fn between_nodes_the_table_is_the_trilinear_blend_of_the_nodes_walks() {
+        // At random points (every tile, the half-cells at both slab faces included) the table
+        // reads the textbook trilinear interpolation of the walks from the 8 surrounding nodes:
+        // cell centres wrapped along s and t; along w the floor, the centres and the top.
         let texel = lawn();
         let w = DVec3::new(-0.4, 0.2, 0.9).normalize();
         let table = DepthTable::new(0, &texel, w, 3).expect("steep enough");
         let mut rng = crate::math::Rng::new(11);
         let n = 8.0;
+        // Heights of the nodes along w: the floor, the 8 centres, the top.
+        let heights: Vec<f64> = std::iter::once(0.0)
+            .chain((0..8).map(|k| (k as f64 + 0.5) / n))
+            .chain(std::iter::once(1.0))
+            .collect();
         let walked = |x: f64, y: f64, z: f64| -> f64 {
-            if z >= n {
-                return 0.0;
-            }
-            let c = (DVec3::new(x.rem_euclid(n), y.rem_euclid(n), z.max(0.0)) + 0.5) / n;
+            let c = DVec3::new((x.rem_euclid(n) + 0.5) / n, (y.rem_euclid(n) + 0.5) / n, z);
             walk_depth(&texel, c, w, (1.0 - c.z) / w.z, 3.0)
         };
         for _ in 0..300 {
@@ -251,16 +276,52 @@ mod tests {
             let got = table.depth(&texel, p, 3.0).unwrap();
             let q = DVec3::new(p.x.rem_euclid(1.0), p.y.rem_euclid(1.0), p.z) * n - 0.5;
             let (i, f) = (q.floor(), q - q.floor());
+            let k = heights.windows(2).position(|h| p.z <= h[1]).unwrap();
+            let fz = (p.z - heights[k]) / (heights[k + 1] - heights[k]);
             let mut want = 0.0;
-            for k in 0..8 {
-                let d = DVec3::new((k & 1) as f64, ((k >> 1) & 1) as f64, ((k >> 2) & 1) as f64);
-                let weight = (d * f + (DVec3::ONE - d) * (DVec3::ONE - f)).element_product();
-                want += weight * walked(i.x + d.x, i.y + d.y, i.z + d.z);
+            for c in 0..8 {
+                let (dx, dy, dz) = ((c & 1) as f64, ((c >> 1) & 1) as f64, (c >> 2) & 1);
+                let weight = (dx * f.x + (1.0 - dx) * (1.0 - f.x))
+                    * (dy * f.y + (1.0 - dy) * (1.0 - f.y))
+                    * if dz == 1 { fz } else { 1.0 - fz };
+                want += weight * walked(i.x + dx, i.y + dy, heights[k + dz]);
             }
             assert!(
                 (got - want).abs() <= 1e-5 * want.max(1.0),
                 "{p}: table {got}, trilinear walks {want}"
             );
+        }
+    }
+
+    #[test]
+    fn in_a_uniform_medium_the_table_is_exact_everywhere() {
+        // One terminal root: the same medium at every level, so the depth to the top is
+        // `rho sigma(w) (1 - z) / w_z`, linear along w and constant across, which the
+        // interpolation (faces included) reproduces at every point, level and direction.
+        let mut texel = lawn();
+        texel.topo = vec![texel.topo[0]];
+        texel.topo[0].mask = 0;
+        texel.nodes.truncate(1);
+        let mut rng = crate::math::Rng::new(5);
+        for w in [
+            DVec3::new(0.2, 0.1, 1.0),
+            DVec3::new(-0.7, 0.4, 0.3),
+            DVec3::new(0.3, 0.3, -0.8),
+        ] {
+            let w = w.normalize();
+            let table = DepthTable::new(0, &texel, w, 4).expect("steep enough");
+            let sigma = texel.nodes[0].extinction(w);
+            for _ in 0..100 {
+                let p = DVec3::new(rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.next_f64());
+                let exact = sigma * to_face(p, w);
+                for lambda in [0.0, 1.0, 2.6, 4.0] {
+                    let got = table.depth(&texel, p, lambda).unwrap();
+                    assert!(
+                        (got - exact).abs() <= 1e-5 * exact.max(1.0),
+                        "w {w} level {lambda} at {p}: {got} vs {exact}"
+                    );
+                }
+            }
         }
     }
 

@@ -1021,6 +1021,44 @@ mod render {
     }
 
     #[test]
+    fn shadow_lookup_reads_the_grounds_shadows_and_leaves_texel_points_alone() {
+        // `shadow_lookup` is how shadow rays from opaque points (the base under the lawn) read
+        // a level: without a base the trilinear and nearest pictures are the same bytes (texel
+        // points' shadow rays read the nearest cells either way); with it the ground's shadows
+        // change, by a fraction of their light (measured mean green 0.45% apart, RMSE 0.023
+        // on this close view of thin blades), and "cubic" is refused.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let write = |name: &str, lookup: &str, base: bool| {
+            let text = format!(
+                "shadow_lookup = \"{lookup}\"\n[camera]\neye = [0.5, 0.3, 1.2]\ntarget = [0.5, 0.5, 0.0]\nwidth = 48\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.5, 0.3, -0.6]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.15\ntiles = [3.0, 3.0]\nbase = {base}\nbase_color = [0.6, 0.5, 0.4]\n",
+                fixture("bases/plane.obj").display(),
+                fixture("samples/lawn.obj").display()
+            );
+            std::fs::write(d.join(name), text).unwrap();
+        };
+        write("tri.toml", "trilinear", true);
+        write("near.toml", "nearest", true);
+        write("tri-bare.toml", "trilinear", false);
+        write("near-bare.toml", "nearest", false);
+        write("bad.toml", "cubic", true);
+        let (_, a) = render_in(d, "tri-bare.toml", "a.exr", 2, &[]);
+        let (_, b) = render_in(d, "near-bare.toml", "b.exr", 2, &[]);
+        assert!(a == b, "texel points' shadows changed with shadow_lookup");
+        let (_, t) = render_in(d, "tri.toml", "t.exr", 2, &[]);
+        let (_, n) = render_in(d, "near.toml", "n.exr", 2, &[]);
+        assert!(t != n, "the ground's shadows did not change");
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads").pixels;
+        let green = |f: &str| read(f).iter().map(|p| p[1] as f64).sum::<f64>();
+        let (gt, gn) = (green("t.exr"), green("n.exr"));
+        assert!((gt / gn - 1.0).abs() < 0.02, "mean green {gt} vs {gn}");
+        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
+        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+        assert!(stderr(&o).contains("bad.toml"), "{}", stderr(&o));
+        assert!(!d.join("bad.exr").exists());
+    }
+
+    #[test]
     fn the_rays_tail_read_coarser_moves_each_pixel_by_under_a_tenth_of_its_light() {
         // Where less than `tail_lod` (0.1) of a view ray's light is left, the rest is read from
         // the nearest cells and a level coarser per decade. The walk up to there is the same, so

@@ -963,12 +963,6 @@ pub(crate) mod tests {
         sum
     }
 
-    fn extinction_of(texel: &RenderTexel, taps: &Taps, w: DVec3) -> f64 {
-        taps.iter()
-            .map(|(n, weight)| weight * texel.nodes[n as usize].extinction(w))
-            .sum()
-    }
-
     /// A step of `level` blended by `w_fine` (the nodes matter only to clamped lookups).
     fn step_at(level: u32, w_fine: f64) -> Step {
         Step {
@@ -1014,7 +1008,7 @@ pub(crate) mod tests {
                     let mut taps = Taps::new();
                     let finder = &mut finders.0[level as usize];
                     texel.push_trilinear(level, p, 1.0, own, finder, &mut taps);
-                    let got = extinction_of(&texel, &taps, w);
+                    let got = crate::render::trace::taps_extinction(&texel, &taps, w);
                     let want = trilinear_reference(&texel, level, p, own, w);
                     assert!(
                         (got - want).abs() <= 1e-9 * want.max(1.0),
@@ -1034,7 +1028,11 @@ pub(crate) mod tests {
         let w = DVec3::new(0.6, 0.1, -0.7).normalize();
         let mut finders = Finders::new();
         let mut sample = |p: DVec3, step: &Step| {
-            extinction_of(&texel, &texel.trilinear(p, step, false, &mut finders), w)
+            crate::render::trace::taps_extinction(
+                &texel,
+                &texel.trilinear(p, step, false, &mut finders),
+                w,
+            )
         };
         // The steepest a trilinear function of values in [0, vmax] can change: `vmax` per voxel
         // along each axis.
@@ -1142,7 +1140,9 @@ pub(crate) mod tests {
                         walked += dense(s.f0, s.f1, 64);
                         let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
                         let taps = texel.trilinear(p, s, false, &mut finders);
-                        middle += extinction_of(&texel, &taps, w) * (s.f1 - s.f0) * len;
+                        middle += crate::render::trace::taps_extinction(&texel, &taps, w)
+                            * (s.f1 - s.f0)
+                            * len;
                         true
                     },
                 );

@@ -37,6 +37,7 @@ struct SceneFile {
     shadows: Option<bool>,
     shadow_tables: Option<bool>,
     lookup: Option<Lookup>,
+    shadow_lookup: Option<Lookup>,
     merge_shells: Option<bool>,
     shell_lod: Option<f64>,
     tail_lod: Option<f64>,
@@ -400,6 +401,8 @@ pub struct Scene {
     pub shadow_skip: f64,
     /// How view rays read the octree inside a level (default trilinear).
     pub lookup: Lookup,
+    /// How shadow rays read it (default trilinear).
+    pub shadow_lookup: Lookup,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
     /// The shells rendered: the patches read, neighbours on one affine map merged, and the
@@ -980,6 +983,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         shadows: desc.shadows.unwrap_or(true),
         shadow_tables: desc.shadow_tables.unwrap_or(true),
         lookup: desc.lookup.unwrap_or(Lookup::Trilinear),
+        shadow_lookup: desc.shadow_lookup.unwrap_or(Lookup::Trilinear),
         materials,
         opaque,
         opaque_bvh: Bvh::build(&opaque_boxes),

@@ -273,8 +273,14 @@ struct SurfaceHit {
 
 struct Scratch {
     primary: Vec<Interval>,
-    shadow: Vec<Interval>,
+    shadow: ShadowScratch,
     /// The trilinear lookups' last descents, reset per interval (not rebuilt: 2.7 kB).
+    finders: Finders,
+}
+
+/// What a shadow ray reuses: its intervals and its trilinear lookups' descents.
+struct ShadowScratch {
+    intervals: Vec<Interval>,
     finders: Finders,
 }
 
@@ -643,7 +649,7 @@ impl<'a> Tracer<'a> {
     }
 
     /// Transmittance from `q.x` toward a light at distance `q.dist` along `q.l`.
-    fn shadow(&self, q: &ShadowRay, scratch: &mut Vec<Interval>, stats: &mut RenderStats) -> f64 {
+    fn shadow(&self, q: &ShadowRay, scratch: &mut ShadowScratch, stats: &mut RenderStats) -> f64 {
         if !self.scene.shadows {
             return 1.0;
         }
@@ -663,7 +669,15 @@ impl<'a> Tracer<'a> {
         if self.any_opaque(x, l, eps, dist) {
             return 0.0;
         }
-        self.intervals(x, l, dist, origin, (r, 0.0), scratch);
+        self.intervals(x, l, dist, origin, (r, 0.0), &mut scratch.intervals);
+        let (intervals, finders) = (&scratch.intervals, &mut scratch.finders);
+        // Shadow rays from opaque points (the ground's shadow of the canopy, seen sharply) read
+        // a level as `shadow_lookup` says; from texel points the nearest cells (trilinear there
+        // cost the bush views 40-90% for 1-2% of RMSE, formats/scene.md).
+        let lookup = match view {
+            Some(_) => Lookup::Nearest,
+            None => self.scene.shadow_lookup,
+        };
         // The world distance the ray leaves out: `shadow_skip` leaf voxels times the slab
         // factor, so that the surface the light leaves, smeared over a voxel or two by the
         // voxelization, does not shadow itself.
@@ -684,7 +698,7 @@ impl<'a> Tracer<'a> {
             _ => (0.0, f64::INFINITY),
         };
         let mut depth = 0.0;
-        for iv in scratch.iter() {
+        for iv in intervals {
             let shell = &self.scene.shells[iv.shell as usize];
             let a = texture_point(&shell.patch, iv.uvw0);
             let b = texture_point(&shell.patch, iv.uvw1);
@@ -752,17 +766,26 @@ impl<'a> Tracer<'a> {
             let nsteps = if end > 0.0 && depth < SHADOW_DEPTH_MAX {
                 let b = if end < 1.0 { a + (b - a) * end } else { b };
                 let len = len * end;
-                texel.walk(
-                    a,
-                    b,
-                    |_| lambda,
-                    |s: &Step| {
-                        // The step's world distances from the shading point, for the hot spot.
-                        let seen = hot_spot_weight(hot, at(s.f0 * end), at(s.f1 * end));
-                        depth += seen * tau * blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
-                        depth < SHADOW_DEPTH_MAX
-                    },
-                )
+                finders.reset();
+                let visit = |s: &Step| {
+                    // The step's world distances from the shading point, for the hot spot.
+                    let seen = hot_spot_weight(hot, at(s.f0 * end), at(s.f1 * end));
+                    // The medium at the step's middle.
+                    let ext = match lookup {
+                        Lookup::Nearest => blend_extinction(texel, s, w),
+                        Lookup::Trilinear | Lookup::Smooth => {
+                            let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
+                            let clamped = lookup == Lookup::Trilinear;
+                            taps_extinction(texel, &texel.trilinear(p, s, clamped, finders), w)
+                        }
+                    };
+                    depth += seen * tau * ext * (s.f1 - s.f0) * len;
+                    depth < SHADOW_DEPTH_MAX
+                };
+                match lookup {
+                    Lookup::Smooth => texel.walk_filtered(a, b, |_| lambda, visit),
+                    Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, |_| lambda, visit),
+                }
             } else {
                 0
             };
@@ -937,7 +960,7 @@ impl<'a> Tracer<'a> {
     fn shade_opaque(
         &self,
         h: &SurfaceHit,
-        scratch: &mut Vec<Interval>,
+        scratch: &mut ShadowScratch,
         stats: &mut RenderStats,
     ) -> DVec3 {
         let SurfaceHit {
@@ -1043,7 +1066,7 @@ impl<'a> Tracer<'a> {
             let kappa = footprint_scale(&frame_at(frame.as_ref(), &shell.patch, mid), d);
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
-            let mut shadow_buf = std::mem::take(&mut scratch.shadow);
+            let shadow_scratch = &mut scratch.shadow;
             let lookup = s.lookup;
             let finders = &mut scratch.finders;
             finders.reset();
@@ -1133,7 +1156,7 @@ impl<'a> Tracer<'a> {
                                         l,
                                     ),
                                 };
-                                let ts = self.shadow(&ray, &mut shadow_buf, stats);
+                                let ts = self.shadow(&ray, shadow_scratch, stats);
                                 if let Some(slot) = last_shadow.get_mut(li) {
                                     *slot = Some(ts);
                                 }
@@ -1172,7 +1195,6 @@ impl<'a> Tracer<'a> {
                 Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
                 Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),
             };
-            scratch.shadow = shadow_buf;
         }
         scratch.primary = primary;
         if transmittance >= T_MIN {
@@ -1270,6 +1292,14 @@ pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
     }
 }
 
+/// `rho sigma(w)` of a sample's taps, before the scene's `tau`.
+#[inline]
+pub(crate) fn taps_extinction(texel: &RenderTexel, taps: &Taps, w: DVec3) -> f64 {
+    taps.iter()
+        .map(|(n, weight)| weight * texel.nodes[n as usize].extinction(w))
+        .sum()
+}
+
 /// What a sample of the medium reads from its taps, along unit texture direction `w`.
 struct Blend {
     /// `rho sigma(w)`, before the scene's `tau`.
@@ -1365,7 +1395,10 @@ pub fn render(
         .map_init(
             || Scratch {
                 primary: Vec::with_capacity(64),
-                shadow: Vec::with_capacity(64),
+                shadow: ShadowScratch {
+                    intervals: Vec::with_capacity(64),
+                    finders: Finders::new(),
+                },
                 finders: Finders::new(),
             },
             |scratch, y| {

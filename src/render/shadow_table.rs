@@ -5,10 +5,10 @@
 //! slab's face toward the light (`w = 1` for a light above) depends only on where the point
 //! lies in its tile and on the walk's level: the same integral, tile after tile. A table per
 //! level holds it at the level's cell centres and on the slab's two faces (walked once, by the
-//! same walk as a shadow ray),
-//! and a shadow ray that would leave its shell through that face reads it by trilinear
-//! interpolation instead of walking the rest of its way (Lokovic and Veach's deep shadow maps,
-//! 2000, in the texel's own space, where the tiling makes one map serve every tile).
+//! same walk as a shadow ray), and a shadow ray that would leave its shell through that face
+//! reads it by trilinear interpolation instead of walking the rest of its way (Lokovic and
+//! Veach's deep shadow maps, 2000, in the texel's own space, where the tiling makes one map
+//! serve every tile).
 //!
 //! The tables are walked before the render, in parallel (cell by cell, collected in order: the
 //! same bytes at any thread count), and only for levels whose cell count is within the
@@ -21,7 +21,7 @@ use crate::render::trace::blend_extinction;
 use glam::DVec3;
 use rayon::prelude::*;
 
-/// The finest level a table is ever built for (`8^7` cells, 8 MiB).
+/// The finest level a table is ever built for (`128^2 x 130` nodes, 8.5 MB).
 pub const MAX_TABLE_LEVEL: u32 = 7;
 
 /// A light direction whose texture-space slope is under this never gets a table: its walks to

@@ -704,11 +704,12 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         }
         let shift_vtex = crate::render::image::shift_variance(&shifted.0)?;
         let shift_ref = crate::render::image::shift_variance(&shifted.1)?;
-        let one = crate::render::image::compare(&read("vtex1")?, &truth)?;
-        let bias = crate::render::image::compare(&read("vtex16")?, &truth)?;
+        let (vtex1, vtex16) = (read("vtex1")?, read("vtex16")?);
+        let one = crate::render::image::compare(&vtex1, &truth)?;
+        let bias = crate::render::image::compare(&vtex16, &truth)?;
         let world_truth = world.as_ref().map_or(&truth, |w| &w.0);
-        let one_world = crate::render::image::compare(&read("vtex1")?, world_truth)?;
-        let bias_world = crate::render::image::compare(&read("vtex16")?, world_truth)?;
+        let one_world = crate::render::image::compare(&vtex1, world_truth)?;
+        let bias_world = crate::render::image::compare(&vtex16, world_truth)?;
         let chord_vs_world = crate::render::image::compare(&truth, world_truth)?;
         out.push(BenchResult::new(
             format!("fidelity {name}"),

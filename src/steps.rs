@@ -879,13 +879,7 @@ fn render_one(
         width: params.width,
         height: params.height,
         spp: params.spp,
-        mode: if params.reference && params.world {
-            crate::render::trace::Mode::ReferenceWorld
-        } else if params.reference {
-            crate::render::trace::Mode::Reference
-        } else {
-            crate::render::trace::Mode::Volume
-        },
+        mode: crate::render::trace::Mode::of(params.reference, params.world),
         rows,
         offset: params.pixel_offset.map_or((0.0, 0.0), |o| (o.dx, o.dy)),
     };
@@ -910,11 +904,7 @@ fn render_one(
     let json = json!({
         "scene": source.origin().display().to_string(),
         "output": output.display().to_string(),
-        "mode": match (params.reference, params.world) {
-            (true, true) => "reference-world",
-            (true, false) => "reference",
-            _ => "volume",
-        },
+        "mode": crate::render::trace::Mode::of(params.reference, params.world).name(),
         "width": full_width,
         "height": full_height,
         "rows": rows.map(|(a, b)| [a, b]),

@@ -238,28 +238,7 @@ impl Patch {
         ];
         let scale = self.size().max(1e-300);
         for s in starts {
-            let mut uvw = s;
-            for _ in 0..40 {
-                let f = self.map(uvw.x, uvw.y, uvw.z) - x;
-                let err = f.length();
-                if err <= 1e-13 * scale {
-                    break;
-                }
-                let j = self.jacobian(uvw.x, uvw.y, uvw.z);
-                let det = j.determinant();
-                if det.abs() < 1e-300 {
-                    break;
-                }
-                let step = j.inverse() * f;
-                // Damp long steps so a start far from the root cannot run away.
-                let len = step.length();
-                let step = if len > 0.5 { step * (0.5 / len) } else { step };
-                uvw -= step;
-                if !uvw.is_finite() || uvw.abs().max_element() > 1e3 {
-                    break;
-                }
-            }
-            let err = (self.map(uvw.x, uvw.y, uvw.z) - x).length();
+            let (uvw, err) = self.newton(x, s, 40);
             if err.is_finite() && best.is_none_or(|(e, _)| err < e) {
                 best = Some((err, uvw));
             }
@@ -271,26 +250,41 @@ impl Patch {
         best.filter(|(e, _)| *e <= 1e-9 * scale).map(|(_, uvw)| uvw)
     }
 
-    /// `inverse` from a guess close to the answer (a few Newton steps; the full search when
-    /// they do not converge).
-    pub fn inverse_near(&self, x: DVec3, guess: DVec3) -> Option<DVec3> {
-        let tol = 1e-12 * self.size().max(1e-300);
-        let mut uvw = guess;
-        for _ in 0..8 {
+    /// Damped Newton for `map(uvw) = x` from `start`, at most `steps` steps: where it ends and
+    /// its error there.
+    fn newton(&self, x: DVec3, start: DVec3, steps: usize) -> (DVec3, f64) {
+        let scale = self.size().max(1e-300);
+        let mut uvw = start;
+        for _ in 0..steps {
             let f = self.map(uvw.x, uvw.y, uvw.z) - x;
-            if f.length() <= tol {
-                return Some(uvw);
+            if f.length() <= 1e-13 * scale {
+                break;
             }
             let j = self.jacobian(uvw.x, uvw.y, uvw.z);
             if j.determinant().abs() < 1e-300 {
                 break;
             }
-            uvw -= j.inverse() * f;
-            if !uvw.is_finite() {
+            let step = j.inverse() * f;
+            // Damp long steps so a start far from the root cannot run away.
+            let len = step.length();
+            let step = if len > 0.5 { step * (0.5 / len) } else { step };
+            uvw -= step;
+            if !uvw.is_finite() || uvw.abs().max_element() > 1e3 {
                 break;
             }
         }
-        self.inverse(x)
+        (uvw, (self.map(uvw.x, uvw.y, uvw.z) - x).length())
+    }
+
+    /// `inverse` from a guess close to the answer (a few Newton steps; the full search when
+    /// they do not converge).
+    pub fn inverse_near(&self, x: DVec3, guess: DVec3) -> Option<DVec3> {
+        let (uvw, err) = self.newton(x, guess, 8);
+        if err <= 1e-12 * self.size().max(1e-300) {
+            Some(uvw)
+        } else {
+            self.inverse(x)
+        }
     }
 
     /// A length scale of the shell: the largest extent of its 8 corners.

@@ -401,7 +401,8 @@ pub struct Scene {
     pub shadow_skip: f64,
     /// How view rays read the octree inside a level (default trilinear).
     pub lookup: Lookup,
-    /// How shadow rays read it (default trilinear).
+    /// How shadow rays from opaque points (the ground) read it (default trilinear); texel
+    /// points' shadow rays read the nearest cells (`Tracer::shadow`).
     pub shadow_lookup: Lookup,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,

@@ -33,7 +33,6 @@ const MIN_SLOPE: f64 = 0.05;
 pub struct DepthTable {
     /// Unit texture-space direction toward the light.
     pub w: DVec3,
-    texel: u32,
     /// `rho sigma(w)` of the root (levels at or above the tile: the medium is uniform there).
     root: f64,
     /// Levels `1..=max_level` (index `L - 1`): the depth from each node (`build`).
@@ -43,7 +42,7 @@ pub struct DepthTable {
 impl DepthTable {
     /// A table of `texel` toward texture direction `w` (unit) with levels up to `max_level`,
     /// or `None` where `w` is too flat to the slab.
-    pub fn new(texel_index: u32, texel: &RenderTexel, w: DVec3, max_level: u32) -> Option<Self> {
+    pub fn new(texel: &RenderTexel, w: DVec3, max_level: u32) -> Option<Self> {
         if w.z.abs() < MIN_SLOPE || !w.is_finite() {
             return None;
         }
@@ -53,18 +52,9 @@ impl DepthTable {
             .collect();
         Some(DepthTable {
             w,
-            texel: texel_index,
             root: texel.nodes[0].extinction(w),
             levels,
         })
-    }
-
-    pub fn texel(&self) -> u32 {
-        self.texel
-    }
-
-    fn to_face(&self, p: DVec3) -> f64 {
-        to_face(p, self.w)
     }
 
     /// `∫ rho sigma(w) dl` (texture length, before the scene's `tau`) from texture point `p`
@@ -81,7 +71,7 @@ impl DepthTable {
         let w_fine = lambda - lf as f64;
         let at = |level: u32| -> f64 {
             if level == 0 {
-                self.root * self.to_face(p)
+                self.root * to_face(p, self.w)
             } else {
                 self.lookup(level, p)
             }
@@ -216,7 +206,7 @@ mod tests {
         // root the uniform medium's exact depth.
         let texel = lawn();
         let w = DVec3::new(0.3, -0.5, 0.8).normalize();
-        let table = DepthTable::new(0, &texel, w, 4).expect("steep enough");
+        let table = DepthTable::new(&texel, w, 4).expect("steep enough");
         for level in 1..=4u32 {
             let n = 1u32 << level;
             for (i, j, k) in [
@@ -259,7 +249,7 @@ mod tests {
         // cell centres wrapped along s and t; along w the floor, the centres and the top.
         let texel = lawn();
         let w = DVec3::new(-0.4, 0.2, 0.9).normalize();
-        let table = DepthTable::new(0, &texel, w, 3).expect("steep enough");
+        let table = DepthTable::new(&texel, w, 3).expect("steep enough");
         let mut rng = crate::math::Rng::new(11);
         let n = 8.0;
         // Heights of the nodes along w: the floor, the 8 centres, the top.
@@ -309,7 +299,7 @@ mod tests {
             DVec3::new(0.3, 0.3, -0.8),
         ] {
             let w = w.normalize();
-            let table = DepthTable::new(0, &texel, w, 4).expect("steep enough");
+            let table = DepthTable::new(&texel, w, 4).expect("steep enough");
             let sigma = texel.nodes[0].extinction(w);
             for _ in 0..100 {
                 let p = DVec3::new(rng.range(-5.0, 5.0), rng.range(-5.0, 5.0), rng.next_f64());

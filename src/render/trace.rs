@@ -116,8 +116,26 @@ pub enum Mode {
 }
 
 impl Mode {
+    /// The mode of `vtex render`'s flags (`--reference`, `--world`, which needs it).
+    pub fn of(reference: bool, world: bool) -> Mode {
+        match (reference, world) {
+            (true, true) => Mode::ReferenceWorld,
+            (true, false) => Mode::Reference,
+            (false, _) => Mode::Volume,
+        }
+    }
+
     pub fn is_reference(self) -> bool {
         self != Mode::Volume
+    }
+
+    /// Its name in `--json` (`"mode"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::Volume => "volume",
+            Mode::Reference => "reference",
+            Mode::ReferenceWorld => "reference-world",
+        }
     }
 }
 
@@ -445,7 +463,7 @@ impl<'a> Tracer<'a> {
             .iter()
             .map(|&(texel, w)| {
                 let w = DVec3::from_array(w.map(f64::from_bits));
-                DepthTable::new(texel, &s.texels[texel as usize], w, max_level)
+                DepthTable::new(&s.texels[texel as usize], w, max_level)
             })
             .collect();
         self.table_of = table_of;
@@ -740,7 +758,7 @@ impl<'a> Tracer<'a> {
             let at = |f: f64| iv.t0 + (iv.t1 - iv.t0) * (start + (1.0 - start) * f);
             // Past the hot spot, a path that leaves its shell through the slab's face toward
             // the light reads the rest from its light-depth table: the walk stops there.
-            let (end, table_depth) = match self.table(iv.shell, light, shell.texel) {
+            let (end, table_depth) = match self.table(iv.shell, light) {
                 Some(table) if exits_through_face(b, table.w) => {
                     let hot_end = if hot.is_infinite() {
                         0.0
@@ -782,10 +800,7 @@ impl<'a> Tracer<'a> {
                     depth += seen * tau * ext * (s.f1 - s.f0) * len;
                     depth < SHADOW_DEPTH_MAX
                 };
-                match lookup {
-                    Lookup::Smooth => texel.walk_filtered(a, b, |_| lambda, visit),
-                    Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, |_| lambda, visit),
-                }
+                walk_as(texel, lookup, a, b, |_| lambda, visit)
             } else {
                 0
             };
@@ -798,15 +813,13 @@ impl<'a> Tracer<'a> {
         (-depth).exp()
     }
 
-    /// The light-depth table the shadow rays toward `light` read in shell `shell` (of texel
-    /// `texel`), if it has one.
+    /// The light-depth table the shadow rays toward `light` read in shell `shell`, if it has
+    /// one (of the shell's texel: tables are keyed by it).
     #[inline]
-    fn table(&self, shell: u32, light: usize, texel: u32) -> Option<&DepthTable> {
+    fn table(&self, shell: u32, light: usize) -> Option<&DepthTable> {
         let lights = self.scene.lights.len();
         let k = (*self.table_of.get(shell as usize * lights + light)?)?;
-        self.tables[k as usize]
-            .as_ref()
-            .filter(|t| t.texel() == texel)
+        self.tables[k as usize].as_ref()
     }
 
     /// Reference modes: the first hit of the ray `o + d t` inside interval `iv` with its
@@ -1191,10 +1204,7 @@ impl<'a> Tracer<'a> {
                 true
             };
             let level = |f| self.level(slope * (iv.t0 + dt * f), kappa) - coarser.get();
-            stats.voxel_steps += match lookup {
-                Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
-                Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),
-            };
+            stats.voxel_steps += walk_as(texel, lookup, a, b, level, visit);
         }
         scratch.primary = primary;
         if transmittance >= T_MIN {
@@ -1239,6 +1249,22 @@ impl<'a> Tracer<'a> {
             radiance += behind * transmittance;
         }
         radiance
+    }
+}
+
+/// Walk `a -> b` as a `lookup` reads the medium: `smooth` reaches into empty cells
+/// (`walk_filtered`), the others stay inside the cells that are not empty (`walk`).
+fn walk_as(
+    texel: &RenderTexel,
+    lookup: Lookup,
+    a: DVec3,
+    b: DVec3,
+    level: impl Fn(f64) -> f64,
+    visit: impl FnMut(&Step) -> bool,
+) -> u64 {
+    match lookup {
+        Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
+        Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),
     }
 }
 

@@ -15,6 +15,14 @@ use glam::{DVec2, DVec3, Vec3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
+/// The default `lod_bias`: `log2 sqrt 3`, a voxel of `1 / sqrt 3` of the footprint. A view ray
+/// reads level `L` by trilinear interpolation, which filters the leaves with the voxel's box
+/// convolved with a tent of one voxel each side: per axis a variance of `v^2 / 12 + v^2 / 6 =
+/// v^2 / 4` for voxels of size `v`. The pixel the truth averages is a box of the footprint's
+/// width `P` (variance `P^2 / 12`); the two agree at `v = P / sqrt 3`, i.e. `log2 sqrt 3` levels
+/// finer than the footprint (derived, not fitted: `formats/scene.md`).
+pub const LOD_BIAS: f64 = 0.792_481_250_360_578;
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct SceneFile {
@@ -385,7 +393,7 @@ pub struct Scene {
     pub background: DVec3,
     pub ambient: DVec3,
     pub tau: f64,
-    /// Added to the octree level of view rays (default 0.5, formats/scene.md).
+    /// Added to the octree level of view rays (default `LOD_BIAS`, formats/scene.md).
     pub lod_bias: f64,
     /// The finest octree level any ray uses (default: the leaves); a preview of level `L`
     /// renders the texel as its `2^L` cube of voxels (the paper's figure 4).
@@ -866,7 +874,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let background = v3(desc.background.unwrap_or([0.0; 3]));
     let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
     let tau = desc.tau.unwrap_or(1.0);
-    let lod_bias = desc.lod_bias.unwrap_or(0.5);
+    let lod_bias = desc.lod_bias.unwrap_or(LOD_BIAS);
     let max_level = desc.max_level.unwrap_or(f64::INFINITY);
     if max_level.is_nan() || max_level < 0.0 {
         return Err(Error::input(
@@ -1051,6 +1059,37 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
 mod tests {
     use super::*;
     use crate::map::patch::{Crossing, inside_intervals};
+
+    #[test]
+    fn the_default_lod_bias_filters_as_wide_as_the_pixel_box() {
+        // Brute force, in one dimension: a leaf at `y` reaches a read at `x` through the voxel
+        // (size `v`) holding it, whose value the read interpolates linearly between voxel
+        // centres. Averaged over the read's place in its voxel, the spread of that kernel must
+        // be the pixel box's, `P^2 / 12`, for the voxel the default bias picks, `P 2^-LOD_BIAS`.
+        let p = 1.0;
+        let v = p * (-LOD_BIAS).exp2();
+        let n = 1000;
+        let (mut mass, mut second) = (0.0, 0.0);
+        for i in 0..n {
+            let x = (i as f64 + 0.5) / n as f64 * v;
+            for j in 0..8 * n {
+                let y = x + ((j as f64 + 0.5) / (8 * n) as f64 - 0.5) * 8.0 * v;
+                let centre = ((y / v).floor() + 0.5) * v;
+                let weight = (1.0 - (x - centre).abs() / v).max(0.0);
+                mass += weight;
+                second += weight * (y - x) * (y - x);
+            }
+        }
+        let variance = second / mass;
+        assert!(
+            (variance - p * p / 12.0).abs() < 1e-4,
+            "{variance} against {}",
+            p * p / 12.0
+        );
+        // The bias the default replaced (0.5, fitted) blurs more: 1.5 times the box's variance.
+        let v_old: f64 = p * (-0.5f64).exp2();
+        assert!((v_old * v_old / 4.0 / (p * p / 12.0) - 1.5).abs() < 1e-9);
+    }
 
     #[test]
     fn an_affine_shells_slab_interval_is_its_face_crossings_interval() {

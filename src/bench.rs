@@ -479,31 +479,46 @@ fn render_step(scene: &Path, out: &Path, spp: Option<u32>, reference: bool) -> R
 
 /// The converged truth of `scene` (and of `reseeded`, the same with its own sampling seed):
 /// the mean of two `TRUTH_HALF_SPP` references written to `{tag}-a`, `{tag}-b` and `{tag}`
-/// by `img`, and its own noise (half the halves' RMSE difference). `world`: the world-space
-/// reference (`--reference --world`).
+/// by `img`, its own noise (half the halves' RMSE difference), and the two halves' mean at
+/// `TRUTH_SCALE` times the size (each half is rendered that size at `TRUTH_HALF_SPP /
+/// TRUTH_SCALE^2` spp and box-averaged down: the same samples per pixel, and the fine image
+/// gives the box prefilter moved by sub-pixel offsets). `world`: the world-space reference
+/// (`--reference --world`).
 fn converged_truth(
     scene: &Path,
     reseeded: &Path,
     img: &dyn Fn(&str) -> PathBuf,
     tag: &str,
     world: bool,
-) -> Result<(crate::render::trace::Image, f64)> {
+) -> Result<(
+    crate::render::trace::Image,
+    f64,
+    crate::render::trace::Image,
+)> {
     let mut halves = Vec::new();
+    let mut fine = Vec::new();
+    let scratch = img(&format!("{tag}-fine"));
     for (s, half) in [(scene, "a"), (reseeded, "b")] {
-        let path = img(&format!("{tag}-{half}"));
         let params = crate::steps::RenderParams {
-            spp: Some(TRUTH_HALF_SPP),
+            spp: Some(TRUTH_HALF_SPP / (TRUTH_SCALE * TRUTH_SCALE)),
+            width: Some(FIDELITY_SIZE * TRUTH_SCALE),
+            height: Some(FIDELITY_SIZE * TRUTH_SCALE),
             reference: true,
             world,
             ..Default::default()
         };
-        render_with(s, &path, &params)?;
-        halves.push(crate::render::image::read(&path)?);
+        render_with(s, &scratch, &params)?;
+        let f = crate::render::image::read(&scratch)?;
+        let h = crate::render::image::box_average(&f, TRUTH_SCALE, (0, 0))?;
+        crate::render::image::write(&img(&format!("{tag}-{half}")), &h)?;
+        halves.push(h);
+        fine.push(f);
     }
+    let _ = std::fs::remove_file(&scratch);
     let noise = crate::render::image::compare(&halves[0], &halves[1])?.rmse / 2.0;
     let truth = crate::render::image::mean(&halves)?;
     crate::render::image::write(&img(tag), &truth)?;
-    Ok((truth, noise))
+    Ok((truth, noise, crate::render::image::mean(&fine)?))
 }
 
 fn render_with(scene: &Path, out: &Path, params: &crate::steps::RenderParams) -> Result<Value> {
@@ -579,8 +594,14 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
 
 /// Samples per pixel of the converged reference: two independent halves of this many each.
 const TRUTH_HALF_SPP: u32 = 512;
-/// Sub-pixel camera offsets of the shift-variance measure: a 4 x 4 grid over the pixel.
+/// Sub-pixel camera offsets of the shift-variance measure: a 4 x 4 grid over the pixel, at
+/// `(k + 1/2) / SHIFTS - 1/2` pixels.
 const SHIFTS: u32 = 4;
+/// The converged reference is rendered this many times larger and box-averaged down: twice
+/// `SHIFTS`, so that every shift is a whole number of fine pixels (`2 k + 1 - SHIFTS`).
+const TRUTH_SCALE: u32 = 2 * SHIFTS;
+/// The fidelity views' width and height.
+const FIDELITY_SIZE: u32 = 222;
 
 /// Fidelity on far and middle views of the lawn and bush fields and on held-out views, at 222 x
 /// 222, against a converged reference: `--reference` at 1024 spp, rendered as two halves of 512
@@ -589,54 +610,57 @@ const SHIFTS: u32 = 4;
 /// same way), which counts the volume's mapping and curvature errors too.
 /// Per view: vtex at 1 spp (RMSE, FLIP, mean colour), at 16 spp (the converged bias: the
 /// prefilter's error without its noise), and shift variance, vtex's and the reference's, each
-/// at 1 spp over 16 sub-pixel camera offsets (cones stay a pixel wide, so a perfect prefilter
-/// scores near 0 where point sampling scores the detail's contrast).
+/// at 1 spp over 16 sub-pixel camera offsets (cones stay a pixel wide, so a prefilter scores
+/// less where point sampling scores the detail's contrast), and the box prefilter's own (the
+/// converged truth's pixel boxes moved by the same offsets, from its `TRUTH_SCALE`-times finer
+/// image): what a perfect one-sample prefilter of the truth's pixel scores, detail as large as
+/// a pixel moving with the pixel.
 /// `only`: the views to measure by name (all when empty).
 pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<BenchResult>> {
     let soil = [0.2, 0.15, 0.08];
     let views = [
         (
             "lawn-middle",
-            camera([2.6, -0.6, 0.9], [2.6, 1.4, 0.0], 40.0, 222),
+            camera([2.6, -0.6, 0.9], [2.6, 1.4, 0.0], 40.0, FIDELITY_SIZE),
             texel_on("terrain1404.obj", "lawn128.vtex", 0.08, (6.0, 6.0), soil),
         ),
         (
             "lawn-far",
-            camera([2.6, -2.5, 2.2], [2.6, 1.6, 0.0], 35.0, 222),
+            camera([2.6, -2.5, 2.2], [2.6, 1.6, 0.0], 35.0, FIDELITY_SIZE),
             texel_on("terrain1404.obj", "lawn128.vtex", 0.08, (6.0, 6.0), soil),
         ),
         (
             "bush-middle",
-            camera([2.5, -1.0, 1.2], [2.5, 3.0, 0.0], 40.0, 222),
+            camera([2.5, -1.0, 1.2], [2.5, 3.0, 0.0], 40.0, FIDELITY_SIZE),
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
         (
             "bush-far",
-            camera([2.5, -3.0, 3.0], [2.5, 15.0, 0.0], 40.0, 222),
+            camera([2.5, -3.0, 3.0], [2.5, 15.0, 0.0], 40.0, FIDELITY_SIZE),
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
         // Held out: no constant of the renderer or the texels was fitted on these (added after
         // every constant was set), so they show what the four above do not.
         (
             "held-out-lawn-grazing",
-            camera([1.3, -0.3, 0.25], [3.9, 2.2, 0.0], 35.0, 222),
+            camera([1.3, -0.3, 0.25], [3.9, 2.2, 0.0], 35.0, FIDELITY_SIZE),
             texel_on("terrain1404.obj", "lawn128.vtex", 0.08, (6.0, 6.0), soil),
         ),
         (
             "held-out-bush-steep",
-            camera([3.1, 1.0, 2.2], [2.6, 3.5, 0.0], 30.0, 222),
+            camera([3.1, 1.0, 2.2], [2.6, 3.5, 0.0], 30.0, FIDELITY_SIZE),
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
         // Two more held out, added on 2026-12-16 before any run of them: the lawn seen from
         // almost straight above, and the bush field grazed from just over the crowns.
         (
             "held-out-lawn-above",
-            camera([2.2, 1.0, 1.6], [2.4, 1.3, 0.0], 40.0, 222),
+            camera([2.2, 1.0, 1.6], [2.4, 1.3, 0.0], 40.0, FIDELITY_SIZE),
             texel_on("terrain1404.obj", "lawn128.vtex", 0.08, (6.0, 6.0), soil),
         ),
         (
             "held-out-bush-grazing",
-            camera([1.5, -0.5, 0.3], [3.5, 6.0, 0.05], 35.0, 222),
+            camera([1.5, -0.5, 0.3], [3.5, 6.0, 0.05], 35.0, FIDELITY_SIZE),
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
     ];
@@ -663,7 +687,23 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         let read = |tag: &str| crate::render::image::read(&img(tag));
         let vol1 = render_step(&scene, &img("vtex1"), Some(1), false)?;
         render_step(&scene, &img("vtex16"), Some(16), false)?;
-        let (truth, noise) = converged_truth(&scene, &reseeded, &img, "truth", false)?;
+        let (truth, noise, fine) = converged_truth(&scene, &reseeded, &img, "truth", false)?;
+        // The shift variance of the box prefilter itself (the truth's pixel, moved as the
+        // shifted cameras below move): what a perfect one-sample-per-pixel prefilter scores.
+        let shift_box = {
+            let shift = |k: u32| (2 * k + 1) as i64 - SHIFTS as i64;
+            let boxes = (0..SHIFTS * SHIFTS)
+                .map(|k| {
+                    crate::render::image::box_average(
+                        &fine,
+                        TRUTH_SCALE,
+                        (shift(k % SHIFTS), shift(k / SHIFTS)),
+                    )
+                })
+                .collect::<Result<Vec<_>>>()?;
+            crate::render::image::shift_variance(&boxes)?
+        };
+        drop(fine);
         // The world-space truth, where a shell is curved (on affine ones it is the same).
         let curved =
             crate::render::scene::load_source(&crate::render::scene::Source::file(&scene))?
@@ -673,13 +713,8 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 .filter(|s| s.inverse.is_none())
                 .count();
         let world = if curved > 0 {
-            Some(converged_truth(
-                &scene,
-                &reseeded,
-                &img,
-                "truth-world",
-                true,
-            )?)
+            let (truth, noise, _) = converged_truth(&scene, &reseeded, &img, "truth-world", true)?;
+            Some((truth, noise))
         } else {
             None
         };
@@ -723,6 +758,8 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 "shift_variance_vtex": shift_vtex,
                 "shift_variance_reference": shift_ref,
                 "shift_variance_ratio": shift_vtex / shift_ref.max(1e-12),
+                "shift_variance_box": shift_box,
+                "shift_variance_box_ratio": shift_box / shift_ref.max(1e-12),
                 "reference_noise_rmse": noise,
                 "curved_shells": curved,
                 "rmse_vs_world_reference": one_world.rmse,

@@ -621,6 +621,43 @@ pub fn mean(images: &[Image]) -> Result<Image> {
     })
 }
 
+/// The image a box filter `k` fine pixels wide gives from `fine` (rendered at `k` times the
+/// size): pixel `(x, y)` is the mean of fine pixels `k x + dx .. k x + dx + k` by `k y + dy ..`,
+/// the box moved by `(dx, dy)` fine pixels (a camera moved by `dx / k` pixels); fine pixels past
+/// the border are the nearest border pixel's. With `(0, 0)` it is the `k`-times smaller image
+/// of the fine one's samples.
+pub fn box_average(fine: &Image, k: u32, (dx, dy): (i64, i64)) -> Result<Image> {
+    if k == 0 || !fine.width.is_multiple_of(k) || !fine.height.is_multiple_of(k) {
+        return Err(Error::usage(format!(
+            "box_average: {}x{} is not a multiple of {k}",
+            fine.width, fine.height
+        )));
+    }
+    let (fw, fh, k) = (fine.width as i64, fine.height as i64, k as i64);
+    let (width, height) = (fine.width / k as u32, fine.height / k as u32);
+    let pixels = (0..height as i64 * width as i64)
+        .map(|i| {
+            let (x, y) = (i % width as i64, i / width as i64);
+            let mut acc = [0.0f64; 3];
+            for fy in (k * y + dy)..(k * y + dy + k) {
+                let row = fy.clamp(0, fh - 1) * fw;
+                for fx in (k * x + dx)..(k * x + dx + k) {
+                    let p = fine.pixels[(row + fx.clamp(0, fw - 1)) as usize];
+                    for (a, v) in acc.iter_mut().zip(p) {
+                        *a += v as f64;
+                    }
+                }
+            }
+            acc.map(|a| (a / (k * k) as f64) as f32)
+        })
+        .collect();
+    Ok(Image {
+        width,
+        height,
+        pixels,
+    })
+}
+
 /// Shift variance of renders of one view whose cameras differ by sub-pixel offsets: the RMS
 /// over pixels and channels of each value's standard deviation across the renders. A perfect
 /// prefilter as wide as a pixel varies little under a sub-pixel shift; point sampling of
@@ -650,6 +687,38 @@ pub fn shift_variance(images: &[Image]) -> Result<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn box_averages_of_a_ramp_sit_at_the_boxes_centres() {
+        // On a linear ramp (fine pixel centre x + 1/2 has value x) a box's mean is the ramp at
+        // its centre: pixel X of a 4-wide box moved by d fine pixels is 4 X + d + 1.5, until
+        // the box passes the border (there the border's value repeats).
+        let fine = Image {
+            width: 32,
+            height: 8,
+            pixels: (0..32 * 8)
+                .map(|i| [(i % 32) as f32, (i / 32) as f32, 1.0])
+                .collect(),
+        };
+        for d in [-3i64, -1, 0, 1, 3] {
+            let img = box_average(&fine, 4, (d, 0)).expect("multiple of 4");
+            assert_eq!((img.width, img.height), (8, 2));
+            for x in 1..7 {
+                let p = img.pixels[x];
+                assert!(
+                    (p[0] - (4 * x as i64 + d) as f32 - 1.5).abs() < 1e-5,
+                    "{d} {x} {p:?}"
+                );
+                assert!((p[1] - 1.5).abs() < 1e-5 && p[2] == 1.0);
+            }
+        }
+        // At the left border, moved 3 left: fine pixels -3..0 read pixel 0 (value 0).
+        let left = box_average(&fine, 4, (-3, 0))
+            .expect("multiple of 4")
+            .pixels[0][0];
+        assert!((left - 0.0).abs() < 1e-6, "{left}");
+        assert!(box_average(&fine, 3, (0, 0)).is_err());
+    }
 
     #[test]
     fn mean_and_shift_variance_of_known_images() {

@@ -600,12 +600,14 @@ const SHIFTS: u32 = 4;
 /// The converged reference is rendered this many times larger and box-averaged down: twice
 /// `SHIFTS`, so that every shift is a whole number of fine pixels (`2 k + 1 - SHIFTS`).
 const TRUTH_SCALE: u32 = 2 * SHIFTS;
+const _: () = assert!(TRUTH_HALF_SPP % (TRUTH_SCALE * TRUTH_SCALE) == 0);
 /// The fidelity views' width and height.
 const FIDELITY_SIZE: u32 = 222;
 
 /// Fidelity on far and middle views of the lawn and bush fields and on held-out views, at 222 x
 /// 222, against a converged reference: `--reference` at 1024 spp, rendered as two halves of 512
-/// with different seeds (their mean is the truth, half their RMSE difference its own noise);
+/// with different seeds, each at `TRUTH_SCALE` times the size and box-averaged down (their mean
+/// is the truth, half their RMSE difference its own noise);
 /// where the scene has curved shells, also against the world-space reference (`--world`, the
 /// same way), which counts the volume's mapping and curvature errors too.
 /// Per view: vtex at 1 spp (RMSE, FLIP, mean colour), at 16 spp (the converged bias: the

@@ -600,7 +600,7 @@ const SHIFTS: u32 = 4;
 /// The converged reference is rendered this many times larger and box-averaged down: twice
 /// `SHIFTS`, so that every shift is a whole number of fine pixels (`2 k + 1 - SHIFTS`).
 const TRUTH_SCALE: u32 = 2 * SHIFTS;
-const _: () = assert!(TRUTH_HALF_SPP % (TRUTH_SCALE * TRUTH_SCALE) == 0);
+const _: () = assert!(TRUTH_HALF_SPP.is_multiple_of(TRUTH_SCALE * TRUTH_SCALE));
 /// The fidelity views' width and height.
 const FIDELITY_SIZE: u32 = 222;
 

@@ -1059,6 +1059,54 @@ mod render {
     }
 
     #[test]
+    fn the_grounds_shadow_rays_stand_for_the_pixels_footprint_on_the_ground() {
+        // A lawn seen low, its ground in the blades' shadows: a shadow ray from the ground
+        // stands for the pixel's footprint there, `pi r^2 / (n . v)`, seen from the light
+        // (`shadow_footprint = "surface"`, the default), not for the view cone's disc
+        // ("cone"). Against the source triangles' image (`--reference`, 64 spp: the truth of
+        // the pixel's average), the surface footprint's 1-spp image must be the closer
+        // (measured: RMSE 0.0668 against 0.0754); the same bytes at 1 and 2 threads; "disc"
+        // refused.
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let write = |name: &str, footprint: &str| {
+            let text = format!(
+                "shadow_footprint = \"{footprint}\"\n[camera]\neye = [0.2, -0.4, 0.25]\ntarget = [1.6, 2.4, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.4, 0.6, -1.0]\nintensity = 2.5\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.06\ntiles = [12.0, 12.0]\nbase = true\nbase_color = [0.6, 0.5, 0.4]\n",
+                fixture("bases/plane.obj").display(),
+                fixture("samples/lawn.obj").display()
+            );
+            std::fs::write(d.join(name), text).unwrap();
+        };
+        write("surface.toml", "surface");
+        write("cone.toml", "cone");
+        write("bad.toml", "disc");
+        let (_, s1) = render_in(d, "surface.toml", "s.exr", 1, &[]);
+        let (_, s2) = render_in(d, "surface.toml", "s2.exr", 2, &[]);
+        assert!(s1 == s2, "thread count changed the image");
+        render_in(d, "cone.toml", "c.exr", 2, &[]);
+        render_in(
+            d,
+            "surface.toml",
+            "ref.exr",
+            2,
+            &["--reference", "--spp", "64"],
+        );
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads");
+        let truth = read("ref.exr");
+        let err = |f: &str| {
+            vtex::render::image::compare(&read(f), &truth)
+                .expect("same size")
+                .rmse
+        };
+        let (surface, cone) = (err("s.exr"), err("c.exr"));
+        assert!(
+            surface < cone,
+            "surface footprint {surface} against the cone's {cone}"
+        );
+        assert_key_refused(d, "bad.toml", "disc");
+    }
+
+    #[test]
     fn the_rays_tail_read_coarser_moves_each_pixel_by_under_a_tenth_of_its_light() {
         // Where less than `tail_lod` (0.1) of a view ray's light is left, the rest is read from
         // the nearest cells and a level coarser per decade. The walk up to there is the same, so

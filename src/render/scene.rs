@@ -46,6 +46,7 @@ struct SceneFile {
     shadow_tables: Option<bool>,
     lookup: Option<Lookup>,
     shadow_lookup: Option<Lookup>,
+    shadow_footprint: Option<Footprint>,
     merge_shells: Option<bool>,
     shell_lod: Option<f64>,
     tail_lod: Option<f64>,
@@ -384,6 +385,18 @@ pub enum Lookup {
     Nearest,
 }
 
+/// What a shadow ray from an opaque point (the ground, a triangle) stands for (formats/scene.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Footprint {
+    /// The pixel's footprint on the surface seen from the light: the view cone's radius `r`
+    /// times `sqrt(|n . l| / |n . v|)` (the same area, `pi r^2 / |n . v|` on the surface,
+    /// across the light's direction).
+    Surface,
+    /// The view cone's radius where it meets the surface (before 2026-12-16).
+    Cone,
+}
+
 /// Everything the tracer needs, loaded.
 pub struct Scene {
     pub camera: Camera,
@@ -412,6 +425,8 @@ pub struct Scene {
     /// How shadow rays from opaque points (the ground) read it (default trilinear); texel
     /// points' shadow rays read the nearest cells (`Tracer::shadow`).
     pub shadow_lookup: Lookup,
+    /// The footprint a shadow ray from an opaque point stands for (default the surface's).
+    pub shadow_footprint: Footprint,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
     /// The shells rendered: the patches read, neighbours on one affine map merged, and the
@@ -993,6 +1008,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         shadow_tables: desc.shadow_tables.unwrap_or(true),
         lookup: desc.lookup.unwrap_or(Lookup::Trilinear),
         shadow_lookup: desc.shadow_lookup.unwrap_or(Lookup::Trilinear),
+        shadow_footprint: desc.shadow_footprint.unwrap_or(Footprint::Surface),
         materials,
         opaque,
         opaque_bvh: Bvh::build(&opaque_boxes),

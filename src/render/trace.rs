@@ -28,7 +28,7 @@ use crate::math::{Rng, Sym3};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
 use crate::render::medium::{Finders, RenderTexel, Step, Taps};
-use crate::render::scene::{LightKind, Lookup, Opaque, Scene, ShellItem, Triangle};
+use crate::render::scene::{Footprint, LightKind, Lookup, Opaque, Scene, ShellItem, Triangle};
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use crate::render::shadow_table::{self, DepthTable};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -998,7 +998,11 @@ impl<'a> Tracer<'a> {
                     x,
                     l,
                     dist,
-                    r,
+                    r: match self.scene.shadow_footprint {
+                        // (`n . v` above 0.01: a footprint at most 100 times the cone's area)
+                        Footprint::Surface => r * (n.dot(l) / n.dot(v).max(1e-2)).sqrt(),
+                        Footprint::Cone => r,
+                    },
                     origin,
                     skip,
                     slab: 1.0,

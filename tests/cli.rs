@@ -25,6 +25,16 @@ fn fixture(rel: &str) -> PathBuf {
     root().join("fixtures").join(rel)
 }
 
+/// A scene's `[[texel]]` table: fixture sample `sample` baked on the fly at 32^3 and mapped on
+/// the unit plane (`fixtures/bases/plane.obj`), then `keys` (each line ending in a newline).
+fn on_plane(sample: &str, keys: &str) -> String {
+    format!(
+        "[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\n{keys}",
+        fixture("bases/plane.obj").display(),
+        fixture(&format!("samples/{sample}")).display()
+    )
+}
+
 fn vtex_in(dir: &Path, args: &[&str], threads: Option<usize>) -> Output {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_vtex"));
     cmd.current_dir(dir).args(args);
@@ -933,9 +943,11 @@ mod render {
         let d = dir.path();
         let write = |name: &str, extra: &str| {
             let text = format!(
-                "{extra}\n[camera]\neye = [0.5, -0.7, 0.6]\ntarget = [0.5, 0.6, 0.0]\nwidth = 48\nheight = 36\n[[light]]\nkind = \"point\"\nposition = [0.5, -0.7, 0.6]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\nheight = 0.25\ntiles = [4.0, 4.0]\nbase = false\n",
-                fixture("bases/plane.obj").display(),
-                fixture("samples/bush.obj").display()
+                "{extra}\n[camera]\neye = [0.5, -0.7, 0.6]\ntarget = [0.5, 0.6, 0.0]\nwidth = 48\nheight = 36\n[[light]]\nkind = \"point\"\nposition = [0.5, -0.7, 0.6]\nintensity = 2.0\n{}",
+                on_plane(
+                    "bush.obj",
+                    "height = 0.25\ntiles = [4.0, 4.0]\nbase = false\n"
+                )
             );
             std::fs::write(d.join(name), text).unwrap();
         };
@@ -983,9 +995,8 @@ mod render {
         let d = dir.path();
         let write = |name: &str, tables: &str| {
             let text = format!(
-                "shadow_tables = {tables}\n[camera]\neye = [0.5, -0.6, 0.5]\ntarget = [0.5, 0.6, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\nheight = 0.06\ntiles = [16.0, 16.0]\n",
-                fixture("bases/plane.obj").display(),
-                fixture("samples/bush.obj").display()
+                "shadow_tables = {tables}\n[camera]\neye = [0.5, -0.6, 0.5]\ntarget = [0.5, 0.6, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n{}",
+                on_plane("bush.obj", "height = 0.06\ntiles = [16.0, 16.0]\n")
             );
             std::fs::write(d.join(name), text).unwrap();
         };
@@ -1000,24 +1011,12 @@ mod render {
         assert!(lookups > 0, "no shadow ray read a table: {j1}");
         assert_eq!(j0["shadow_lookups"], 0);
         assert!(j1["shadow_steps"].as_u64() < j0["shadow_steps"].as_u64());
-        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads").pixels;
-        let (t, w) = (read("t1.exr"), read("walked.exr"));
-        let sq: f64 = (t.iter().zip(&w))
-            .flat_map(|(p, q)| (0..3).map(move |c| ((p[c] - q[c]) as f64).powi(2)))
-            .sum();
-        let rmse = (sq / (3 * t.len()) as f64).sqrt();
-        let green = |img: &[[f32; 3]]| img.iter().map(|p| p[1] as f64).sum::<f64>();
-        assert!(rmse < 0.009, "tables vs walk RMSE {rmse}");
-        assert!(
-            (green(&t) / green(&w) - 1.0).abs() < 0.005,
-            "mean green {} vs {}",
-            green(&t),
-            green(&w)
-        );
-        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
-        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-        assert!(stderr(&o).contains("bad.toml"), "{}", stderr(&o));
-        assert!(!d.join("bad.exr").exists());
+        let read = |f: &str| vtex::render::image::read(&d.join(f)).expect("reads");
+        let c = vtex::render::image::compare(&read("t1.exr"), &read("walked.exr")).expect("size");
+        assert!(c.rmse < 0.009, "tables vs walk RMSE {}", c.rmse);
+        let (gt, gw) = (c.mean_a[1], c.mean_b[1]);
+        assert!((gt / gw - 1.0).abs() < 0.005, "mean green {gt} vs {gw}");
+        assert_key_refused(d, "bad.toml", "\"yes\"");
     }
 
     #[test]
@@ -1031,9 +1030,13 @@ mod render {
         let d = dir.path();
         let write = |name: &str, lookup: &str, base: bool| {
             let text = format!(
-                "shadow_lookup = \"{lookup}\"\n[camera]\neye = [0.5, 0.3, 1.2]\ntarget = [0.5, 0.5, 0.0]\nwidth = 48\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.5, 0.3, -0.6]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.15\ntiles = [3.0, 3.0]\nbase = {base}\nbase_color = [0.6, 0.5, 0.4]\n",
-                fixture("bases/plane.obj").display(),
-                fixture("samples/lawn.obj").display()
+                "shadow_lookup = \"{lookup}\"\n[camera]\neye = [0.5, 0.3, 1.2]\ntarget = [0.5, 0.5, 0.0]\nwidth = 48\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.5, 0.3, -0.6]\nintensity = 2.0\n{}",
+                on_plane(
+                    "lawn.obj",
+                    &format!(
+                        "cyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.15\ntiles = [3.0, 3.0]\nbase = {base}\nbase_color = [0.6, 0.5, 0.4]\n"
+                    )
+                )
             );
             std::fs::write(d.join(name), text).unwrap();
         };
@@ -1052,10 +1055,7 @@ mod render {
         let green = |f: &str| read(f).iter().map(|p| p[1] as f64).sum::<f64>();
         let (gt, gn) = (green("t.exr"), green("n.exr"));
         assert!((gt / gn - 1.0).abs() < 0.02, "mean green {gt} vs {gn}");
-        let o = vtex(d, &["render", "bad.toml", "-o", "bad.exr"]);
-        assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-        assert!(stderr(&o).contains("bad.toml"), "{}", stderr(&o));
-        assert!(!d.join("bad.exr").exists());
+        assert_key_refused(d, "bad.toml", "cubic");
     }
 
     #[test]
@@ -1071,9 +1071,11 @@ mod render {
         let d = dir.path();
         let write = |name: &str, footprint: &str| {
             let text = format!(
-                "shadow_footprint = \"{footprint}\"\n[camera]\neye = [0.2, -0.4, 0.25]\ntarget = [1.6, 2.4, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.4, 0.6, -1.0]\nintensity = 2.5\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\ncyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.06\ntiles = [12.0, 12.0]\nbase = true\nbase_color = [0.6, 0.5, 0.4]\n",
-                fixture("bases/plane.obj").display(),
-                fixture("samples/lawn.obj").display()
+                "shadow_footprint = \"{footprint}\"\n[camera]\neye = [0.2, -0.4, 0.25]\ntarget = [1.6, 2.4, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.4, 0.6, -1.0]\nintensity = 2.5\n{}",
+                on_plane(
+                    "lawn.obj",
+                    "cyclic = true\nbounds = [0.0, 0.0, 0.0, 1.0, 1.0, 1.0]\nheight = 0.06\ntiles = [12.0, 12.0]\nbase = true\nbase_color = [0.6, 0.5, 0.4]\n"
+                )
             );
             std::fs::write(d.join(name), text).unwrap();
         };
@@ -1118,9 +1120,8 @@ mod render {
         let d = dir.path();
         let write = |name: &str, tail: &str| {
             let text = format!(
-                "tail_lod = {tail}\n[camera]\neye = [0.5, -0.6, 0.35]\ntarget = [0.5, 0.6, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 32\nheight = 0.25\ntiles = [4.0, 4.0]\n",
-                fixture("bases/plane.obj").display(),
-                fixture("samples/bush.obj").display()
+                "tail_lod = {tail}\n[camera]\neye = [0.5, -0.6, 0.35]\ntarget = [0.5, 0.6, 0.0]\nwidth = 64\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.5, -1.0]\nintensity = 2.0\n{}",
+                on_plane("bush.obj", "height = 0.25\ntiles = [4.0, 4.0]\n")
             );
             std::fs::write(d.join(name), text).unwrap();
         };

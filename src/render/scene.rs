@@ -1102,9 +1102,6 @@ mod tests {
             "{variance} against {}",
             p * p / 12.0
         );
-        // The bias the default replaced (0.5, fitted) blurs more: 1.5 times the box's variance.
-        let v_old: f64 = p * (-0.5f64).exp2();
-        assert!((v_old * v_old / 4.0 / (p * p / 12.0) - 1.5).abs() < 1e-9);
     }
 
     #[test]

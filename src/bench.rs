@@ -202,10 +202,14 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
         let (extinction, fits) = crate::calibrate::calibrate(&filtered.octree);
         let mut calibrated = filtered.clone();
         calibrated.octree.extinction = extinction;
-        let (geo, levels) = transmittance_by_level(&[&calibrated, &filtered], 4000, None);
+        // And each cell calibrated on its own (what the chains change).
+        let mut cells = filtered.clone();
+        cells.octree.extinction =
+            crate::calibrate::calibrate_with(&filtered.octree, crate::calibrate::Chains::Off).0;
+        let (geo, levels) = transmittance_by_level(&[&calibrated, &cells, &filtered], 4000, None);
         let mut v = Map::new();
         v.insert("T_geometry".into(), json!(geo));
-        for (tag, levels) in ["calibrated", "filtered"].iter().zip(&levels) {
+        for (tag, levels) in ["calibrated", "cells", "filtered"].iter().zip(&levels) {
             for (l, t) in levels.iter().enumerate() {
                 v.insert(format!("T_{tag}_L{l}"), json!(t));
             }
@@ -879,18 +883,13 @@ pub fn transmittance_by_level(
                     segs.par_iter()
                         .map(|&(p, w, t0, t1)| {
                             let (a, b) = (p + w * t0, p + w * t1);
-                            let len = t1 - t0;
-                            let mut depth = 0.0;
-                            medium.walk(
+                            let depth = crate::render::trace::level_depth(
+                                &medium,
+                                l as f64,
                                 a,
                                 b,
-                                |_| l as f64,
-                                |s| {
-                                    depth += crate::render::trace::blend_extinction(&medium, s, w)
-                                        * (s.f1 - s.f0)
-                                        * len;
-                                    true
-                                },
+                                w,
+                                t1 - t0,
                             );
                             (-depth).exp()
                         })

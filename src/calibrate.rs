@@ -23,6 +23,7 @@ use crate::math::Sym3;
 use crate::octree::{Octree, hemisphere_directions};
 use glam::DVec3;
 use rayon::prelude::*;
+use std::collections::HashMap;
 
 /// One node to calibrate: its index, cell coordinates at its level, overlapping triangles.
 type Frontier = (usize, [u32; 3], Vec<u32>);
@@ -35,6 +36,8 @@ pub const DIRECTIONS: usize = 16;
 /// to 16).
 pub const RAYS: usize = 16;
 pub const RAYS_FINE: usize = 8;
+/// Cells on either side of a node, along each direction, in the chains it is calibrated against.
+const CHAIN: f64 = 1.0;
 /// Fewest blocked rays (over all directions) for a node to be calibrated.
 const MIN_HITS: usize = 8;
 
@@ -55,6 +58,19 @@ pub struct LevelFit {
 /// The calibrated nodes by increasing index with their `E` (upper triangle `xx yy zz xy xz yz`,
 /// per unit length of the reference volume), and the fit per level.
 pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
+    calibrate_with(octree, Chains::On)
+}
+
+/// Whether nodes are calibrated against the chains of cells through them or each on its own.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Chains {
+    On,
+    /// Each cell on its own (the calibration before chains; for measuring what chains change).
+    Off,
+}
+
+/// `calibrate`, with or without the chains.
+pub fn calibrate_with(octree: &Octree, chains: Chains) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
     let mut out = Vec::new();
     let depth = octree.levels() - 1;
     if octree.source.is_empty() || octree.solid || depth == 0 {
@@ -62,13 +78,51 @@ pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
     }
     let tris = triangles(octree);
     let (coarse_rays, fine_rays) = (RaySet::new(RAYS), RaySet::new(RAYS_FINE));
-    let per_level = cells(octree, &tris, |level, node, lo, hi, list| {
+    let per_level = levels(octree, &tris, |level, frontier| {
         let rays = if level + 2 >= depth {
             &fine_rays
         } else {
             &coarse_rays
         };
-        calibrate_node(octree, node, lo, hi, &tris, list, rays)
+        // First every cell on its own: what the geometry inside it blocks.
+        let own: Vec<Option<([f64; DIRECTIONS], usize)>> = frontier
+            .par_iter()
+            .map(|(node, cell, list)| {
+                let (lo, hi) = cell_box(level, *cell);
+                (octree.masks[*node] != 0 && !list.is_empty())
+                    .then(|| measure(rays, lo, hi, &tris, list))
+            })
+            .collect();
+        let calibrated = |o: &Option<([f64; DIRECTIONS], usize)>| matches!(o, Some((_, hits)) if *hits >= MIN_HITS);
+        // What the renderer reads where a node is not calibrated: its filtered extinction.
+        let start: Vec<[f64; DIRECTIONS]> = frontier
+            .par_iter()
+            .zip(&own)
+            .map(|((node, _, _), o)| match o {
+                Some((m, hits)) if *hits >= MIN_HITS => *m,
+                _ => filtered_extinction(octree, *node, &rays.ws),
+            })
+            .collect();
+        let grid = LevelGrid::new(level, octree.cyclic, frontier);
+        // Then each node against the chains of cells through it: scaled so that the
+        // renderer's reads of the level transmit along them what the triangles do.
+        let values = &start;
+        frontier
+            .par_iter()
+            .zip(&own)
+            .enumerate()
+            .map(|(i, ((node, cell, _), o))| {
+                if !calibrated(o) {
+                    return None;
+                }
+                if chains == Chains::Off {
+                    return finish(octree, *node, rays, &values[i]);
+                }
+                let through = grid.chain_through(rays, *cell, &tris);
+                let chained = grid.chained(rays, *cell, values, i, &through);
+                finish(octree, *node, rays, &chained)
+            })
+            .collect()
     });
     let mut fits = Vec::new();
     for (level, nodes) in per_level.into_iter().enumerate() {
@@ -94,13 +148,20 @@ pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
     (out, fits)
 }
 
-/// Every internal node with children, level by level above the leaves, with its cell
-/// `[lo, hi]` and the triangles of `tris` that overlap it: `per_node(level, node, lo, hi,
-/// list)` in parallel over each level's nodes, its `Some` results kept by increasing node.
-pub fn cells<R: Send>(
+/// The cell `[lo, hi]` of a node at `level` with cell coordinates `cell`.
+fn cell_box(level: usize, cell: [u32; 3]) -> (DVec3, DVec3) {
+    let h = 1.0 / (1u64 << level) as f64;
+    let lo = DVec3::new(cell[0] as f64, cell[1] as f64, cell[2] as f64) * h;
+    (lo, lo + DVec3::splat(h))
+}
+
+/// Every internal node, level by level above the leaves, with its cell coordinates and the
+/// triangles of `tris` that overlap its cell: `per_level(level, frontier)` returns one result
+/// per frontier entry, and the `Some` ones are kept by increasing node.
+fn levels<R: Send>(
     octree: &Octree,
     tris: &[[DVec3; 3]],
-    per_node: impl Fn(usize, usize, DVec3, DVec3, &[u32]) -> Option<R> + Sync,
+    per_level: impl Fn(usize, &[Frontier]) -> Vec<Option<R>>,
 ) -> Vec<Vec<(u32, R)>> {
     let depth = octree.levels() - 1;
     // Breadth first: (node, cell coordinates at its level, triangles overlapping the cell).
@@ -108,37 +169,318 @@ pub fn cells<R: Send>(
     let mut out = Vec::new();
     for level in 0..depth {
         let h = 1.0 / (1u64 << level) as f64;
-        let results: Vec<(Option<R>, Vec<Frontier>)> = frontier
-            .par_iter()
-            .map(|(node, cell, list)| {
-                let lo = DVec3::new(cell[0] as f64, cell[1] as f64, cell[2] as f64) * h;
-                let hi = lo + DVec3::splat(h);
-                let r = if octree.masks[*node] != 0 {
-                    per_node(level, *node, lo, hi, list)
-                } else {
-                    None
-                };
-                // The last level's children are leaves, which nothing visits.
-                let kids = if level + 1 < depth {
+        let results = per_level(level, &frontier);
+        debug_assert_eq!(results.len(), frontier.len());
+        // The last level's children are leaves, which nothing visits.
+        let next: Vec<Frontier> = if level + 1 < depth {
+            frontier
+                .par_iter()
+                .flat_map_iter(|(node, cell, list)| {
+                    let (lo, _) = cell_box(level, *cell);
                     children(octree, *node, *cell, lo, h, tris, list)
-                } else {
-                    Vec::new()
-                };
-                (r, kids)
-            })
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let kept = frontier
+            .iter()
+            .zip(results)
+            .filter_map(|((node, _, _), r)| r.map(|r| (*node as u32, r)))
             .collect();
-        let mut kept = Vec::new();
-        let mut next = Vec::new();
-        for ((node, _, _), (r, kids)) in frontier.iter().zip(results) {
-            if let Some(r) = r {
-                kept.push((*node as u32, r));
-            }
-            next.extend(kids);
-        }
         out.push(kept);
         frontier = next;
     }
     out
+}
+
+/// The frontier's index of each cell of one level, by cell coordinates: a dense table where
+/// it is small, a hash map otherwise.
+enum CellIndex {
+    Dense(Vec<u32>),
+    Sparse(HashMap<[u32; 3], u32>),
+}
+
+/// One level's cells by coordinates, with their triangles: the chains of cells a ray crosses.
+struct LevelGrid<'a> {
+    level: usize,
+    cyclic: bool,
+    frontier: &'a [Frontier],
+    index: CellIndex,
+}
+
+impl<'a> LevelGrid<'a> {
+    fn new(level: usize, cyclic: bool, frontier: &'a [Frontier]) -> LevelGrid<'a> {
+        let n = 1usize << level;
+        let index = if level <= 7 {
+            let mut dense = vec![u32::MAX; n * n * n];
+            for (i, (_, c, _)) in frontier.iter().enumerate() {
+                dense[(c[2] as usize * n + c[1] as usize) * n + c[0] as usize] = i as u32;
+            }
+            CellIndex::Dense(dense)
+        } else {
+            CellIndex::Sparse(
+                frontier
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (_, c, _))| (*c, i as u32))
+                    .collect(),
+            )
+        };
+        LevelGrid {
+            level,
+            cyclic,
+            frontier,
+            index,
+        }
+    }
+
+    /// The frontier entry of the cell at integer coordinates `c` (wrapped in `x`, `y` for a
+    /// cyclic texel) and the shift, in cells, from the wrapped cell to `c`.
+    fn at(&self, c: [i64; 3]) -> Option<(usize, [i64; 2])> {
+        let n = 1i64 << self.level;
+        if c[2] < 0 || c[2] >= n {
+            return None;
+        }
+        let mut w = c;
+        if self.cyclic {
+            w[0] = c[0].rem_euclid(n);
+            w[1] = c[1].rem_euclid(n);
+        } else if c[0] < 0 || c[0] >= n || c[1] < 0 || c[1] >= n {
+            return None;
+        }
+        let i = match &self.index {
+            CellIndex::Dense(d) => d[((w[2] * n + w[1]) * n + w[0]) as usize],
+            CellIndex::Sparse(m) => *m.get(&w.map(|x| x as u32))?,
+        };
+        (i != u32::MAX).then_some((i as usize, [c[0] - w[0], c[1] - w[1]]))
+    }
+
+    /// Per direction, how many of the node's rays, each extended by `CHAIN` cells on either
+    /// side, no triangle blocks: the triangles of the 3 x 3 x 3 cells around the node (all
+    /// that such a segment can reach), each tested only against the rays its shadow covers.
+    fn chain_through(
+        &self,
+        rays: &RaySet,
+        cell: [u32; 3],
+        tris: &[[DVec3; 3]],
+    ) -> [u32; DIRECTIONS] {
+        let h = 1.0 / (1u64 << self.level) as f64;
+        let c = cell.map(|x| x as i64);
+        let mut near: Vec<(u32, [i64; 2])> = Vec::new();
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    if let Some((i, shift)) = self.at([c[0] + dx, c[1] + dy, c[2] + dz]) {
+                        near.extend(self.frontier[i].2.iter().map(|&k| (k, shift)));
+                    }
+                }
+            }
+        }
+        near.sort_unstable();
+        near.dedup();
+        // The triangles in the node's unit frame (its centre at the origin, side 1).
+        let centre = (DVec3::new(c[0] as f64, c[1] as f64, c[2] as f64) + 0.5) * h;
+        let local: Vec<[DVec3; 3]> = near
+            .iter()
+            .map(|&(k, shift)| {
+                let d = DVec3::new(shift[0] as f64, shift[1] as f64, 0.0) * h;
+                tris[k as usize].map(|p| (p + d - centre) / h)
+            })
+            .collect();
+        let spheres: Vec<(DVec3, f64)> = local
+            .iter()
+            .map(|q| {
+                let c = (q[0] + q[1] + q[2]) / 3.0;
+                let r = q.iter().map(|p| p.distance(c)).fold(0.0, f64::max);
+                (c, r)
+            })
+            .collect();
+        let side = rays.side;
+        let reach = CHAIN + 1.0;
+        let mut blocked = vec![false; side * side];
+        let mut out = [0u32; DIRECTIONS];
+        for (d, dir) in rays.dirs.iter().enumerate() {
+            blocked.fill(false);
+            for (q, &(c, r)) in local.iter().zip(&spheres) {
+                // Only triangles within reach of the extended segments: first their bounding
+                // spheres against the bundle's box, then their vertices along it.
+                if c.dot(dir.w).abs() > reach + r
+                    || c.dot(dir.u).abs() > dir.ru + r
+                    || c.dot(dir.v).abs() > dir.rv + r
+                    || q.iter().all(|p| p.dot(dir.w) > reach)
+                    || q.iter().all(|p| p.dot(dir.w) < -reach)
+                {
+                    continue;
+                }
+                let Some((pa, pb, (i0, i1), (j0, j1))) = dir.shadow(side, q) else {
+                    continue;
+                };
+                // The rays are `a u + b v + t w`: in the (u, v) plane a point-in-triangle test by
+                // edge functions, and the hit's `t` interpolates the vertices' `w`.
+                let area = (pa[1] - pa[0]) * (pb[2] - pb[0]) - (pa[2] - pa[0]) * (pb[1] - pb[0]);
+                if area.abs() < 1e-300 {
+                    continue;
+                }
+                let pw = q.map(|p| p.dot(dir.w));
+                let inv = 1.0 / area;
+                for i in i0..=i1 {
+                    let row = i * side + j0..=i * side + j1;
+                    for ((b, ray), &(ra, rb)) in blocked[row.clone()]
+                        .iter_mut()
+                        .zip(&dir.rays[row.clone()])
+                        .zip(&dir.ab[row])
+                    {
+                        let (false, Some((_, t0, t1))) = (*b, *ray) else {
+                            continue;
+                        };
+                        let l1 = ((pa[2] - pa[0]) * (rb - pb[0]) - (ra - pa[0]) * (pb[2] - pb[0]))
+                            * -inv;
+                        let l2 =
+                            ((pa[1] - pa[0]) * (rb - pb[0]) - (ra - pa[0]) * (pb[1] - pb[0])) * inv;
+                        let l0 = 1.0 - l1 - l2;
+                        if l0 >= 0.0 && l1 >= 0.0 && l2 >= 0.0 {
+                            let t = l0 * pw[0] + l1 * pw[1] + l2 * pw[2];
+                            *b = t > t0 - CHAIN && t < t1 + CHAIN;
+                        }
+                    }
+                }
+            }
+            out[d] = dir
+                .rays
+                .iter()
+                .zip(&blocked)
+                .filter(|(r, b)| r.is_some() && !**b)
+                .count() as u32;
+        }
+        out
+    }
+
+    /// Entry `i`'s extinction per direction, scaled so that the renderer's reads of the level
+    /// (`values`, per entry and direction, all scaled alike) transmit along the node's
+    /// extended rays on average what the triangles do (`through` of them per direction).
+    fn chained(
+        &self,
+        rays: &RaySet,
+        cell: [u32; 3],
+        values: &[[f64; DIRECTIONS]],
+        i: usize,
+        through: &[u32; DIRECTIONS],
+    ) -> [f64; DIRECTIONS] {
+        let h = 1.0 / (1u64 << self.level) as f64;
+        let n = 1i64 << self.level;
+        // The cells around the node: as a point's own cell (none outside the slab), and as a
+        // trilinear corner (clamped to the slab, as the renderer's reads are).
+        let mut own = [u32::MAX; BLOCK];
+        let mut corner = [u32::MAX; BLOCK];
+        for z in 0..5i64 {
+            for y in 0..5i64 {
+                for x in 0..5i64 {
+                    let c = [
+                        cell[0] as i64 + x - 2,
+                        cell[1] as i64 + y - 2,
+                        cell[2] as i64 + z - 2,
+                    ];
+                    let j = (x + 5 * y + 25 * z) as usize;
+                    if let Some((e, _)) = self.at(c) {
+                        own[j] = e as u32;
+                    }
+                    if let Some((e, _)) = self.at([c[0], c[1], c[2].clamp(0, n - 1)]) {
+                        corner[j] = e as u32;
+                    }
+                }
+            }
+        }
+        let mut out = values[i];
+        let mut depths = Vec::with_capacity(rays.side * rays.side);
+        let mut block = [0.0f64; BLOCK];
+        for (d, dir) in rays.dirs.iter().enumerate() {
+            if out[d] <= 0.0 {
+                continue;
+            }
+            for (b, &e) in block.iter_mut().zip(&corner) {
+                *b = if e == u32::MAX {
+                    f64::NAN
+                } else {
+                    values[e as usize][d]
+                };
+            }
+            depths.clear();
+            let mut start = 0;
+            for &end in &dir.chain_ends {
+                let mut depth = 0.0;
+                for piece in &dir.pieces[start..end as usize] {
+                    let o = own[piece.own as usize];
+                    if o == u32::MAX {
+                        continue;
+                    }
+                    let own_value = values[o as usize][d];
+                    let base = block_index(piece.base);
+                    for (k, wk) in piece.weight.iter().enumerate() {
+                        let v = block[base + (k & 1) + 5 * (k >> 1 & 1) + 25 * (k >> 2 & 1)];
+                        depth += wk * if v.is_nan() { own_value } else { v };
+                    }
+                }
+                depths.push(depth * h);
+                start = end as usize;
+            }
+            // sum_r exp(-c depth_r) = through: the same equation as a cell's own.
+            out[d] *= effective_extinction_from(&depths, through[d] as usize, 1.0);
+        }
+        out
+    }
+}
+
+/// A node's filtered extinction `k rho sigma(w)` in each of `dirs` (per unit length of the
+/// reference volume): what the renderer reads where a node is not calibrated.
+fn filtered_extinction(octree: &Octree, node: usize, dirs: &[DVec3]) -> [f64; DIRECTIONS] {
+    let voxel = &octree.nodes[node];
+    let k = octree.occlusion.get(node).copied().unwrap_or(1.0) as f64;
+    let ellipsoid = voxel.ellipsoid.to_ellipsoid();
+    let mut out = [0.0; DIRECTIONS];
+    for (o, &w) in out.iter_mut().zip(dirs) {
+        *o = k * voxel.rho as f64 * ellipsoid.projected_area(w);
+    }
+    out
+}
+
+/// The unit cells that the segment `p + t w`, `a <= t <= b` crosses (coordinates in cells),
+/// each with the part `[ta, tb]` of the segment inside it, in order.
+fn grid_walk(p: DVec3, w: DVec3, a: f64, b: f64, mut visit: impl FnMut([i64; 3], f64, f64)) {
+    let q = p + w * a;
+    let mut c = [0; 3].map(|_| 0i64);
+    let mut next = [f64::INFINITY; 3];
+    let mut step = [0i64; 3];
+    let mut delta = [f64::INFINITY; 3];
+    for k in 0..3 {
+        c[k] = q[k].floor() as i64;
+        if w[k] > 1e-12 {
+            step[k] = 1;
+            delta[k] = 1.0 / w[k];
+            next[k] = a + ((c[k] + 1) as f64 - q[k]) / w[k];
+        } else if w[k] < -1e-12 {
+            step[k] = -1;
+            delta[k] = -1.0 / w[k];
+            next[k] = a + (c[k] as f64 - q[k]) / w[k];
+        }
+    }
+    let mut t = a;
+    while t < b {
+        let k = if next[0] <= next[1] && next[0] <= next[2] {
+            0
+        } else if next[1] <= next[2] {
+            1
+        } else {
+            2
+        };
+        let t_end = next[k].min(b);
+        if t_end > t {
+            visit(c, t, t_end);
+        }
+        t = t_end;
+        c[k] += step[k];
+        next[k] += delta[k];
+    }
 }
 
 /// The source triangles in reference-volume coordinates; for a cyclic texel with the copies
@@ -249,8 +591,78 @@ struct Direction {
     rv: f64,
     /// Per grid cell `i * side + j`: the ray's origin and chord `[t0, t1]`, if it meets the cell.
     rays: Vec<Option<(DVec3, f64, f64)>>,
+    /// Per grid cell: the ray's origin's coordinates along `u` and `v`.
+    ab: Vec<(f64, f64)>,
     /// Effective extinction times the cell's side, by the number of rays through.
     table: Vec<f64>,
+    /// Per ray that meets the cell, in order: the end of its pieces in `pieces`.
+    chain_ends: Vec<u32>,
+    /// The pieces of the rays extended by `CHAIN` cells on either side (see `Piece`).
+    pieces: Vec<Piece>,
+}
+
+/// A piece of an extended ray inside one cell of a level, read as the renderer reads a step
+/// of its walk (`Lookup::Trilinear`): once, at the piece's middle, trilinear between the 8
+/// cells whose centres surround that point. The cell it lies in and the first of the 8, as
+/// offsets from the node's cell plus 2 (0 to 4), and the piece's length (in cells) times each
+/// of the 8 trilinear weights.
+#[derive(Clone, Copy)]
+struct Piece {
+    own: u8,
+    base: [u8; 3],
+    weight: [f64; 8],
+}
+
+/// The 5 x 5 x 5 cells around a node, `(x + 2) + 5 (y + 2) + 25 (z + 2)`.
+const BLOCK: usize = 125;
+
+fn block_index(c: [u8; 3]) -> usize {
+    c[0] as usize + 5 * c[1] as usize + 25 * c[2] as usize
+}
+
+/// The pieces of `p + t w`, `a <= t <= b` (in cells of the node, which is `[0, 1]^3`).
+fn pieces(p: DVec3, w: DVec3, a: f64, b: f64, out: &mut Vec<Piece>) {
+    grid_walk(p, w, a, b, |_, ta, tb| {
+        let mid = p + w * ((ta + tb) / 2.0);
+        let own = [mid.x, mid.y, mid.z].map(|x| (x.floor() + 2.0) as u8);
+        let base = [mid.x, mid.y, mid.z].map(|x| ((x - 0.5).floor() + 2.0) as u8);
+        let f = [0, 1, 2].map(|k| mid[k] - 0.5 - (base[k] as f64 - 2.0));
+        let mut weight = [0.0; 8];
+        for (k, wk) in weight.iter_mut().enumerate() {
+            let mut v = tb - ta;
+            for (axis, fa) in f.iter().enumerate() {
+                v *= if k >> axis & 1 == 1 { *fa } else { 1.0 - fa };
+            }
+            *wk = v;
+        }
+        out.push(Piece {
+            own: block_index(own) as u8,
+            base,
+            weight,
+        });
+    });
+}
+
+impl Direction {
+    /// A triangle `q` in a cell's unit frame seen along `w`: its vertices' coordinates along
+    /// `u` and `v`, and the rows and columns of the `side` x `side` grid of rays that its
+    /// shadow's bounding box covers, if any.
+    #[allow(clippy::type_complexity)]
+    fn shadow(
+        &self,
+        side: usize,
+        q: &[DVec3; 3],
+    ) -> Option<([f64; 3], [f64; 3], (usize, usize), (usize, usize))> {
+        let pa = q.map(|p| p.dot(self.u));
+        let pb = q.map(|p| p.dot(self.v));
+        let cell_of = |x: f64, r: f64| ((x / r + 1.0) / 2.0 * side as f64).floor();
+        let span = |p: [f64; 3], r: f64| {
+            let lo = cell_of(p[0].min(p[1]).min(p[2]), r).max(0.0);
+            let hi = cell_of(p[0].max(p[1]).max(p[2]), r).min(side as f64 - 1.0);
+            (lo <= hi).then_some((lo as usize, hi as usize))
+        };
+        Some((pa, pb, span(pa, self.ru)?, span(pb, self.rv)?))
+    }
 }
 
 impl RaySet {
@@ -266,6 +678,7 @@ impl RaySet {
                 let ru = (u.x.abs() + u.y.abs() + u.z.abs()) / 2.0;
                 let rv = (v.x.abs() + v.y.abs() + v.z.abs()) / 2.0;
                 let mut rays = Vec::with_capacity(side * side);
+                let mut ab = Vec::with_capacity(side * side);
                 let mut chords = Vec::new();
                 for i in 0..side {
                     for j in 0..side {
@@ -273,6 +686,7 @@ impl RaySet {
                         let a = ((i as f64 + ju) / side as f64 * 2.0 - 1.0) * ru;
                         let b = ((j as f64 + jv) / side as f64 * 2.0 - 1.0) * rv;
                         let o = u * a + v * b;
+                        ab.push((a, b));
                         let ray = slab(o, w, -half, half).map(|(t0, t1)| (o, t0, t1));
                         if let Some((_, t0, t1)) = ray {
                             chords.push(t1 - t0);
@@ -283,7 +697,15 @@ impl RaySet {
                 let table = (0..=chords.len())
                     .map(|through| effective_extinction(&chords, through))
                     .collect();
+                let (mut chain_ends, mut chain_pieces) = (Vec::new(), Vec::new());
+                for &(o, t0, t1) in rays.iter().flatten() {
+                    pieces(o + half, w, t0 - CHAIN, t1 + CHAIN, &mut chain_pieces);
+                    chain_ends.push(chain_pieces.len() as u32);
+                }
                 Direction {
+                    ab,
+                    chain_ends,
+                    pieces: chain_pieces,
                     w,
                     u,
                     v,
@@ -314,7 +736,6 @@ pub fn measure(
     let mut blocked_total = 0;
     let side = rays.side;
     let mut blocked = vec![false; side * side];
-    let cell_of = |x: f64, r: f64| ((x / r + 1.0) / 2.0 * side as f64).floor();
     for (d, dir) in rays.dirs.iter().enumerate() {
         blocked.fill(false);
         // Triangle by triangle, only the rays of the grid cells its shadow's bounding box
@@ -323,14 +744,7 @@ pub fn measure(
             let t = &tris[k as usize];
             // The triangle in the cell's unit frame.
             let q = t.map(|p| (p - center) / h);
-            let pa = q.map(|p| p.dot(dir.u));
-            let pb = q.map(|p| p.dot(dir.v));
-            let span = |p: [f64; 3], r: f64| {
-                let lo = cell_of(p[0].min(p[1]).min(p[2]), r).max(0.0);
-                let hi = cell_of(p[0].max(p[1]).max(p[2]), r).min(side as f64 - 1.0);
-                (lo <= hi).then_some((lo as usize, hi as usize))
-            };
-            let (Some((i0, i1)), Some((j0, j1))) = (span(pa, dir.ru), span(pb, dir.rv)) else {
+            let Some((_, _, (i0, i1), (j0, j1))) = dir.shadow(side, &q) else {
                 continue;
             };
             for i in i0..=i1 {
@@ -359,25 +773,15 @@ pub fn measure(
     (measured, blocked_total)
 }
 
-/// `(E, residual, filtered error)` of one node, or `None` where too few rays are blocked.
-fn calibrate_node(
+/// `(E, residual, filtered error)` of one node from its measured effective extinction.
+fn finish(
     octree: &Octree,
     node: usize,
-    lo: DVec3,
-    hi: DVec3,
-    tris: &[[DVec3; 3]],
-    list: &[u32],
     rays: &RaySet,
+    measured: &[f64; DIRECTIONS],
 ) -> Option<([f32; 6], f64, f64)> {
-    if list.is_empty() {
-        return None;
-    }
-    let (measured, hits_total) = measure(rays, lo, hi, tris, list);
-    if hits_total < MIN_HITS {
-        return None;
-    }
     let dirs = &rays.ws;
-    let e = fit(dirs, &measured)?;
+    let e = fit(dirs, measured)?;
     let voxel = &octree.nodes[node];
     let k = octree.occlusion.get(node).copied().unwrap_or(1.0) as f64;
     let ellipsoid = voxel.ellipsoid.to_ellipsoid();
@@ -431,12 +835,18 @@ pub fn hits(t: &[DVec3; 3], o: DVec3, w: DVec3, t0: f64, t1: f64) -> bool {
 /// decreasing in `e`, so the iterates rise monotonically to the root). All rays blocked counts
 /// as half a ray through, so `e` stays finite.
 pub fn effective_extinction(chords: &[f64], through: usize) -> f64 {
+    effective_extinction_from(chords, through, 0.0)
+}
+
+/// `effective_extinction` by Newton from `guess`: from the right of the root the first step
+/// lands left of it (the left side is convex), or at 0, and the iterates then rise to it.
+fn effective_extinction_from(chords: &[f64], through: usize, guess: f64) -> f64 {
     let n = chords.len();
     if n == 0 || through >= n {
         return 0.0;
     }
     let target = (through as f64).max(0.5);
-    let mut e = 0.0f64;
+    let mut e = guess.max(0.0);
     for _ in 0..100 {
         let (mut g, mut dg) = (-target, 0.0);
         for &l in chords {
@@ -448,7 +858,7 @@ pub fn effective_extinction(chords: &[f64], through: usize) -> f64 {
             break;
         }
         let step = g / dg;
-        e -= step;
+        e = (e - step).max(0.0);
         if step.abs() <= 1e-12 * e.abs() {
             break;
         }
@@ -595,15 +1005,20 @@ mod tests {
         assert!(both[0] > 200 && both[1] > 200, "{both:?}");
     }
 
-    /// Brute force: the geometry's mean transmittance over 2,048 random rays per direction
-    /// (uniform over the cell's shadow) against the calibrated medium's over the same rays,
-    /// on the fixture lawn's and bush's internal nodes, in 32 directions that the calibration
-    /// did not use.
+    /// Brute force, each cell on its own: the geometry's mean transmittance over 2,048 random
+    /// rays per direction (uniform over the cell's shadow) against the per-cell calibrated
+    /// medium's over the same rays, on the fixture lawn's and bush's internal nodes, in 32
+    /// directions that the calibration did not use.
     #[test]
     fn calibrated_nodes_transmit_like_their_triangles() {
         for (name, cyclic, bound) in [("lawn.obj", true, 0.05), ("bush.obj", false, 0.06)] {
             let leaves = crate::voxelize::fixture_leaves(name, 32, cyclic);
-            let octree = crate::octree::build(&leaves, &Default::default()).expect("builds");
+            let options = crate::octree::BuildOptions {
+                calibrate: false,
+                ..Default::default()
+            };
+            let mut octree = crate::octree::build(&leaves, &options).expect("builds");
+            octree.extinction = calibrate_with(&octree, Chains::Off).0;
             assert!(!octree.extinction.is_empty(), "{name}: nothing calibrated");
             let tris = triangles(&octree);
             let mut rng = Rng::new(8);
@@ -680,6 +1095,95 @@ mod tests {
                 mean < before,
                 "{name}: calibrated {mean}, filtered {before}"
             );
+        }
+    }
+
+    /// Brute force along chains of cells: random segments three cells of a level long (as a
+    /// node's chains are) inside the texel, in 16 random directions the calibration did not
+    /// use, 1,500 per direction; the fraction that no triangle blocks (all triangles tested)
+    /// against the renderer's own trilinear reads of the level (`trace::level_depth`), per
+    /// direction, for the texel calibrated against chains, per cell, and filtered.
+    #[test]
+    fn chain_calibrated_levels_transmit_like_their_triangles_along_chains() {
+        use crate::format::vtex::Texel;
+        use crate::render::medium::RenderTexel;
+        for (name, cyclic) in [("lawn.obj", true), ("bush.obj", false)] {
+            let leaves = crate::voxelize::fixture_leaves(name, 32, cyclic);
+            let options = crate::octree::BuildOptions {
+                calibrate: false,
+                ..Default::default()
+            };
+            let filtered = crate::octree::build(&leaves, &options).expect("builds");
+            let tris = triangles(&filtered);
+            let mut chains = filtered.clone();
+            chains.extinction = calibrate_with(&filtered, Chains::On).0;
+            let mut cells = filtered.clone();
+            cells.extinction = calibrate_with(&filtered, Chains::Off).0;
+            let media = [chains, cells, filtered].map(|octree| {
+                RenderTexel::from_texel(&Texel {
+                    octree,
+                    phong: Default::default(),
+                })
+            });
+            let mut rng = Rng::new(11);
+            let mut totals = [0.0f64; 2];
+            for level in [2usize, 3, 4] {
+                let len = 3.0 / (1u64 << level) as f64;
+                let mut err = [0.0f64; 3];
+                let dirs = 16;
+                for _ in 0..dirs {
+                    let w = rng.unit_vector();
+                    let (mut geo, mut model, mut n) = (0.0, [0.0f64; 3], 0usize);
+                    while n < 1500 {
+                        let a = DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64());
+                        let b = a + w * len;
+                        if b.cmplt(DVec3::ZERO).any() || b.cmpgt(DVec3::ONE).any() {
+                            continue;
+                        }
+                        let (lo, hi) = (a.min(b), a.max(b));
+                        let blocked = tris.iter().any(|t| {
+                            let tlo = t[0].min(t[1]).min(t[2]);
+                            let thi = t[0].max(t[1]).max(t[2]);
+                            tlo.cmple(hi).all() && thi.cmpge(lo).all() && hits(t, a, w, 0.0, len)
+                        });
+                        geo += if blocked { 0.0 } else { 1.0 };
+                        for (m, medium) in model.iter_mut().zip(&media) {
+                            let depth = crate::render::trace::level_depth(
+                                medium,
+                                level as f64,
+                                a,
+                                b,
+                                w,
+                                len,
+                            );
+                            *m += (-depth).exp();
+                        }
+                        n += 1;
+                    }
+                    for (e, m) in err.iter_mut().zip(model) {
+                        *e += (geo - m).abs() / n as f64 / dirs as f64;
+                    }
+                }
+                eprintln!(
+                    "{name} level {level}: mean |T_triangles - T| chains {:.4}, cells {:.4}, filtered {:.4}",
+                    err[0], err[1], err[2]
+                );
+                // Not worse than each cell on its own beyond the geometry's sampling noise (the
+                // mean of 24,000 lines' 0-or-1 has a standard deviation under 0.0033), and better
+                // than the filtered medium.
+                assert!(
+                    err[0] < err[1] + 0.0033 && err[0] < err[2],
+                    "{name} level {level}: chains, cells, filtered {err:?}"
+                );
+                totals[0] += err[0];
+                totals[1] += err[1];
+            }
+            // The bush's leaves, small and clustered, are where a cell's neighbours matter:
+            // there the chains must take most of the per-cell error away (measured: 0.046
+            // against 0.095 over the three levels).
+            if name == "bush.obj" {
+                assert!(totals[0] < 0.6 * totals[1], "{name}: {totals:?}");
+            }
         }
     }
 }

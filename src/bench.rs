@@ -202,14 +202,14 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
         let (extinction, fits) = crate::calibrate::calibrate(&filtered.octree);
         let mut calibrated = filtered.clone();
         calibrated.octree.extinction = extinction;
-        // And each cell calibrated on its own (what the chains change).
-        let mut cells = filtered.clone();
-        cells.octree.extinction =
-            crate::calibrate::calibrate_with(&filtered.octree, crate::calibrate::Chains::Off).0;
-        let (geo, levels) = transmittance_by_level(&[&calibrated, &cells, &filtered], 4000, None);
+        // And calibrated against chains of cells (`--calibrate-chains`).
+        let mut chains = filtered.clone();
+        chains.octree.extinction =
+            crate::calibrate::calibrate_with(&filtered.octree, crate::calibrate::Chains::On).0;
+        let (geo, levels) = transmittance_by_level(&[&calibrated, &chains, &filtered], 4000, None);
         let mut v = Map::new();
         v.insert("T_geometry".into(), json!(geo));
-        for (tag, levels) in ["calibrated", "cells", "filtered"].iter().zip(&levels) {
+        for (tag, levels) in ["calibrated", "chains", "filtered"].iter().zip(&levels) {
             for (l, t) in levels.iter().enumerate() {
                 v.insert(format!("T_{tag}_L{l}"), json!(t));
             }

@@ -56,16 +56,18 @@ pub struct LevelFit {
 }
 
 /// The calibrated nodes by increasing index with their `E` (upper triangle `xx yy zz xy xz yz`,
-/// per unit length of the reference volume), and the fit per level.
+/// per unit length of the reference volume), and the fit per level: each cell on its own, the
+/// default (`calibrate_with` for the chains).
 pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
-    calibrate_with(octree, Chains::On)
+    calibrate_with(octree, Chains::Off)
 }
 
 /// Whether nodes are calibrated against the chains of cells through them or each on its own.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Chains {
+    /// Against the chains (`--calibrate-chains`).
     On,
-    /// Each cell on its own (the calibration before chains; for measuring what chains change).
+    /// Each cell on its own (the default).
     Off,
 }
 

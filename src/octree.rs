@@ -192,6 +192,8 @@ pub struct BuildOptions {
     pub tolerance: f64,
     /// Calibrate internal nodes' extinction against the source triangles (`calibrate`).
     pub calibrate: bool,
+    /// Against the chains of cells through each node, not its own cell alone (`Chains::On`).
+    pub chains: bool,
 }
 
 impl Default for BuildOptions {
@@ -200,6 +202,7 @@ impl Default for BuildOptions {
             rule: FilterRule::SggxReproject,
             tolerance: 0.0,
             calibrate: true,
+            chains: false,
         }
     }
 }
@@ -364,7 +367,12 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
     }
     octree.first_child = first_children(&octree.masks);
     if options.calibrate && !leaves.alpha_cut {
-        octree.extinction = crate::calibrate::calibrate(&octree).0;
+        let chains = if options.chains {
+            crate::calibrate::Chains::On
+        } else {
+            crate::calibrate::Chains::Off
+        };
+        octree.extinction = crate::calibrate::calibrate_with(&octree, chains).0;
     }
     Ok(octree)
 }

@@ -365,6 +365,14 @@ pub struct FilterParams {
     #[arg(long = "no-calibrate", action = clap::ArgAction::SetFalse)]
     #[serde(default = "yes")]
     pub calibrate: bool,
+    /// Calibrate each coarse node against the chains of cells through it (its rays extended by
+    /// a cell either side, read trilinearly as the renderer reads them) instead of its own cell
+    /// alone: coverage right within 3-5% at every level instead of 7-14% short on the lawn,
+    /// at about 3x the filtering time; images measured in formats/vtex.md. Manifest key
+    /// `calibrate_chains = true`.
+    #[arg(long)]
+    #[serde(default)]
+    pub calibrate_chains: bool,
 }
 
 fn yes() -> bool {
@@ -384,6 +392,7 @@ impl Default for FilterParams {
             ks: 0.0,
             shininess: 20.0,
             calibrate: true,
+            calibrate_chains: false,
         }
     }
 }
@@ -419,6 +428,7 @@ impl FilterParams {
                 rule,
                 tolerance: self.tolerance,
                 calibrate: self.calibrate,
+                chains: self.calibrate_chains,
             },
             crate::format::vtex::Phong {
                 kd: self.kd,

@@ -393,17 +393,29 @@ mod texel {
         let dir = tempfile::tempdir().expect("tempdir");
         let d = dir.path();
         let bush = fixture("samples/bush.obj");
-        for (t, name) in [(1, "a.vtex"), (2, "b.vtex")] {
-            let out = vtex_in(
-                d,
-                &["bake", bush.to_str().unwrap(), "-r", "64", "-o", name, "-q"],
-                Some(t),
-            );
+        // Calibrated per cell (the default) and against chains of cells.
+        for (t, name, extra) in [
+            (1, "a.vtex", None),
+            (2, "b.vtex", None),
+            (1, "c.vtex", Some("--calibrate-chains")),
+            (2, "d.vtex", Some("--calibrate-chains")),
+        ] {
+            let mut args = vec!["bake", bush.to_str().unwrap(), "-r", "64", "-o", name, "-q"];
+            args.extend(extra);
+            let out = vtex_in(d, &args, Some(t));
             assert!(out.status.success(), "{}", stderr(&out));
         }
-        assert!(
-            std::fs::read(d.join("a.vtex")).unwrap() == std::fs::read(d.join("b.vtex")).unwrap()
+        let read = |name: &str| std::fs::read(d.join(name)).unwrap();
+        assert!(read("a.vtex") == read("b.vtex"));
+        assert!(read("c.vtex") == read("d.vtex"));
+        // The chains change the calibrated extinction, not which nodes are calibrated.
+        assert!(read("a.vtex") != read("c.vtex"));
+        let (a, c) = (
+            json(&vtex(d, &["inspect", "a.vtex", "--json"])),
+            json(&vtex(d, &["inspect", "c.vtex", "--json"])),
         );
+        assert_eq!(a["calibrated_nodes"], c["calibrated_nodes"]);
+        assert_eq!(a["stored_nodes"], c["stored_nodes"]);
     }
 
     #[test]

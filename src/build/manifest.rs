@@ -201,7 +201,15 @@ struct RawManifest {
     merge: BTreeMap<String, toml::Table>,
 }
 
-const FILTER_KEYS: &[&str] = &["rule", "tolerance", "kd", "ks", "shininess", "calibrate"];
+const FILTER_KEYS: &[&str] = &[
+    "rule",
+    "tolerance",
+    "kd",
+    "ks",
+    "shininess",
+    "calibrate",
+    "calibrate_chains",
+];
 
 /// The line of `key` inside the table `[kind.name]` (the header's line when not found).
 fn line_of(text: &str, kind: &str, name: &str, key: Option<&str>) -> usize {

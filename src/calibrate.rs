@@ -12,6 +12,11 @@
 //! SGGX-shaped fit `e(w) = sqrt(w^T E w)` (6 numbers, least squares in relative `e^2`), which the
 //! renderer uses as the node's extinction in place of `rho sigma(w)`.
 //!
+//! With `Chains::On` (`--calibrate-chains`) each node's `e(w)` is then scaled against the chains
+//! of cells through it: the same rays extended by `CHAIN` cells either side, the triangles'
+//! transmittance along them against the renderer's trilinear read of the level with every cell
+//! at its own value (`LevelGrid`); formats/vtex.md has the method and its measurements.
+//!
 //! Source triangles are opaque here (alpha is not stored with them), so texels that alpha cut
 //! (`Leaves::alpha_cut`) are not calibrated at all (`octree::build` skips them). Solid texels (their inside has no triangles) and nodes that too few rays hit are left
 //! uncalibrated (the renderer falls back to `k rho sigma(w)`).

@@ -191,6 +191,9 @@ enum Command {
         /// `lawn-middle,bush-far`); an unknown name is an error that lists the views.
         #[arg(long, value_delimiter = ',')]
         views: Vec<String>,
+        /// `render` and `fidelity` only: bake their texels with `--calibrate-chains`.
+        #[arg(long)]
+        calibrate_chains: bool,
     },
 }
 
@@ -703,11 +706,21 @@ fn run(cli: Cli) -> Result<()> {
             repeat,
             work,
             views,
+            calibrate_chains,
         } => {
-            let inputs = vtex::bench::Inputs { assets, fixtures };
+            let inputs = vtex::bench::Inputs {
+                assets,
+                fixtures,
+                calibrate_chains,
+            };
             if !views.is_empty() && what != BenchWhat::Fidelity {
                 return Err(vtex::Error::usage(
                     "--views: only `bench fidelity` has views",
+                ));
+            }
+            if calibrate_chains && !matches!(what, BenchWhat::Render | BenchWhat::Fidelity) {
+                return Err(vtex::Error::usage(
+                    "--calibrate-chains: only `bench render` and `bench fidelity` bake texels",
                 ));
             }
             let repeat = repeat.max(1);

@@ -49,6 +49,8 @@ impl BenchResult {
 pub struct Inputs {
     pub assets: PathBuf,
     pub fixtures: PathBuf,
+    /// Bake the render benchmarks' texels with `--calibrate-chains`.
+    pub calibrate_chains: bool,
 }
 
 impl Inputs {
@@ -459,7 +461,11 @@ fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
             bounds,
             ..Default::default()
         };
-        let (octree, _) = crate::octree::bake(&mesh, &options, &BuildOptions::default())?;
+        let build = BuildOptions {
+            chains: inputs.calibrate_chains,
+            ..Default::default()
+        };
+        let (octree, _) = crate::octree::bake(&mesh, &options, &build)?;
         let bytes = crate::format::vtex::encode(&crate::format::vtex::Texel {
             octree,
             phong: Default::default(),

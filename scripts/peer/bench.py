@@ -235,6 +235,8 @@ def main():
         bake = [ARGS.vtex, "bake", src, "-r", str(n), "-o", texel, "-q"]
         if cyclic:
             bake += ["--cyclic", "--bounds", "0,0,0,1,1,1"]
+        if ARGS.calibrate_chains:
+            bake.append("--calibrate-chains")
         run(bake)
         info = json.loads(run([ARGS.vtex, "inspect", texel, "--json"]))
         bounds = info["bounds"]
@@ -297,6 +299,8 @@ if __name__ == "__main__":
     p.add_argument("--truth-spp", type=int, default=256)
     p.add_argument("--fields", default="bush,grass")
     p.add_argument("--views", default="far,near")
+    p.add_argument("--calibrate-chains", action="store_true",
+                   help="bake the texels with vtex's --calibrate-chains")
     p.add_argument("--repeat", type=int, default=3,
                    help="timed renders per figure, the fastest kept (this machine's times "
                    "spread by 10-30%% run to run)")

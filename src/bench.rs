@@ -206,8 +206,7 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
         calibrated.octree.extinction = extinction;
         // And calibrated against chains of cells (`--calibrate-chains`).
         let mut chains = filtered.clone();
-        chains.octree.extinction =
-            crate::calibrate::calibrate_with(&filtered.octree, crate::calibrate::Chains::On).0;
+        chains.octree.extinction = crate::calibrate::calibrate_with(&filtered.octree, true).0;
         let (geo, levels) = transmittance_by_level(&[&calibrated, &chains, &filtered], 4000, None);
         let mut v = Map::new();
         v.insert("T_geometry".into(), json!(geo));
@@ -888,14 +887,14 @@ pub fn transmittance_by_level(
                 .map(|l| {
                     segs.par_iter()
                         .map(|&(p, w, t0, t1)| {
-                            let (a, b) = (p + w * t0, p + w * t1);
-                            let depth = crate::render::trace::level_depth(
+                            // As the renderer's default view and shadow rays read a level.
+                            let depth = crate::render::shadow_table::walk_depth(
                                 &medium,
-                                l as f64,
-                                a,
-                                b,
+                                p + w * t0,
                                 w,
                                 t1 - t0,
+                                l as f64,
+                                crate::render::scene::Lookup::Trilinear,
                             );
                             (-depth).exp()
                         })

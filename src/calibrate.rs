@@ -12,7 +12,7 @@
 //! SGGX-shaped fit `e(w) = sqrt(w^T E w)` (6 numbers, least squares in relative `e^2`), which the
 //! renderer uses as the node's extinction in place of `rho sigma(w)`.
 //!
-//! With `Chains::On` (`--calibrate-chains`) each node's `e(w)` is then scaled against the chains
+//! With chains (`--calibrate-chains`) each node's `e(w)` is then scaled against the chains
 //! of cells through it: the same rays extended by `CHAIN` cells either side, the triangles'
 //! transmittance along them against the renderer's trilinear read of the level with every cell
 //! at its own value (`LevelGrid`); formats/vtex.md has the method and its measurements.
@@ -64,20 +64,12 @@ pub struct LevelFit {
 /// per unit length of the reference volume), and the fit per level: each cell on its own, the
 /// default (`calibrate_with` for the chains).
 pub fn calibrate(octree: &Octree) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
-    calibrate_with(octree, Chains::Off)
+    calibrate_with(octree, false)
 }
 
-/// Whether nodes are calibrated against the chains of cells through them or each on its own.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Chains {
-    /// Against the chains (`--calibrate-chains`).
-    On,
-    /// Each cell on its own (the default).
-    Off,
-}
-
-/// `calibrate`, with or without the chains.
-pub fn calibrate_with(octree: &Octree, chains: Chains) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
+/// `calibrate`, each node against the chains of cells through it where `chains`
+/// (`--calibrate-chains`), else each cell on its own.
+pub fn calibrate_with(octree: &Octree, chains: bool) -> (Vec<(u32, [f32; 6])>, Vec<LevelFit>) {
     let mut out = Vec::new();
     let depth = octree.levels() - 1;
     if octree.source.is_empty() || octree.solid || depth == 0 {
@@ -91,42 +83,45 @@ pub fn calibrate_with(octree: &Octree, chains: Chains) -> (Vec<(u32, [f32; 6])>,
         } else {
             &coarse_rays
         };
-        // First every cell on its own: what the geometry inside it blocks.
-        let own: Vec<Option<([f64; DIRECTIONS], usize)>> = frontier
+        // First every cell on its own: what the geometry inside it blocks, where enough of
+        // it does.
+        let own: Vec<Option<[f64; DIRECTIONS]>> = frontier
             .par_iter()
             .map(|(node, cell, list)| {
+                if octree.masks[*node] == 0 || list.is_empty() {
+                    return None;
+                }
                 let (lo, hi) = cell_box(level, *cell);
-                (octree.masks[*node] != 0 && !list.is_empty())
-                    .then(|| measure(rays, lo, hi, &tris, list))
+                let (measured, hits) = measure(rays, lo, hi, &tris, list);
+                (hits >= MIN_HITS).then_some(measured)
             })
             .collect();
-        let calibrated = |o: &Option<([f64; DIRECTIONS], usize)>| matches!(o, Some((_, hits)) if *hits >= MIN_HITS);
-        // What the renderer reads where a node is not calibrated: its filtered extinction.
-        let start: Vec<[f64; DIRECTIONS]> = frontier
+        if !chains {
+            return frontier
+                .par_iter()
+                .zip(&own)
+                .map(|((node, _, _), o)| finish(octree, *node, rays, o.as_ref()?))
+                .collect();
+        }
+        // Then each node against the chains of cells through it: scaled so that the
+        // renderer's reads of the level, every cell at its own value (the filtered one where
+        // it is not calibrated), transmit along them what the triangles do.
+        let values: Vec<[f64; DIRECTIONS]> = frontier
             .par_iter()
             .zip(&own)
-            .map(|((node, _, _), o)| match o {
-                Some((m, hits)) if *hits >= MIN_HITS => *m,
-                _ => filtered_extinction(octree, *node, &rays.ws),
+            .map(|((node, _, _), o)| {
+                o.unwrap_or_else(|| filtered_extinction(octree, *node, &rays.ws))
             })
             .collect();
         let grid = LevelGrid::new(level, octree.cyclic, frontier);
-        // Then each node against the chains of cells through it: scaled so that the
-        // renderer's reads of the level transmit along them what the triangles do.
-        let values = &start;
         frontier
             .par_iter()
             .zip(&own)
             .enumerate()
             .map(|(i, ((node, cell, _), o))| {
-                if !calibrated(o) {
-                    return None;
-                }
-                if chains == Chains::Off {
-                    return finish(octree, *node, rays, &values[i]);
-                }
+                o.as_ref()?;
                 let through = grid.chain_through(rays, *cell, &tris);
-                let chained = grid.chained(rays, *cell, values, i, &through);
+                let chained = grid.chained(rays, *cell, &values, i, &through);
                 finish(octree, *node, rays, &chained)
             })
             .collect()
@@ -451,24 +446,21 @@ fn filtered_extinction(octree: &Octree, node: usize, dirs: &[DVec3]) -> [f64; DI
     out
 }
 
-/// The unit cells that the segment `p + t w`, `a <= t <= b` crosses (coordinates in cells),
-/// each with the part `[ta, tb]` of the segment inside it, in order.
-fn grid_walk(p: DVec3, w: DVec3, a: f64, b: f64, mut visit: impl FnMut([i64; 3], f64, f64)) {
+/// The parts `[ta, tb]` of the segment `p + t w`, `a <= t <= b`, inside each unit cell it
+/// crosses (coordinates in cells), in order.
+fn grid_walk(p: DVec3, w: DVec3, a: f64, b: f64, mut visit: impl FnMut(f64, f64)) {
     let q = p + w * a;
-    let mut c = [0; 3].map(|_| 0i64);
+    // Each axis's next face crossing and the distance between crossings.
     let mut next = [f64::INFINITY; 3];
-    let mut step = [0i64; 3];
     let mut delta = [f64::INFINITY; 3];
     for k in 0..3 {
-        c[k] = q[k].floor() as i64;
+        let c = q[k].floor();
         if w[k] > 1e-12 {
-            step[k] = 1;
             delta[k] = 1.0 / w[k];
-            next[k] = a + ((c[k] + 1) as f64 - q[k]) / w[k];
+            next[k] = a + (c + 1.0 - q[k]) / w[k];
         } else if w[k] < -1e-12 {
-            step[k] = -1;
             delta[k] = -1.0 / w[k];
-            next[k] = a + (c[k] as f64 - q[k]) / w[k];
+            next[k] = a + (c - q[k]) / w[k];
         }
     }
     let mut t = a;
@@ -482,10 +474,9 @@ fn grid_walk(p: DVec3, w: DVec3, a: f64, b: f64, mut visit: impl FnMut([i64; 3],
         };
         let t_end = next[k].min(b);
         if t_end > t {
-            visit(c, t, t_end);
+            visit(t, t_end);
         }
         t = t_end;
-        c[k] += step[k];
         next[k] += delta[k];
     }
 }
@@ -629,7 +620,7 @@ fn block_index(c: [u8; 3]) -> usize {
 
 /// The pieces of `p + t w`, `a <= t <= b` (in cells of the node, which is `[0, 1]^3`).
 fn pieces(p: DVec3, w: DVec3, a: f64, b: f64, out: &mut Vec<Piece>) {
-    grid_walk(p, w, a, b, |_, ta, tb| {
+    grid_walk(p, w, a, b, |ta, tb| {
         let mid = p + w * ((ta + tb) / 2.0);
         let own = [mid.x, mid.y, mid.z].map(|x| (x.floor() + 2.0) as u8);
         let base = [mid.x, mid.y, mid.z].map(|x| ((x - 0.5).floor() + 2.0) as u8);
@@ -789,15 +780,12 @@ fn finish(
 ) -> Option<([f32; 6], f64, f64)> {
     let dirs = &rays.ws;
     let e = fit(dirs, measured)?;
-    let voxel = &octree.nodes[node];
-    let k = octree.occlusion.get(node).copied().unwrap_or(1.0) as f64;
-    let ellipsoid = voxel.ellipsoid.to_ellipsoid();
+    let filtered = filtered_extinction(octree, node, dirs);
     let (mut res, mut filt, mut total) = (0.0, 0.0, 0.0);
     for (d, &w) in dirs.iter().enumerate() {
         let got = e.quad(w).max(0.0).sqrt();
-        let filtered = k * voxel.rho as f64 * ellipsoid.projected_area(w);
         res += (got - measured[d]).abs();
-        filt += (filtered - measured[d]).abs();
+        filt += (filtered[d] - measured[d]).abs();
         total += measured[d];
     }
     let total = total.max(1e-300);
@@ -1025,7 +1013,7 @@ mod tests {
                 ..Default::default()
             };
             let mut octree = crate::octree::build(&leaves, &options).expect("builds");
-            octree.extinction = calibrate_with(&octree, Chains::Off).0;
+            octree.extinction = calibrate_with(&octree, false).0;
             assert!(!octree.extinction.is_empty(), "{name}: nothing calibrated");
             let tris = triangles(&octree);
             let mut rng = Rng::new(8);
@@ -1108,7 +1096,7 @@ mod tests {
     /// Brute force along chains of cells: random segments three cells of a level long (as a
     /// node's chains are) inside the texel, in 16 random directions the calibration did not
     /// use, 1,500 per direction; the fraction that no triangle blocks (all triangles tested)
-    /// against the renderer's own trilinear reads of the level (`trace::level_depth`), per
+    /// against the renderer's own trilinear reads of the level (`shadow_table::walk_depth`, trilinear), per
     /// direction, for the texel calibrated against chains, per cell, and filtered.
     #[test]
     fn chain_calibrated_levels_transmit_like_their_triangles_along_chains() {
@@ -1123,9 +1111,9 @@ mod tests {
             let filtered = crate::octree::build(&leaves, &options).expect("builds");
             let tris = triangles(&filtered);
             let mut chains = filtered.clone();
-            chains.extinction = calibrate_with(&filtered, Chains::On).0;
+            chains.extinction = calibrate_with(&filtered, true).0;
             let mut cells = filtered.clone();
-            cells.extinction = calibrate_with(&filtered, Chains::Off).0;
+            cells.extinction = calibrate_with(&filtered, false).0;
             let media = [chains, cells, filtered].map(|octree| {
                 RenderTexel::from_texel(&Texel {
                     octree,
@@ -1155,13 +1143,13 @@ mod tests {
                         });
                         geo += if blocked { 0.0 } else { 1.0 };
                         for (m, medium) in model.iter_mut().zip(&media) {
-                            let depth = crate::render::trace::level_depth(
+                            let depth = crate::render::shadow_table::walk_depth(
                                 medium,
-                                level as f64,
                                 a,
-                                b,
                                 w,
                                 len,
+                                level as f64,
+                                crate::render::scene::Lookup::Trilinear,
                             );
                             *m += (-depth).exp();
                         }

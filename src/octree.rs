@@ -192,7 +192,8 @@ pub struct BuildOptions {
     pub tolerance: f64,
     /// Calibrate internal nodes' extinction against the source triangles (`calibrate`).
     pub calibrate: bool,
-    /// Against the chains of cells through each node, not its own cell alone (`Chains::On`).
+    /// Against the chains of cells through each node, not its own cell alone
+    /// (`calibrate::calibrate_with`).
     pub chains: bool,
 }
 
@@ -367,12 +368,7 @@ pub fn build(leaves: &Leaves, options: &BuildOptions) -> Result<Octree> {
     }
     octree.first_child = first_children(&octree.masks);
     if options.calibrate && !leaves.alpha_cut {
-        let chains = if options.chains {
-            crate::calibrate::Chains::On
-        } else {
-            crate::calibrate::Chains::Off
-        };
-        octree.extinction = crate::calibrate::calibrate_with(&octree, chains).0;
+        octree.extinction = crate::calibrate::calibrate_with(&octree, options.chains).0;
     }
     Ok(octree)
 }

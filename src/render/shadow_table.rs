@@ -16,8 +16,9 @@
 //! shadow rays read it.
 
 use crate::math::floor;
-use crate::render::medium::{RenderTexel, Step};
-use crate::render::trace::blend_extinction;
+use crate::render::medium::{Finders, RenderTexel, Step};
+use crate::render::scene::Lookup;
+use crate::render::trace::{blend_extinction, taps_extinction};
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -158,27 +159,44 @@ fn build(texel: &RenderTexel, w: DVec3, level: u32) -> Vec<f32> {
                 (y as f64 + 0.5) / n as f64,
                 plane_height(k as i64, n as i64),
             );
-            walk_depth(texel, c, w, to_face(c, w), level as f64) as f32
+            walk_depth(texel, c, w, to_face(c, w), level as f64, Lookup::Nearest) as f32
         })
         .collect()
 }
 
 /// What a shadow ray's walk integrates from texture point `a` along unit `w` for texture
-/// length `len` at level `lambda`: `∫ rho sigma(w) dl`.
-pub fn walk_depth(texel: &RenderTexel, a: DVec3, w: DVec3, len: f64, lambda: f64) -> f64 {
+/// length `len` at level `lambda`: `∫ rho sigma(w) dl`, the medium read once per step as
+/// `lookup` reads it (at the step's middle for the interpolated lookups).
+pub fn walk_depth(
+    texel: &RenderTexel,
+    a: DVec3,
+    w: DVec3,
+    len: f64,
+    lambda: f64,
+    lookup: Lookup,
+) -> f64 {
     if len <= 0.0 {
         return 0.0;
     }
+    let b = a + w * len;
     let mut depth = 0.0;
-    texel.walk(
-        a,
-        a + w * len,
-        |_| lambda,
-        |s: &Step| {
-            depth += blend_extinction(texel, s, w) * (s.f1 - s.f0) * len;
-            true
-        },
-    );
+    let mut finders = (lookup != Lookup::Nearest).then(Finders::new);
+    let visit = |s: &Step| {
+        let e = match finders.as_mut() {
+            None => blend_extinction(texel, s, w),
+            Some(finders) => {
+                let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
+                let clamped = lookup == Lookup::Trilinear;
+                taps_extinction(texel, &texel.trilinear(p, s, clamped, finders), w)
+            }
+        };
+        depth += e * (s.f1 - s.f0) * len;
+        true
+    };
+    match lookup {
+        Lookup::Smooth => texel.walk_filtered(a, b, |_| lambda, visit),
+        Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, |_| lambda, visit),
+    };
     depth
 }
 
@@ -216,7 +234,14 @@ mod tests {
                 (n / 2, 1, 0),
             ] {
                 let c = (DVec3::new(i as f64, j as f64, k as f64) + 0.5) / n as f64;
-                let walked = walk_depth(&texel, c, w, (1.0 - c.z) / w.z, level as f64);
+                let walked = walk_depth(
+                    &texel,
+                    c,
+                    w,
+                    (1.0 - c.z) / w.z,
+                    level as f64,
+                    Lookup::Nearest,
+                );
                 for shift in [DVec3::ZERO, DVec3::new(7.0, -3.0, 0.0)] {
                     let got = table.depth(&texel, c + shift, level as f64).unwrap();
                     assert!(
@@ -259,7 +284,7 @@ mod tests {
             .collect();
         let walked = |x: f64, y: f64, z: f64| -> f64 {
             let c = DVec3::new((x.rem_euclid(n) + 0.5) / n, (y.rem_euclid(n) + 0.5) / n, z);
-            walk_depth(&texel, c, w, (1.0 - c.z) / w.z, 3.0)
+            walk_depth(&texel, c, w, (1.0 - c.z) / w.z, 3.0, Lookup::Nearest)
         };
         for _ in 0..300 {
             let p = DVec3::new(rng.range(-3.0, 3.0), rng.range(-3.0, 3.0), rng.next_f64());

@@ -1322,34 +1322,6 @@ pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
     }
 }
 
-/// The optical depth (before the scene's `tau`) of the segment `a`-`b` of texture space, unit
-/// direction `w`, through one level of the medium read as the default view and shadow rays
-/// read it (`lookup = "trilinear"`): once per step of the walk, at the step's middle. `len` is
-/// the segment's length.
-pub(crate) fn level_depth(
-    texel: &RenderTexel,
-    level: f64,
-    a: DVec3,
-    b: DVec3,
-    w: DVec3,
-    len: f64,
-) -> f64 {
-    let mut depth = 0.0;
-    let mut finders = Finders::new();
-    texel.walk(
-        a,
-        b,
-        |_| level,
-        |s| {
-            let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
-            let taps = texel.trilinear(p, s, true, &mut finders);
-            depth += taps_extinction(texel, &taps, w) * (s.f1 - s.f0) * len;
-            true
-        },
-    );
-    depth
-}
-
 /// `rho sigma(w)` of a sample's taps, before the scene's `tau`.
 #[inline]
 pub(crate) fn taps_extinction(texel: &RenderTexel, taps: &Taps, w: DVec3) -> f64 {

@@ -610,6 +610,9 @@ const SHIFTS: u32 = 4;
 /// `SHIFTS`, so that every shift is a whole number of fine pixels (`2 k + 1 - SHIFTS`).
 const TRUTH_SCALE: u32 = 2 * SHIFTS;
 const _: () = assert!(TRUTH_HALF_SPP.is_multiple_of(TRUTH_SCALE * TRUTH_SCALE));
+/// The Gaussian widths (standard deviations in pixels) over which `bench fidelity` looks for
+/// the smooth one-sample prefilter of the truth closest to its box.
+const SMOOTH_SIGMAS: [f64; 7] = [0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5];
 /// The fidelity views' width and height.
 const FIDELITY_SIZE: u32 = 222;
 
@@ -625,7 +628,9 @@ const FIDELITY_SIZE: u32 = 222;
 /// less where point sampling scores the detail's contrast), and the box prefilter's own (the
 /// converged truth's pixel boxes moved by the same offsets, from its `TRUTH_SCALE`-times finer
 /// image): what a perfect one-sample prefilter of the truth's pixel scores, detail as large as
-/// a pixel moving with the pixel.
+/// a pixel moving with the pixel. And what a perfect smooth one-sample prefilter scores against
+/// the box (the fine truth filtered by Gaussians and by the trilinear read's B-spline), and
+/// vtex's error once both images are blurred by one pixel (its error above a pixel's scale).
 /// `only`: the views to measure by name (all when empty).
 pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<BenchResult>> {
     let soil = [0.2, 0.15, 0.08];
@@ -714,6 +719,43 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 .collect::<Result<Vec<_>>>()?;
             crate::render::image::shift_variance(&boxes)?
         };
+        // What a perfect one-sample prefilter that is smooth, not a box, scores against the
+        // box: the fine truth filtered by Gaussians (the best of a range of widths, and the one
+        // of the box's own variance, 1/12 px^2) and by the quadratic B-spline of a trilinear
+        // read at the derived level (voxels 1/sqrt 3 px, the same variance).
+        let smooth = {
+            let score = |kernel| -> Result<crate::render::image::Comparison> {
+                let img = crate::render::image::kernel_average(&fine, TRUTH_SCALE, kernel)?;
+                crate::render::image::compare(&img, &truth)
+            };
+            use crate::render::image::Kernel;
+            let mut best: Option<(f64, crate::render::image::Comparison)> = None;
+            let mut best_flip = f64::INFINITY;
+            for sigma in SMOOTH_SIGMAS {
+                let c = score(Kernel::Gaussian { sigma })?;
+                best_flip = best_flip.min(c.flip);
+                if best.as_ref().is_none_or(|b| c.rmse < b.1.rmse) {
+                    best = Some((sigma, c));
+                }
+            }
+            let (sigma, best) = best.expect("SMOOTH_SIGMAS is not empty");
+            let matched = score(Kernel::Gaussian {
+                sigma: (1.0f64 / 12.0).sqrt(),
+            })?;
+            let quadratic = score(Kernel::Quadratic {
+                v: 1.0 / 3.0f64.sqrt(),
+            })?;
+            json!({
+                "rmse_smooth_prefilter_best": best.rmse,
+                "flip_smooth_prefilter_best_rmse": best.flip,
+                "sigma_smooth_prefilter_best": sigma,
+                "flip_smooth_prefilter_best": best_flip,
+                "rmse_smooth_prefilter_box_variance": matched.rmse,
+                "flip_smooth_prefilter_box_variance": matched.flip,
+                "rmse_quadratic_prefilter": quadratic.rmse,
+                "flip_quadratic_prefilter": quadratic.flip,
+            })
+        };
         drop(fine);
         // The world-space truth, where a shell is curved (on affine ones it is the same).
         let curved =
@@ -755,6 +797,16 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         let bias = crate::render::image::compare(&vtex16, &truth)?;
         let world_truth = world.as_ref().map_or(&truth, |w| &w.0);
         let one_world = crate::render::image::compare(&vtex1, world_truth)?;
+        // The error left once both are blurred by a Gaussian of 1 pixel: vtex's bias at
+        // scales larger than a pixel, without the detail as large as one.
+        let blur = |img: &crate::render::trace::Image| {
+            crate::render::image::kernel_average(
+                img,
+                1,
+                crate::render::image::Kernel::Gaussian { sigma: 1.0 },
+            )
+        };
+        let one_blurred = crate::render::image::compare(&blur(&vtex1)?, &blur(&truth)?)?;
         let bias_world = crate::render::image::compare(&vtex16, world_truth)?;
         let chord_vs_world = crate::render::image::compare(&truth, world_truth)?;
         out.push(BenchResult::new(
@@ -763,6 +815,7 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 "rmse_vs_reference": one.rmse,
                 "flip_vs_reference": one.flip,
                 "mae_vs_reference": one.mae,
+                "rmse_vs_reference_both_blurred_1px": one_blurred.rmse,
                 "mean_rgb_vtex": one.mean_a,
                 "mean_rgb_reference": one.mean_b,
                 "rmse_vtex_16spp_vs_reference": bias.rmse,
@@ -779,6 +832,7 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 "world_reference_vs_reference_rmse": chord_vs_world.rmse,
                 "world_reference_noise_rmse": world.map_or(noise, |w| w.1),
                 "vtex_1spp_seconds": vol1["render_seconds"],
+                "smooth_prefilter_of_the_truth": smooth,
             }),
         ));
     }

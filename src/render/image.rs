@@ -542,44 +542,113 @@ pub fn difference_image(a: &Image, b: &Image, scale: f64) -> Result<Image> {
     })
 }
 
-/// The image convolved with a normalised Gaussian of standard deviation `sigma` pixels
-/// (separable, truncated at 3 sigma, edges clamped). Used to measure what a prefilter of that
-/// width alone costs against a sharp image.
-pub fn gaussian_blur(img: &Image, sigma: f64) -> Image {
-    let r = (3.0 * sigma).ceil().max(0.0) as i64;
-    let kernel: Vec<f64> = (-r..=r)
-        .map(|i| (-((i * i) as f64) / (2.0 * sigma * sigma).max(1e-300)).exp())
-        .collect();
-    let total: f64 = kernel.iter().sum();
-    let (w, h) = (img.width as i64, img.height as i64);
-    let pass = |src: &[[f32; 3]], horizontal: bool| -> Vec<[f32; 3]> {
-        let mut out = vec![[0.0f32; 3]; src.len()];
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = [0.0f64; 3];
-                for (j, k) in kernel.iter().enumerate() {
-                    let o = j as i64 - r;
-                    let (xx, yy) = if horizontal {
-                        ((x + o).clamp(0, w - 1), y)
-                    } else {
-                        (x, (y + o).clamp(0, h - 1))
-                    };
-                    let p = src[(yy * w + xx) as usize];
-                    for c in 0..3 {
-                        acc[c] += p[c] as f64 * k / total;
-                    }
+/// A separable pixel filter, as a weight over the offset `u` (in pixels) from a pixel's centre.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Kernel {
+    /// The pixel's own box: weight 1 on `|u| < 1/2`.
+    Box,
+    /// A Gaussian of standard deviation `sigma` pixels, truncated at 3 sigma.
+    Gaussian { sigma: f64 },
+    /// The quadratic B-spline of knot spacing `v` pixels (a box of `v` convolved with a tent of
+    /// `v` each side: what a trilinear read of voxels `v` wide does to a line), support
+    /// `|u| < 3 v / 2`, variance `v^2 / 4`.
+    Quadratic { v: f64 },
+}
+
+impl Kernel {
+    fn weight(self, u: f64) -> f64 {
+        match self {
+            Kernel::Box => f64::from(u8::from(u.abs() < 0.5)),
+            Kernel::Gaussian { sigma } => {
+                if u.abs() <= 3.0 * sigma {
+                    (-u * u / (2.0 * sigma * sigma)).exp()
+                } else {
+                    0.0
                 }
-                out[(y * w + x) as usize] = acc.map(|v| v as f32);
+            }
+            Kernel::Quadratic { v } => {
+                let t = u.abs() / v;
+                if t < 0.5 {
+                    0.75 - t * t
+                } else if t < 1.5 {
+                    0.5 * (1.5 - t) * (1.5 - t)
+                } else {
+                    0.0
+                }
             }
         }
-        out
-    };
-    let rows = pass(&img.pixels, true);
-    Image {
-        width: img.width,
-        height: img.height,
-        pixels: pass(&rows, false),
     }
+
+    fn support(self) -> f64 {
+        match self {
+            Kernel::Box => 0.5,
+            Kernel::Gaussian { sigma } => 3.0 * sigma,
+            Kernel::Quadratic { v } => 1.5 * v,
+        }
+    }
+}
+
+/// An image `k` times finer filtered down to one value per pixel with `kernel` centred on the
+/// pixel (weights taken at the fine pixels' centres and normalised; edges clamped). With
+/// `Kernel::Box` it is `box_average` at offset 0; a smooth kernel of the box's variance is
+/// what a perfect one-sample prefilter that is not a box would give; with `k = 1`, a blur.
+pub fn kernel_average(fine: &Image, k: u32, kernel: Kernel) -> Result<Image> {
+    if k == 0 || !fine.width.is_multiple_of(k) || !fine.height.is_multiple_of(k) {
+        return Err(Error::usage(format!(
+            "kernel_average: {}x{} is not a multiple of {k}",
+            fine.width, fine.height
+        )));
+    }
+    let kf = k as f64;
+    let reach = (kernel.support() * kf).ceil() as i64 + 1;
+    let half = (k / 2) as i64;
+    // The weights of fine pixels `c - reach ..= c + reach` around fine pixel `c = k X + k / 2`
+    // (rounded down), each at its centre's offset from the pixel's centre `k X + k / 2`
+    // (the same for every pixel), normalised.
+    let taps: Vec<(i64, f64)> = (-reach..=reach)
+        .map(|o| {
+            let u = ((half + o) as f64 + 0.5 - kf / 2.0) / kf;
+            (o, kernel.weight(u))
+        })
+        .filter(|&(_, w)| w > 0.0)
+        .collect();
+    let total: f64 = taps.iter().map(|t| t.1).sum();
+    let (fw, fh) = (fine.width as i64, fine.height as i64);
+    let (width, height) = (fine.width / k, fine.height / k);
+    // Rows first: fine rows, coarse columns.
+    let rows: Vec<[f64; 3]> = (0..fh * width as i64)
+        .map(|i| {
+            let (x, fy) = (i % width as i64, i / width as i64);
+            let centre = k as i64 * x + half;
+            let mut acc = [0.0f64; 3];
+            for &(o, w) in &taps {
+                let p = fine.pixels[(fy * fw + (centre + o).clamp(0, fw - 1)) as usize];
+                for (a, v) in acc.iter_mut().zip(p) {
+                    *a += w * v as f64;
+                }
+            }
+            acc.map(|a| a / total)
+        })
+        .collect();
+    let pixels = (0..height as i64 * width as i64)
+        .map(|i| {
+            let (x, y) = (i % width as i64, i / width as i64);
+            let centre = k as i64 * y + half;
+            let mut acc = [0.0f64; 3];
+            for &(o, w) in &taps {
+                let p = rows[((centre + o).clamp(0, fh - 1) * width as i64 + x) as usize];
+                for (a, v) in acc.iter_mut().zip(p) {
+                    *a += w * v;
+                }
+            }
+            acc.map(|a| (a / total) as f32)
+        })
+        .collect();
+    Ok(Image {
+        width,
+        height,
+        pixels,
+    })
 }
 
 fn same_sizes(images: &[Image]) -> Result<(u32, u32)> {
@@ -780,37 +849,70 @@ mod tests {
     }
 
     #[test]
-    fn gaussian_blur_keeps_constants_and_linear_ramps_and_spreads_a_point() {
-        // A normalised symmetric kernel leaves constants and (away from edges) linear ramps
-        // unchanged; a single bright pixel spreads into the sampled Gaussian: unit sum, and
-        // along x the variance of the Gaussian sampled at the integers of [-3 sigma, 3 sigma].
-        let ramp = gradient(40, 30, 1.0);
-        let b = gaussian_blur(&ramp, 1.5);
-        for y in 0..30 {
-            for x in 5..35 {
-                let i = (y * 40 + x) as usize;
-                assert!((b.pixels[i][0] - ramp.pixels[i][0]).abs() < 1e-5);
-                assert!((b.pixels[i][1] - 0.5).abs() < 1e-6);
+    fn kernel_averages_match_the_box_and_keep_a_ramps_centre_and_the_kernels_variance() {
+        // The box kernel is box_average; every symmetric kernel returns a linear ramp's value at
+        // the pixel's centre (away from the edges) and keeps constants; a single bright fine
+        // pixel next to a pixel's centre spreads over the coarse pixels as the kernel's weights.
+        let fine = gradient(64, 48, 1.0);
+        let boxed = kernel_average(&fine, 8, Kernel::Box).expect("multiple of 8");
+        assert_eq!(boxed, box_average(&fine, 8, (0, 0)).expect("multiple of 8"));
+        for kernel in [
+            Kernel::Box,
+            Kernel::Gaussian { sigma: 0.3 },
+            Kernel::Quadratic { v: 0.58 },
+        ] {
+            let img = kernel_average(&fine, 8, kernel).expect("multiple of 8");
+            assert_eq!((img.width, img.height), (8, 6));
+            for y in 1..5 {
+                for x in 1..7 {
+                    let p = img.pixels[y * 8 + x];
+                    let want = box_average(&fine, 8, (0, 0)).expect("8").pixels[y * 8 + x];
+                    assert!((p[0] - want[0]).abs() < 1e-5, "{kernel:?} {x} {y}");
+                    assert!((p[1] - 0.5).abs() < 1e-6);
+                }
+            }
+        }
+        // The quadratic B-spline's continuous variance is v^2 / 4; sampled at fine pixel centres
+        // 1/16 of a pixel apart, it differs by at most (1/16)^2 / 12.
+        let v = 0.577;
+        let (mut sum, mut var) = (0.0f64, 0.0f64);
+        for i in -40..40 {
+            let u = (i as f64 + 0.5) / 16.0;
+            let w = Kernel::Quadratic { v }.weight(u);
+            sum += w;
+            var += w * u * u;
+        }
+        assert!((var / sum - v * v / 4.0).abs() < 1.0 / 16.0f64.powi(2) / 12.0 + 1e-9);
+        assert!((sum / 16.0 - v).abs() < 1e-3, "unit area per v: {sum}");
+        assert!(kernel_average(&fine, 7, Kernel::Box).is_err());
+        // At k = 1 a Gaussian is a blur: a ramp stays (away from the edges), and a single bright
+        // pixel spreads into the sampled Gaussian of unit sum.
+        let blurred = kernel_average(&fine, 1, Kernel::Gaussian { sigma: 1.5 }).expect("k = 1");
+        for y in 0..48 {
+            for x in 5..59 {
+                let i = y * 64 + x;
+                assert!(
+                    (blurred.pixels[i][0] - fine.pixels[i][0]).abs() < 1e-4,
+                    "{x} {y}"
+                );
             }
         }
         let mut dot = Image {
-            width: 41,
-            height: 41,
-            pixels: vec![[0.0; 3]; 41 * 41],
+            width: 21,
+            height: 21,
+            pixels: vec![[0.0; 3]; 21 * 21],
         };
-        dot.pixels[20 * 41 + 20] = [1.0; 3];
-        let b = gaussian_blur(&dot, 2.0);
-        let (mut sum, mut var) = (0.0f64, 0.0f64);
-        for (i, p) in b.pixels.iter().enumerate() {
-            let dx = (i % 41) as f64 - 20.0;
-            sum += p[0] as f64;
-            var += p[0] as f64 * dx * dx;
-        }
+        dot.pixels[10 * 21 + 10] = [1.0; 3];
+        let spread = kernel_average(&dot, 1, Kernel::Gaussian { sigma: 1.0 }).expect("k = 1");
+        let g = |i: i64| (-(i * i) as f64 / 2.0).exp();
+        let norm: f64 = (-3..=3).map(g).sum();
+        let sum: f64 = spread.pixels.iter().map(|p| p[0] as f64).sum();
         assert!((sum - 1.0).abs() < 1e-5, "{sum}");
-        let k = |i: f64| (-i * i / 8.0).exp();
-        let want = (-6..=6).map(|i| k(i as f64) * (i * i) as f64).sum::<f64>()
-            / (-6..=6).map(|i| k(i as f64)).sum::<f64>();
-        assert!((var - want).abs() < 1e-4, "{var} vs {want}");
+        for (dx, dy) in [(0i64, 0i64), (1, 0), (2, -1), (3, 3)] {
+            let got = spread.pixels[((10 + dy) * 21 + 10 + dx) as usize][0] as f64;
+            let want = g(dx) * g(dy) / (norm * norm);
+            assert!((got - want).abs() < 1e-6, "{dx} {dy}: {got} vs {want}");
+        }
     }
 
     #[test]

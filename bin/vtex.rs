@@ -204,7 +204,7 @@ enum BenchWhat {
     Map,
     /// The paper's render figures (4, 6, 7), the apparent-complexity pair and the patch-count pairs.
     Render,
-    /// Fidelity against a converged (1024-spp) --reference, and shift variance over 16 sub-pixel camera offsets (slow: about 17 minutes).
+    /// Fidelity against a converged (1024-spp) --reference, and shift variance over 16 sub-pixel camera offsets (slow: about 28 minutes on 2 cores).
     Fidelity,
     /// The figure pipelines: a first build of each, then a no-op rebuild of all.
     Build,

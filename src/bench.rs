@@ -631,6 +631,8 @@ const FIDELITY_SIZE: u32 = 222;
 /// a pixel moving with the pixel. And what a perfect smooth one-sample prefilter scores against
 /// the box (the fine truth filtered by Gaussians and by the trilinear read's B-spline), and
 /// vtex's error once both images are blurred by one pixel (its error above a pixel's scale).
+/// And vtex's own converged image (1 spp at `TRUTH_SCALE` times the size, box-averaged down)
+/// against the truth and against its 1-spp image.
 /// `only`: the views to measure by name (all when empty).
 pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<BenchResult>> {
     let soil = [0.2, 0.15, 0.08];
@@ -793,6 +795,25 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         let shift_vtex = crate::render::image::shift_variance(&shifted.0)?;
         let shift_ref = crate::render::image::shift_variance(&shifted.1)?;
         let (vtex1, vtex16) = (read("vtex1")?, read("vtex16")?);
+        // vtex's own converged image: 1 spp at `TRUTH_SCALE` times the size (cones an eighth
+        // of a pixel, levels three finer) box-averaged down, as the truth is. Against the truth
+        // it is the volume's error at its fine levels; against vtex's 1-spp image, what the one
+        // read of the pixel's level changes.
+        let vtex_fine = {
+            let path = img("vtex-fine");
+            let params = crate::steps::RenderParams {
+                spp: Some(1),
+                width: Some(FIDELITY_SIZE * TRUTH_SCALE),
+                height: Some(FIDELITY_SIZE * TRUTH_SCALE),
+                ..Default::default()
+            };
+            render_with(&scene, &path, &params)?;
+            let fine = crate::render::image::read(&path)?;
+            let _ = std::fs::remove_file(&path);
+            crate::render::image::box_average(&fine, TRUTH_SCALE, (0, 0))?
+        };
+        let fine_vs_truth = crate::render::image::compare(&vtex_fine, &truth)?;
+        let one_vs_fine = crate::render::image::compare(&vtex1, &vtex_fine)?;
         let one = crate::render::image::compare(&vtex1, &truth)?;
         let bias = crate::render::image::compare(&vtex16, &truth)?;
         let world_truth = world.as_ref().map_or(&truth, |w| &w.0);
@@ -819,6 +840,9 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 "mean_rgb_vtex": one.mean_a,
                 "mean_rgb_reference": one.mean_b,
                 "rmse_vtex_16spp_vs_reference": bias.rmse,
+                "rmse_vtex_fine_box_vs_reference": fine_vs_truth.rmse,
+                "flip_vtex_fine_box_vs_reference": fine_vs_truth.flip,
+                "rmse_vtex_1spp_vs_vtex_fine_box": one_vs_fine.rmse,
                 "shift_variance_vtex": shift_vtex,
                 "shift_variance_reference": shift_ref,
                 "shift_variance_ratio": shift_vtex / shift_ref.max(1e-12),

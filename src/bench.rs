@@ -530,6 +530,21 @@ fn converged_truth(
     Ok((truth, noise, crate::render::image::mean(&fine)?))
 }
 
+/// vtex's render of `scene` at 1 spp and `TRUTH_SCALE` times the fidelity size (written to
+/// `scratch`, then removed), box-averaged down to the fidelity size as the truth is.
+fn fine_box(scene: &Path, scratch: &Path) -> Result<crate::render::trace::Image> {
+    let params = crate::steps::RenderParams {
+        spp: Some(1),
+        width: Some(FIDELITY_SIZE * TRUTH_SCALE),
+        height: Some(FIDELITY_SIZE * TRUTH_SCALE),
+        ..Default::default()
+    };
+    render_with(scene, scratch, &params)?;
+    let fine = crate::render::image::read(scratch)?;
+    let _ = std::fs::remove_file(scratch);
+    crate::render::image::box_average(&fine, TRUTH_SCALE, (0, 0))
+}
+
 fn render_with(scene: &Path, out: &Path, params: &crate::steps::RenderParams) -> Result<Value> {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
     let source = crate::render::scene::Source::file(scene);
@@ -632,7 +647,9 @@ const FIDELITY_SIZE: u32 = 222;
 /// the box (the fine truth filtered by Gaussians and by the trilinear read's B-spline), and
 /// vtex's error once both images are blurred by one pixel (its error above a pixel's scale).
 /// And vtex's own converged image (1 spp at `TRUTH_SCALE` times the size, box-averaged down)
-/// against the truth and against its 1-spp image.
+/// against the truth and against its 1-spp image; the 1-spp ray's level read by 64 rays a
+/// pixel; and for these and the 1-spp image, their detail at a pixel's scale against the
+/// truth's (RMS and correlation).
 /// `only`: the views to measure by name (all when empty).
 pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<BenchResult>> {
     let soil = [0.2, 0.15, 0.08];
@@ -799,19 +816,26 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         // of a pixel, levels three finer) box-averaged down, as the truth is. Against the truth
         // it is the volume's error at its fine levels; against vtex's 1-spp image, what the one
         // read of the pixel's level changes.
-        let vtex_fine = {
-            let path = img("vtex-fine");
-            let params = crate::steps::RenderParams {
-                spp: Some(1),
-                width: Some(FIDELITY_SIZE * TRUTH_SCALE),
-                height: Some(FIDELITY_SIZE * TRUTH_SCALE),
-                ..Default::default()
-            };
-            render_with(&scene, &path, &params)?;
-            let fine = crate::render::image::read(&path)?;
-            let _ = std::fs::remove_file(&path);
-            crate::render::image::box_average(&fine, TRUTH_SCALE, (0, 0))?
+        let vtex_fine = fine_box(&scene, &img("vtex-fine"))?;
+        // The level a 1-spp ray reads, read by 64 rays a pixel: the same 8 x size with
+        // `lod_bias` lowered by `log2 TRUTH_SCALE`, box-averaged. Against the truth it is that
+        // level's error however well it is read over the pixel.
+        let pixel_level = {
+            let lowered = dir.join(format!("{name}-pixel-level.toml"));
+            let bias = crate::render::scene::LOD_BIAS - (TRUTH_SCALE as f64).log2();
+            crate::io::write_atomic(&lowered, format!("lod_bias = {bias}\n{text}").as_bytes())?;
+            fine_box(&lowered, &img("pixel-level"))?
         };
+        let pixel_level_vs_truth = crate::render::image::compare(&pixel_level, &truth)?;
+        let detail = |img: &crate::render::trace::Image| -> Result<Value> {
+            let (rms, rms_truth, corr) = crate::render::image::detail_correlation(img, &truth)?;
+            Ok(json!({ "rms": rms, "rms_reference": rms_truth, "correlation": corr }))
+        };
+        let details = json!({
+            "vtex_1spp": detail(&vtex1)?,
+            "vtex_fine_box": detail(&vtex_fine)?,
+            "pixel_level_64_rays": detail(&pixel_level)?,
+        });
         let fine_vs_truth = crate::render::image::compare(&vtex_fine, &truth)?;
         let one_vs_fine = crate::render::image::compare(&vtex1, &vtex_fine)?;
         let one = crate::render::image::compare(&vtex1, &truth)?;
@@ -843,6 +867,8 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
                 "rmse_vtex_fine_box_vs_reference": fine_vs_truth.rmse,
                 "flip_vtex_fine_box_vs_reference": fine_vs_truth.flip,
                 "rmse_vtex_1spp_vs_vtex_fine_box": one_vs_fine.rmse,
+                "rmse_pixel_level_64_rays_vs_reference": pixel_level_vs_truth.rmse,
+                "detail_1px_vs_reference": details,
                 "shift_variance_vtex": shift_vtex,
                 "shift_variance_reference": shift_ref,
                 "shift_variance_ratio": shift_vtex / shift_ref.max(1e-12),

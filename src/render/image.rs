@@ -471,12 +471,7 @@ pub struct Comparison {
 
 /// Compare two images: RMSE, PSNR (peak 1) and MAE over linear channel values, and mean FLIP.
 pub fn compare(a: &Image, b: &Image) -> Result<Comparison> {
-    if a.width != b.width || a.height != b.height {
-        return Err(Error::usage(format!(
-            "images differ in size: {}x{} and {}x{}",
-            a.width, a.height, b.width, b.height
-        )));
-    }
+    same_size(a, b)?;
     let n = (a.pixels.len() * 3).max(1) as f64;
     let (mut se, mut ae) = (0.0f64, 0.0f64);
     let (mut mean_a, mut mean_b) = ([0.0f64; 3], [0.0f64; 3]);
@@ -516,12 +511,7 @@ pub fn compare(a: &Image, b: &Image) -> Result<Comparison> {
 /// A signed difference map: per pixel the mean over channels of `a - b` times `scale`, red
 /// where `a` is brighter, blue where `b` is (linear values, clamped to 1 when written).
 pub fn difference_image(a: &Image, b: &Image, scale: f64) -> Result<Image> {
-    if a.width != b.width || a.height != b.height {
-        return Err(Error::usage(format!(
-            "images differ in size: {}x{} and {}x{}",
-            a.width, a.height, b.width, b.height
-        )));
-    }
+    same_size(a, b)?;
     let pixels = a
         .pixels
         .iter()
@@ -651,18 +641,53 @@ pub fn kernel_average(fine: &Image, k: u32, kernel: Kernel) -> Result<Image> {
     })
 }
 
+/// The detail at a pixel's scale of two images of one view: each image minus its blur by a
+/// Gaussian of one pixel. Returns each detail's RMS over pixels and channels and their
+/// correlation (1: the same detail in the same places, 0: unrelated).
+pub fn detail_correlation(a: &Image, b: &Image) -> Result<(f64, f64, f64)> {
+    same_size(a, b)?;
+    let blur = Kernel::Gaussian { sigma: 1.0 };
+    let (ba, bb) = (kernel_average(a, 1, blur)?, kernel_average(b, 1, blur)?);
+    let (mut aa, mut ab, mut bb2) = (0.0f64, 0.0f64, 0.0f64);
+    for (((p, q), pb), qb) in a
+        .pixels
+        .iter()
+        .zip(&b.pixels)
+        .zip(&ba.pixels)
+        .zip(&bb.pixels)
+    {
+        for c in 0..3 {
+            let (x, y) = ((p[c] - pb[c]) as f64, (q[c] - qb[c]) as f64);
+            aa += x * x;
+            ab += x * y;
+            bb2 += y * y;
+        }
+    }
+    let n = (a.pixels.len() * 3).max(1) as f64;
+    let corr = if aa > 0.0 && bb2 > 0.0 {
+        ab / (aa * bb2).sqrt()
+    } else {
+        0.0
+    };
+    Ok(((aa / n).sqrt(), (bb2 / n).sqrt(), corr))
+}
+
+fn same_size(a: &Image, b: &Image) -> Result<()> {
+    if (a.width, a.height) != (b.width, b.height) {
+        return Err(Error::usage(format!(
+            "images differ in size: {}x{} and {}x{}",
+            a.width, a.height, b.width, b.height
+        )));
+    }
+    Ok(())
+}
+
 fn same_sizes(images: &[Image]) -> Result<(u32, u32)> {
     let first = images
         .first()
         .ok_or_else(|| Error::usage("no images given".to_string()))?;
-    if let Some(b) = images
-        .iter()
-        .find(|b| (b.width, b.height) != (first.width, first.height))
-    {
-        return Err(Error::usage(format!(
-            "images differ in size: {}x{} and {}x{}",
-            first.width, first.height, b.width, b.height
-        )));
+    for b in images {
+        same_size(first, b)?;
     }
     Ok((first.width, first.height))
 }
@@ -913,6 +938,45 @@ mod tests {
             let want = g(dx) * g(dy) / (norm * norm);
             assert!((got - want).abs() < 1e-6, "{dx} {dy}: {got} vs {want}");
         }
+    }
+
+    #[test]
+    fn detail_correlation_of_known_images() {
+        // A checkerboard (all detail at the pixel's scale) against itself, its negative and a
+        // constant: correlation 1, -1 and 0; scaling one image scales its RMS only.
+        let board = Image {
+            width: 16,
+            height: 16,
+            pixels: (0..256)
+                .map(|i| [(((i % 16) + (i / 16)) % 2) as f32; 3])
+                .collect(),
+        };
+        let mut negative = board.clone();
+        let mut half = board.clone();
+        for (n, h) in negative.pixels.iter_mut().zip(&mut half.pixels) {
+            *n = n.map(|v| 1.0 - v);
+            *h = h.map(|v| 0.5 * v);
+        }
+        let flat = Image {
+            width: 16,
+            height: 16,
+            pixels: vec![[0.3; 3]; 256],
+        };
+        let (ra, rb, c) = detail_correlation(&board, &board).expect("same size");
+        assert!(
+            (c - 1.0).abs() < 1e-9 && (ra - rb).abs() < 1e-12 && ra > 0.3,
+            "{ra} {c}"
+        );
+        let (_, _, c) = detail_correlation(&board, &negative).expect("same size");
+        assert!((c + 1.0).abs() < 1e-9, "{c}");
+        let (ra, rh, c) = detail_correlation(&board, &half).expect("same size");
+        assert!(
+            (c - 1.0).abs() < 1e-9 && (rh - 0.5 * ra).abs() < 1e-6,
+            "{ra} {rh}"
+        );
+        let (_, rf, c) = detail_correlation(&board, &flat).expect("same size");
+        assert_eq!((rf, c), (0.0, 0.0));
+        assert!(detail_correlation(&board, &gradient(8, 8, 1.0)).is_err());
     }
 
     #[test]

@@ -891,7 +891,7 @@ mod tests {
             for y in 1..5 {
                 for x in 1..7 {
                     let p = img.pixels[y * 8 + x];
-                    let want = box_average(&fine, 8, (0, 0)).expect("8").pixels[y * 8 + x];
+                    let want = boxed.pixels[y * 8 + x];
                     assert!((p[0] - want[0]).abs() < 1e-5, "{kernel:?} {x} {y}");
                     assert!((p[1] - 0.5).abs() < 1e-6);
                 }

@@ -18,7 +18,7 @@
 use crate::math::floor;
 use crate::render::medium::{Finders, RenderTexel, Step};
 use crate::render::scene::Lookup;
-use crate::render::trace::{blend_extinction, taps_extinction};
+use crate::render::trace::{step_extinction, walk_as};
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -180,23 +180,20 @@ pub fn walk_depth(
     }
     let b = a + w * len;
     let mut depth = 0.0;
+    // The interpolated reads' descents (none for `nearest`: the tables walk millions of these).
     let mut finders = (lookup != Lookup::Nearest).then(Finders::new);
-    let visit = |s: &Step| {
-        let e = match finders.as_mut() {
-            None => blend_extinction(texel, s, w),
-            Some(finders) => {
-                let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
-                let clamped = lookup == Lookup::Trilinear;
-                taps_extinction(texel, &texel.trilinear(p, s, clamped, finders), w)
-            }
-        };
-        depth += e * (s.f1 - s.f0) * len;
-        true
-    };
-    match lookup {
-        Lookup::Smooth => texel.walk_filtered(a, b, |_| lambda, visit),
-        Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, |_| lambda, visit),
-    };
+    walk_as(
+        texel,
+        lookup,
+        a,
+        b,
+        |_| lambda,
+        |s: &Step| {
+            depth +=
+                step_extinction(texel, lookup, s, a, b, w, finders.as_mut()) * (s.f1 - s.f0) * len;
+            true
+        },
+    );
     depth
 }
 

@@ -789,14 +789,7 @@ impl<'a> Tracer<'a> {
                     // The step's world distances from the shading point, for the hot spot.
                     let seen = hot_spot_weight(hot, at(s.f0 * end), at(s.f1 * end));
                     // The medium at the step's middle.
-                    let ext = match lookup {
-                        Lookup::Nearest => blend_extinction(texel, s, w),
-                        Lookup::Trilinear | Lookup::Smooth => {
-                            let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
-                            let clamped = lookup == Lookup::Trilinear;
-                            taps_extinction(texel, &texel.trilinear(p, s, clamped, finders), w)
-                        }
-                    };
+                    let ext = step_extinction(texel, lookup, s, a, b, w, Some(&mut *finders));
                     depth += seen * tau * ext * (s.f1 - s.f0) * len;
                     depth < SHADOW_DEPTH_MAX
                 };
@@ -1256,9 +1249,32 @@ impl<'a> Tracer<'a> {
     }
 }
 
+/// `rho sigma(w)` of step `s` of the path `a -> b`, read once as `lookup` reads the medium:
+/// the step's nearest cells, or trilinear at the step's middle (clamped to the occupied cells
+/// for `trilinear`). `finders` serves the interpolated reads; `None` (kept for `nearest`, which
+/// needs none) reads the nearest cells.
+pub(crate) fn step_extinction(
+    texel: &RenderTexel,
+    lookup: Lookup,
+    s: &Step,
+    a: DVec3,
+    b: DVec3,
+    w: DVec3,
+    finders: Option<&mut Finders>,
+) -> f64 {
+    match (lookup, finders) {
+        (Lookup::Nearest, _) | (_, None) => blend_extinction(texel, s, w),
+        (Lookup::Trilinear | Lookup::Smooth, Some(finders)) => {
+            let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
+            let clamped = lookup == Lookup::Trilinear;
+            taps_extinction(texel, &texel.trilinear(p, s, clamped, finders), w)
+        }
+    }
+}
+
 /// Walk `a -> b` as a `lookup` reads the medium: `smooth` reaches into empty cells
 /// (`walk_filtered`), the others stay inside the cells that are not empty (`walk`).
-fn walk_as(
+pub(crate) fn walk_as(
     texel: &RenderTexel,
     lookup: Lookup,
     a: DVec3,
@@ -1313,7 +1329,7 @@ fn blend_sggx(texel: &RenderTexel, s: &Step) -> Sym3 {
 
 /// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
 #[inline]
-pub(crate) fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
+fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
     let e = |n: Option<u32>| n.map_or(0.0, |i| texel.nodes[i as usize].extinction(w));
     match (s.coarse, s.fine) {
         (c, f) if c == f || s.w_fine <= 0.0 => e(c),

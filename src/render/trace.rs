@@ -39,6 +39,9 @@ use std::cell::Cell;
 /// (4 and 8 measured the same on the fidelity views).
 const SLAB_MAX: f64 = 4.0;
 
+/// `sqrt 3`: the diagonal of a unit cube, the longest chord through a voxel.
+const SQRT_3: f64 = 1.732_050_807_568_877_2;
+
 /// Transmittance under which a primary path stops.
 const T_MIN: f64 = 1e-3;
 /// A shading part whose weight `T alpha` is below this reuses the last shadow transmittance
@@ -1101,9 +1104,11 @@ impl<'a> Tracer<'a> {
                     return true;
                 }
                 // A step through a uniform (collapsed) cell larger than the wanted voxel is
-                // shaded once per wanted voxel, so lighting can vary along it.
+                // shaded once per wanted voxel's length of its chord, so lighting can vary
+                // along it. That length is the voxel's longest chord, its diagonal: a step
+                // through one wanted voxel, however it crosses it, is shaded once.
                 let span = (step.f1 - step.f0) * len;
-                let parts = (crate::math::ceil(span / step.voxel) as usize).clamp(1, 64);
+                let parts = (crate::math::ceil(span / (step.voxel * SQRT_3)) as usize).clamp(1, 64);
                 // The step's SGGX matrix, for its shadow rays' slab factor (only if it has any;
                 // from its nearest cells: the factor is a clamped estimate anyway).
                 let mut s_tex: Option<Sym3> = None;

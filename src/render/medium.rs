@@ -354,6 +354,9 @@ impl RenderTexel {
         if !(finder.corners_valid && finder.corners_of == [i.0, i.1, i.2]) {
             self.find_corners(level, i, finder);
         }
+        // A node at several corners (a terminal node above the level, or `own` for empty
+        // ones) is one tap with their summed weight: read once.
+        let first = taps.len;
         for k in 0..8usize {
             let w = wx[k & 1] * wy[(k >> 1) & 1] * wz[(k >> 2) & 1] * scale;
             let node = match finder.corners[k] {
@@ -361,9 +364,14 @@ impl RenderTexel {
                 node => node,
             };
             if w > 0.0 && node != NO_NODE {
-                taps.node[taps.len] = node;
-                taps.weight[taps.len] = w;
-                taps.len += 1;
+                match taps.node[first..taps.len].iter().position(|&n| n == node) {
+                    Some(j) => taps.weight[first + j] += w,
+                    None => {
+                        taps.node[taps.len] = node;
+                        taps.weight[taps.len] = w;
+                        taps.len += 1;
+                    }
+                }
             }
         }
     }

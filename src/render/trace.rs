@@ -1104,11 +1104,8 @@ impl<'a> Tracer<'a> {
                     return true;
                 }
                 // A step through a uniform (collapsed) cell larger than the wanted voxel is
-                // shaded once per wanted voxel's length of its chord, so lighting can vary
-                // along it. That length is the voxel's longest chord, its diagonal: a step
-                // through one wanted voxel, however it crosses it, is shaded once.
-                let span = (step.f1 - step.f0) * len;
-                let parts = (crate::math::ceil(span / (step.voxel * SQRT_3)) as usize).clamp(1, 64);
+                // shaded in parts, so lighting can vary along it.
+                let parts = shading_parts((step.f1 - step.f0) * len, step.voxel);
                 // The step's SGGX matrix, for its shadow rays' slab factor (only if it has any;
                 // from its nearest cells: the factor is a clamped estimate anyway).
                 let mut s_tex: Option<Sym3> = None;
@@ -1291,6 +1288,14 @@ pub(crate) fn walk_as(
         Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
         Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),
     }
+}
+
+/// How many shading points a step of texture length `span` through cells of side `voxel` (the
+/// wanted one) gets: one per voxel diagonal of its length, the longest chord a voxel has, so
+/// that a step through one wanted voxel is shaded once however it crosses it, and one through
+/// a larger uniform cell about once per wanted voxel it passes (at most 64).
+fn shading_parts(span: f64, voxel: f64) -> usize {
+    (crate::math::ceil(span / (voxel * SQRT_3)) as usize).clamp(1, 64)
 }
 
 /// Whether a path inside a shell that ends at texture point `b` ends on the slab's face toward
@@ -1642,6 +1647,26 @@ mod tests {
         assert!(
             (footprint_scale(&Frame::new(j), DVec3::X) - (0.5f64 * 0.05).powf(-0.5)).abs() < 1e-9
         );
+    }
+
+    #[test]
+    fn a_step_through_one_voxel_is_shaded_once_and_a_larger_cell_once_per_voxel_it_passes() {
+        let mut rng = Rng::new(11);
+        let voxel = 1.0 / 64.0;
+        // Chords of a voxel between two random points of its surface (or inside it), in every
+        // direction: one part, up to the diagonal itself.
+        for _ in 0..10_000 {
+            let p = DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64()) * voxel;
+            let q = DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64()) * voxel;
+            assert_eq!(shading_parts((q - p).length(), voxel), 1, "{p} {q}");
+        }
+        assert_eq!(shading_parts(voxel * SQRT_3, voxel), 1);
+        // A uniform cell of 4 x 4 x 4 voxels: crossed along an axis (4 voxels), 3 parts; along
+        // its diagonal (4 voxel diagonals), 4; a long step is capped.
+        assert_eq!(shading_parts(4.0 * voxel, voxel), 3);
+        assert_eq!(shading_parts(4.0 * voxel * SQRT_3, voxel), 4);
+        assert_eq!(shading_parts(1000.0 * voxel, voxel), 64);
+        assert_eq!(shading_parts(0.0, voxel), 1);
     }
 
     #[test]

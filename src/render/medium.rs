@@ -153,7 +153,8 @@ fn exit_of(a: DVec3, dir: DVec3, inv_dir: DVec3, lo: DVec3, hi: DVec3, probe: f6
 pub const NO_NODE: u32 = u32::MAX;
 
 /// The nodes a sample of the medium reads and their weights (summing to 1): the two levels'
-/// cells (nearest lookup), or each level's 8 trilinear corners.
+/// cells (nearest lookup), or each level's 8 trilinear corners (a node at several corners
+/// once).
 #[derive(Debug, Clone, Copy)]
 pub struct Taps {
     pub len: usize,
@@ -332,7 +333,8 @@ impl RenderTexel {
     /// are left out: they weigh zero). Cell centres are the sample points; `s` and `t` wrap with
     /// the tiles, `w` is clamped to the slab (the end cells extend to its faces). A terminal node
     /// above `level` stands for all its cells. An empty cell takes node `own` instead (`NO_NODE`:
-    /// it is left out). `finder` keeps the last descent of this level.
+    /// it is left out). A node that several corners share is pushed once, with their summed
+    /// weight. `finder` keeps the last descent of this level.
     pub fn push_trilinear(
         &self,
         level: u32,

@@ -1653,8 +1653,8 @@ mod tests {
     fn a_step_through_one_voxel_is_shaded_once_and_a_larger_cell_once_per_voxel_it_passes() {
         let mut rng = Rng::new(11);
         let voxel = 1.0 / 64.0;
-        // Chords of a voxel between two random points of its surface (or inside it), in every
-        // direction: one part, up to the diagonal itself.
+        // Chords of a voxel between two random points inside it, in every direction: one
+        // part, up to the diagonal itself.
         for _ in 0..10_000 {
             let p = DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64()) * voxel;
             let q = DVec3::new(rng.next_f64(), rng.next_f64(), rng.next_f64()) * voxel;

@@ -366,11 +366,17 @@ impl Progress for Bar {
     }
 }
 
-/// Print a line on stdout; a closed pipe (`vtex inspect x | head`) ends the program quietly.
-fn emit(line: &str) {
+/// Print lines on stdout, each with its control characters escaped as `shown` does (a path or
+/// name from a file never reaches the terminal raw: no escape sequence injection); a closed
+/// pipe (`vtex inspect x | head`) ends the program quietly.
+fn emit(text: &str) {
     use std::io::Write;
     let mut out = std::io::stdout().lock();
-    if writeln!(out, "{line}").and_then(|_| out.flush()).is_err() {
+    let mut written = Ok(());
+    for line in text.split('\n') {
+        written = written.and_then(|_| writeln!(out, "{}", vtex::io::escaped(line)));
+    }
+    if written.and_then(|_| out.flush()).is_err() {
         std::process::exit(0);
     }
 }
@@ -378,7 +384,7 @@ fn emit(line: &str) {
 fn warn(common: &Common, warnings: &[String]) {
     if !common.quiet {
         for w in warnings {
-            eprintln!("vtex: warning: {w}");
+            eprintln!("vtex: warning: {}", vtex::io::escaped(w));
         }
     }
 }
@@ -406,6 +412,12 @@ struct BuildLines {
 }
 
 impl vtex::build::Observer for BuildLines {
+    fn waiting(&self, why: &str) {
+        if self.explain {
+            eprintln!("vtex: explain: {why}");
+        }
+    }
+
     fn started(&self, step: &str, kind: &str) {
         if let Some(m) = &self.multi {
             let bar = m.add(indicatif::ProgressBar::new_spinner());
@@ -427,8 +439,8 @@ impl vtex::build::Observer for BuildLines {
         use vtex::build::Status;
         // Lines go above the spinners: stderr for diagnostics, stdout for the step lines.
         let say = |line: String| match &self.multi {
-            Some(m) => m.suspend(|| eprintln!("{line}")),
-            None => eprintln!("{line}"),
+            Some(m) => m.suspend(|| eprintln!("{}", vtex::io::escaped(&line))),
+            None => eprintln!("{}", vtex::io::escaped(&line)),
         };
         if self.explain {
             let verb = match r.status {
@@ -480,11 +492,18 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
     }
     if args.clean {
         let c = vtex::build::clean(&args.manifest, args.out.as_deref())?;
+        let kept: Vec<String> = c
+            .kept
+            .iter()
+            .map(|(p, why)| format!("kept {}: {why}", vtex::io::shown(p)))
+            .collect();
+        warn(common, &kept);
         print_json_or(
             common,
             json!({
                 "removed_files": c.files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
                 "removed_dirs": c.dirs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+                "kept_files": c.kept.iter().map(|(p, why)| json!({"path": p.display().to_string(), "why": why})).collect::<Vec<_>>(),
             }),
             || {
                 format!(

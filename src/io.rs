@@ -42,6 +42,23 @@ pub fn shown_str(text: &str) -> String {
     out
 }
 
+/// `text` with its control characters escaped (tabs kept), however long: what reaches a
+/// terminal from a file is never an escape sequence.
+pub fn escaped(text: &str) -> String {
+    if !text.chars().any(|c| c.is_control() && c != '\t') {
+        return text.to_string();
+    }
+    text.chars()
+        .map(|c| {
+            if c.is_control() && c != '\t' {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
+
 /// Metadata of an input that must be a regular file of at most `MAX_INPUT_BYTES`.
 fn check_regular(path: &Path) -> Result<u64> {
     let meta = std::fs::metadata(path).map_err(|e| match e.kind() {
@@ -201,6 +218,49 @@ pub fn same_as_input(path: &Path, what: &str, inputs: &[&Path]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// The real path of `path`, which need not exist: its deepest existing ancestor with every link
+/// resolved, and the rest of its components after it. A dangling link is an error (where it
+/// points cannot be told).
+pub fn real_path(path: &Path) -> std::io::Result<PathBuf> {
+    let path = std::path::absolute(path)?;
+    let mut existing = path.as_path();
+    let mut rest = Vec::new();
+    while std::fs::symlink_metadata(existing).is_err() {
+        match (existing.parent(), existing.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name);
+                existing = parent;
+            }
+            _ => break,
+        }
+    }
+    let mut real = existing.canonicalize()?;
+    for name in rest.iter().rev() {
+        real.push(name);
+    }
+    Ok(real)
+}
+
+/// `Err(why)` when the file `path` would not land inside the folder `root`: the real path of its
+/// folder (links resolved, see `real_path`) is not inside `root`'s, so a link on the way would
+/// carry a write or a removal elsewhere. (A link at `path` itself is replaced by an atomic write,
+/// and never removed by `--clean`, so it is not followed here.)
+pub fn check_inside(root: &Path, path: &Path) -> std::result::Result<(), String> {
+    let root_real = real_path(root).map_err(|e| format!("{}: {e}", shown(root)))?;
+    let folder = path.parent().unwrap_or(Path::new("."));
+    let real = real_path(folder).map_err(|e| format!("{}: {e}", shown(folder)))?;
+    if real.starts_with(&root_real) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{} resolves to {}, outside {} (a symbolic link on the way?): refused",
+            shown(path),
+            shown(&real),
+            shown(&root_real)
+        ))
+    }
 }
 
 /// Write `bytes` to `path` atomically: an exclusively created temporary with a random name in the

@@ -3377,3 +3377,201 @@ mod emit {
         );
     }
 }
+
+/// The trust boundaries of issue 30: what crosses from a hostile file, link or server.
+mod trust {
+    use super::*;
+
+    /// A one-step manifest in `d`: the lawn baked at 8^3 into `out/lawn.vtex`.
+    fn one_bake(d: &Path) {
+        for f in ["lawn.obj", "lawn.mtl"] {
+            std::fs::copy(fixture(&format!("samples/{f}")), d.join(f)).expect("copy");
+        }
+        std::fs::write(
+            d.join("vtex.toml"),
+            "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"out/lawn.vtex\"\nresolution = 8\n",
+        )
+        .expect("write");
+    }
+
+    #[test]
+    fn a_symlinked_output_or_state_folder_is_refused_and_the_far_end_untouched() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let far = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        one_bake(d);
+        std::fs::write(far.path().join("lawn.vtex"), b"precious").expect("write");
+        std::os::unix::fs::symlink(far.path(), d.join("out")).expect("symlink");
+        assert_refused(&vtex(d, &["build"]), "outside");
+        assert_eq!(
+            std::fs::read(far.path().join("lawn.vtex")).expect("read"),
+            b"precious"
+        );
+        assert_refused(&vtex(d, &["step", "vtex.toml", "lawn"]), "outside");
+        assert_eq!(
+            std::fs::read(far.path().join("lawn.vtex")).expect("read"),
+            b"precious"
+        );
+        // The state folder through a link: refused before it is written.
+        std::fs::remove_file(d.join("out")).expect("rm");
+        std::os::unix::fs::symlink(far.path(), d.join(".vtex-build")).expect("symlink");
+        assert_refused(&vtex(d, &["build"]), "build state");
+        assert!(!d.join("out/lawn.vtex").exists(), "nothing ran");
+        assert_eq!(std::fs::read_dir(far.path()).expect("ls").count(), 1);
+        // `--out` names another root explicitly, even through a link: that is the user's choice.
+        std::fs::remove_file(d.join(".vtex-build")).expect("rm");
+        std::os::unix::fs::symlink(far.path(), d.join("there")).expect("symlink");
+        let out = vtex(d, &["build", "--out", "there"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        assert!(far.path().join("out/lawn.vtex").is_file());
+    }
+
+    #[test]
+    fn clean_removes_only_what_the_build_wrote_and_never_through_a_link() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let far = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        one_bake(d);
+        std::fs::write(
+            d.join("vtex.toml"),
+            "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"out/lawn.vtex\"\nresolution = 8\n\
+             [bake.lawn2]\ninput = \"lawn.obj\"\noutput = \"out/lawn2.vtex\"\nresolution = 4\n\
+             [bake.top]\ninput = \"lawn.obj\"\noutput = \"top.vtex\"\nresolution = 4\n",
+        )
+        .expect("write");
+        let out = vtex(d, &["build", "-q"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        // An output edited by hand since the build is the user's now: kept, and said so.
+        std::fs::write(d.join("top.vtex"), b"my edits").expect("write");
+        // The folder swapped for a link to elsewhere holding files of the same names.
+        std::fs::rename(d.join("out"), far.path().join("out")).expect("mv");
+        std::os::unix::fs::symlink(far.path().join("out"), d.join("out")).expect("symlink");
+        let out = vtex(d, &["build", "--clean", "--json"]);
+        let v = json(&out);
+        assert!(far.path().join("out/lawn.vtex").is_file(), "{v}");
+        assert!(far.path().join("out/lawn2.vtex").is_file(), "{v}");
+        assert_eq!(
+            std::fs::read(d.join("top.vtex")).expect("kept"),
+            b"my edits"
+        );
+        let kept: Vec<String> = v["kept_files"]
+            .as_array()
+            .expect("kept_files")
+            .iter()
+            .map(|k| k["why"].as_str().unwrap_or("").to_string())
+            .collect();
+        assert_eq!(kept.len(), 3, "{v}");
+        assert!(kept.iter().any(|w| w.contains("changed since")), "{v}");
+        assert!(
+            stderr(&out).contains("vtex: warning: kept "),
+            "{}",
+            stderr(&out)
+        );
+        assert!(d.join("out").is_symlink(), "the link itself stays");
+        assert!(!d.join(".vtex-build").exists());
+    }
+
+    #[test]
+    fn a_second_build_of_one_manifest_waits_for_the_lock_and_does_no_work() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        one_bake(d);
+        std::fs::create_dir_all(d.join(".vtex-build")).expect("mkdir");
+        let lock = std::fs::File::create(d.join(".vtex-build/vtex.toml.json.lock")).expect("lock");
+        lock.lock().expect("lock");
+        let child = Command::new(env!("CARGO_BIN_EXE_vtex"))
+            .current_dir(d)
+            .args(["build", "--explain", "--json"])
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("spawn");
+        // The child waits while the lock is held elsewhere.
+        std::thread::sleep(std::time::Duration::from_millis(700));
+        assert!(!d.join("out/lawn.vtex").exists(), "the waiting build ran");
+        lock.unlock().expect("unlock");
+        let out = child.wait_with_output().expect("wait");
+        assert!(
+            stderr(&out).contains("explain: another build of vtex.toml holds"),
+            "{}",
+            stderr(&out)
+        );
+        assert_eq!(json(&out)["steps_run"], 1);
+        // Two builds at once: the lock makes one of them find everything built.
+        std::fs::write(
+            d.join("vtex.toml"),
+            "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"out/lawn.vtex\"\nresolution = 16\n",
+        )
+        .expect("write");
+        let spawn = || {
+            Command::new(env!("CARGO_BIN_EXE_vtex"))
+                .current_dir(d)
+                .args(["build", "--json"])
+                .stdout(std::process::Stdio::piped())
+                .stderr(std::process::Stdio::piped())
+                .spawn()
+                .expect("spawn")
+        };
+        let (a, b) = (spawn(), spawn());
+        let ran: u64 = [a, b]
+            .into_iter()
+            .map(|c| {
+                json(&c.wait_with_output().expect("wait"))["steps_run"]
+                    .as_u64()
+                    .unwrap()
+            })
+            .sum();
+        assert_eq!(ran, 1, "the step ran once across both builds");
+    }
+
+    #[test]
+    fn names_from_files_reach_stdout_escaped() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let name = "t\u{1b}[2J.vtex";
+        let out = vtex(
+            d,
+            &[
+                "bake",
+                fixture("samples/lawn.obj").to_str().unwrap(),
+                "-r",
+                "4",
+                "-o",
+                name,
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let plane = fixture("bases/plane.obj");
+        let out = vtex(
+            d,
+            &[
+                "map",
+                plane.to_str().unwrap(),
+                "--texel",
+                name,
+                "--height",
+                "0.1",
+                "-o",
+                "p.vpatch",
+            ],
+        );
+        assert!(out.status.success(), "{}", stderr(&out));
+        let out = vtex(d, &["inspect", "p.vpatch"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(!text.contains('\u{1b}'), "{text}");
+        assert!(text.contains("\\u{1b}[2J"), "{text}");
+        // A build's step lines name the outputs the manifest gives, escaped as well.
+        std::fs::copy(fixture("samples/lawn.obj"), d.join("lawn.obj")).expect("copy");
+        std::fs::write(
+            d.join("vtex.toml"),
+            "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"o\\u001b[2J.vtex\"\nresolution = 4\n",
+        )
+        .expect("write");
+        let out = vtex(d, &["build", "--explain"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        for s in [&out.stdout, &out.stderr] {
+            assert!(!s.contains(&0x1b), "{}", String::from_utf8_lossy(s));
+        }
+    }
+}

@@ -361,3 +361,80 @@ fn emit_ninja_builds_the_same_outputs_with_ninja() {
     let log = String::from_utf8_lossy(&run.stdout);
     assert!(run.status.success() && log.contains("vtex bake"), "{log}");
 }
+
+/// Names ninja must carry (issue 30): a manifest whose name holds a newline is refused before
+/// anything is written, and outputs and a manifest named with spaces, quotes, `$`, `$(...)`, `|`
+/// and `:` build with ninja (and names its depfiles cannot carry are refused), record their depfiles (`ninja -t deps`) and run no command hidden in
+/// a name.
+#[test]
+fn emit_ninja_carries_hostile_names_or_refuses_them() {
+    let ninja = tool("ninja");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    for f in ["lawn.obj", "lawn.mtl"] {
+        std::fs::copy(root().join("fixtures/samples").join(f), d.join(f)).expect("copy");
+    }
+    std::fs::copy(root().join("fixtures/bases/plane.obj"), d.join("plane.obj")).expect("copy");
+    let manifest = "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"o u t/$x $(touch PWNED) #a:b.vtex\"\nresolution = 8\n\
+         [map.plane]\ninput = \"plane.obj\"\ntexel = \"@lawn\"\noutput = \"o u t/p$$.vpatch\"\nheight = 0.1\n";
+    // A newline in the manifest's name: ninja cannot carry it, so nothing is written.
+    let bad = "m\ntouch PWNED\n.toml";
+    std::fs::write(d.join(bad), manifest).expect("write");
+    let out = vtex(d, &["build", bad, "--emit", "ninja"]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("newline"));
+    assert!(!d.join("build.ninja").exists());
+    std::fs::remove_file(d.join(bad)).expect("rm");
+    // Characters ninja's depfiles cannot carry, in a step's output: refused, nothing written.
+    std::fs::write(d.join("q.toml"), manifest.replace("#a", "it's |")).expect("write");
+    let out = vtex(d, &["build", "q.toml", "--emit", "ninja"]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("depfile reader cannot carry"));
+    assert!(!d.join("build.ninja").exists());
+    // The manifest's own name is no step's input or output: quotes and `|` are carried.
+    let name = "my 'm' $y|z.toml";
+    std::fs::write(d.join(name), manifest).expect("write");
+    json(&vtex(d, &["build", name, "--emit", "ninja", "--json"]));
+    let run = |args: &[&str]| {
+        let o = Command::new(&ninja)
+            .current_dir(d)
+            .args(args)
+            .output()
+            .expect("ninja runs");
+        assert!(
+            o.status.success(),
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        String::from_utf8_lossy(&o.stdout).into_owned()
+    };
+    run(&[]);
+    assert!(d.join("o u t/$x $(touch PWNED) #a:b.vtex").is_file());
+    assert!(d.join("o u t/p$$.vpatch").is_file());
+    assert!(!d.join("PWNED").exists(), "a name ran as a command");
+    assert!(run(&[]).contains("no work to do"));
+    // The depfile reached ninja: the material library is a recorded dependency of the bake.
+    let deps = run(&["-t", "deps"]);
+    assert!(deps.contains("lawn.mtl"), "{deps}");
+    let mut mtl = std::fs::read_to_string(d.join("lawn.mtl")).expect("read");
+    mtl.push_str("# edited\n");
+    std::fs::write(d.join("lawn.mtl"), mtl).expect("write");
+    assert!(run(&[]).contains("vtex bake lawn"));
+    // The manifest itself: an edit rewrites build.ninja through the emit edge.
+    let mut text = std::fs::read_to_string(d.join(name)).expect("read");
+    text.push_str("# edited\n");
+    std::fs::write(d.join(name), text).expect("write");
+    assert!(run(&[]).contains("vtex build --emit ninja"));
+    assert!(!d.join("PWNED").exists());
+}

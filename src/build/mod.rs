@@ -156,6 +156,9 @@ impl Report {
 pub trait Observer: Sync {
     fn started(&self, _step: &str, _kind: &str) {}
     fn finished(&self, _report: &StepReport) {}
+    /// Another build of the same manifest and output folder holds the state's lock: this one
+    /// waits for it (`--explain` says so).
+    fn waiting(&self, _why: &str) {}
 }
 
 /// Observes nothing.
@@ -527,6 +530,56 @@ fn needed(m: &Manifest, targets: &[String]) -> Result<Vec<Step>> {
         .collect())
 }
 
+/// Refuse a manifest whose outputs or state would land outside its output folder by their real
+/// paths: a folder on the way that is a symbolic link to elsewhere would carry the build's writes
+/// (and `--clean`'s removals) there. A user who wants outputs on another disk names it with
+/// `--out`, which becomes the root.
+fn fence(m: &Manifest) -> Result<()> {
+    for s in &m.steps {
+        for o in &s.outputs {
+            crate::io::check_inside(&m.out, o).map_err(|why| {
+                Error::input(
+                    &m.path,
+                    Some(&s.line.to_string()),
+                    format!("step {:?}: output {why}", s.name),
+                )
+            })?;
+        }
+    }
+    crate::io::check_inside(&m.out, &State::file(&m.out, &m.path))
+        .map_err(|why| Error::input(&m.path, None, format!("build state: {why}")))
+}
+
+/// Hold the lock on the manifest's build state (`.vtex-build/<manifest>.lock`) until the
+/// returned file is dropped, waiting for another build that holds it (told to `observer`), so
+/// two builds of one manifest never do the same work at once.
+fn lock_state(m: &Manifest, observer: &dyn Observer) -> Result<std::fs::File> {
+    let dir = State::dir(&m.out);
+    let fail = |e: std::io::Error| {
+        Error::failure(format!("{}: build state lock: {e}", crate::io::shown(&dir)))
+    };
+    std::fs::create_dir_all(&dir).map_err(fail)?;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(State::lock_file(&m.out, &m.path))
+        .map_err(fail)?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            observer.waiting(&format!(
+                "another build of {} holds {}: waiting for it",
+                crate::io::shown(&m.path),
+                crate::io::shown(&State::lock_file(&m.out, &m.path))
+            ));
+            file.lock().map_err(fail)?;
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(fail(e)),
+    }
+    Ok(file)
+}
+
 /// Build the manifest's steps that are stale.
 pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -> Result<Report> {
     let start = Instant::now();
@@ -539,6 +592,20 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
             Some(cache::Cache::new(&url).map_err(|e| Error::input(&m.path, None, e))?)
         }
         _ => None,
+    };
+    fence(&m)?;
+    // The state is read under its lock: a build that waited sees what the other one built.
+    let _lock = if options.dry_run {
+        None
+    } else {
+        std::fs::create_dir_all(&m.out).map_err(|e| {
+            Error::input(
+                &m.out,
+                None,
+                format!("cannot create the output folder: {e}"),
+            )
+        })?;
+        Some(lock_state(&m, observer)?)
     };
     let (state, notice) = State::load(&m.out, &m.path);
     let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
@@ -745,13 +812,6 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         });
     }
 
-    std::fs::create_dir_all(&m.out).map_err(|e| {
-        Error::input(
-            &m.out,
-            None,
-            format!("cannot create the output folder: {e}"),
-        )
-    })?;
     let jobs = if options.jobs == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())
     } else {
@@ -854,38 +914,63 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
     })
 }
 
-/// What `--clean` removed.
+/// What `--clean` removed, and what it kept with the reason.
 #[derive(Debug, Clone, Default)]
 pub struct Cleaned {
     pub files: Vec<PathBuf>,
     pub dirs: Vec<PathBuf>,
+    pub kept: Vec<(PathBuf, String)>,
 }
 
-/// Remove the outputs the state records (and temporaries a killed build left beside them), the
-/// folders the build created when they are empty, and the state. Nothing else is touched.
+/// Remove the outputs the state records whose bytes are still the ones it recorded (and
+/// temporaries a killed build left beside them), the folders the build created when they are
+/// empty, and the state. Nothing else is touched: a file edited since, or one whose folder
+/// resolves outside the output folder, is kept and reported.
 pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     let m = manifest::load(manifest_path, out)?;
+    crate::io::check_inside(&m.out, &State::file(&m.out, &m.path))
+        .map_err(|why| Error::input(&m.path, None, format!("build state: {why}")))?;
+    let _lock = if State::dir(&m.out).is_dir() {
+        Some(lock_state(&m, &Quiet)?)
+    } else {
+        None
+    };
     let (state, _) = State::load(&m.out, &m.path);
     let mut cleaned = Cleaned::default();
     let mut folders = std::collections::BTreeSet::new();
+    let inside = |p: &Path| p.starts_with(&m.out) && crate::io::check_inside(&m.out, p).is_ok();
     for rec in state.steps.values() {
-        for o in rec.outputs.keys() {
+        for (o, recorded) in &rec.outputs {
             let p = PathBuf::from(o);
             // Only inside the output folder, whatever a state file says.
-            if !p.starts_with(&m.out) {
+            if !inside(&p) {
+                if std::fs::symlink_metadata(&p).is_ok() {
+                    cleaned
+                        .kept
+                        .push((p, "outside the output folder by its real path".into()));
+                }
                 continue;
             }
             folders.insert(crate::io::parent_dir(&p).to_path_buf());
-            if std::fs::symlink_metadata(&p).is_ok_and(|md| md.is_file())
-                && std::fs::remove_file(&p).is_ok()
-            {
+            if !std::fs::symlink_metadata(&p).is_ok_and(|md| md.is_file()) {
+                continue;
+            }
+            if hash_file(&p).as_ref() != Some(recorded) {
+                cleaned
+                    .kept
+                    .push((p, "changed since the build wrote it".into()));
+                continue;
+            }
+            if std::fs::remove_file(&p).is_ok() {
                 cleaned.files.push(p);
             }
         }
     }
     for s in &m.steps {
         for o in &s.outputs {
-            folders.insert(crate::io::parent_dir(o).to_path_buf());
+            if inside(o) {
+                folders.insert(crate::io::parent_dir(o).to_path_buf());
+            }
         }
     }
     for f in folders {
@@ -899,6 +984,11 @@ pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     if std::fs::remove_file(&file).is_ok() {
         cleaned.files.push(file);
     }
+    drop(_lock);
+    let lock = State::lock_file(&m.out, &m.path);
+    if std::fs::remove_file(&lock).is_ok() {
+        cleaned.files.push(lock);
+    }
     let dir = State::dir(&m.out);
     if std::fs::remove_dir(&dir).is_ok() {
         cleaned.dirs.push(dir);
@@ -907,7 +997,11 @@ pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     // Deepest first, so nested created folders go too.
     dirs.sort_by_key(|d| std::cmp::Reverse(d.components().count()));
     for d in dirs {
-        if d.starts_with(&m.out) && std::fs::remove_dir(&d).is_ok() {
+        if d.starts_with(&m.out)
+            && inside(&d.join("x"))
+            && std::fs::symlink_metadata(&d).is_ok_and(|md| md.is_dir())
+            && std::fs::remove_dir(&d).is_ok()
+        {
             cleaned.dirs.push(d);
         }
     }
@@ -924,6 +1018,7 @@ pub fn run_step(
     depfile: Option<&Path>,
 ) -> Result<Outcome> {
     let m = manifest::load(manifest_path, out)?;
+    fence(&m)?;
     let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
     let step = index.get(name).ok_or_else(|| {
         Error::usage(format!(
@@ -954,15 +1049,47 @@ pub fn run_step(
     Ok(outcome)
 }
 
-/// A path as ninja reads it in a build line: `$`, space and `:` escaped.
-fn ninja_path(p: &str) -> String {
-    p.replace('$', "$$").replace(' ', "$ ").replace(':', "$:")
+/// Text as ninja reads it back, in a build line's paths and in a variable's value alike: `$`,
+/// space and `:` escaped (`$$`, `$ `, `$:`), and `|` (which no escape carries in a path) through
+/// the file's `pipe` variable. A newline, carriage return or NUL cannot be carried: `Err` names
+/// it (a name holding one would write raw lines into `build.ninja`).
+fn ninja_text(s: &str) -> std::result::Result<String, String> {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '$' => out.push_str("$$"),
+            ' ' => out.push_str("$ "),
+            ':' => out.push_str("$:"),
+            '|' => out.push_str("${pipe}"),
+            '\n' | '\r' | '\0' => {
+                return Err(format!(
+                    "{:?} holds a {}, which ninja cannot carry",
+                    crate::io::shown_str(s),
+                    match c {
+                        '\n' => "newline",
+                        '\r' => "carriage return",
+                        _ => "NUL byte",
+                    }
+                ));
+            }
+            c => out.push(c),
+        }
+    }
+    Ok(out)
+}
+
+/// Whether ninja's depfile reader (`deps = gcc`) reads `c` back from the escaped depfile that
+/// `steps::depfile` writes: measured on ninja 1.11 for every printable ASCII character.
+fn depfile_char(c: char) -> bool {
+    c.is_ascii_alphanumeric() || "+,/_:.~(){}[]@=!-%#$ ".contains(c) || !c.is_ascii()
 }
 
 /// The manifest's graph as a `build.ninja` (written beside the manifest): one edge per step
 /// running `vtex step MANIFEST NAME`, its inputs (files and other steps' outputs) as the edge's
 /// inputs, the files it reads at run time through a depfile, and an edge that writes the
-/// file again when the manifest changes. `vtex` is the path of the running binary.
+/// file again when the manifest changes. `vtex` is the path of the running binary. Every name
+/// is escaped for ninja (`ninja_text`); inside `command` it is also quoted for the shell, and
+/// the depfile ninja reads is the bare path (ninja does not run it through a shell).
 pub fn emit_ninja(
     manifest_path: &Path,
     out: Option<&Path>,
@@ -970,47 +1097,69 @@ pub fn emit_ninja(
 ) -> Result<(PathBuf, usize)> {
     let m = manifest::load(manifest_path, out)?;
     let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
-    let rel = |p: &Path| ninja_path(&relative(&m.dir, p));
+    let refuse = |why: String| Error::input(&m.path, None, format!("--emit ninja: {why}"));
+    let text_of = |s: &str| ninja_text(s).map_err(refuse);
+    // A step's inputs and outputs also reach ninja through the depfiles, whose reader carries
+    // fewer characters than build lines do.
+    let rel = |p: &Path| {
+        let r = relative(&m.dir, p);
+        if let Some(c) = r.chars().find(|&c| !depfile_char(c)) {
+            return Err(refuse(format!(
+                "{:?} holds {c:?}, which ninja's depfile reader cannot carry: rename it",
+                crate::io::shown_str(&r)
+            )));
+        }
+        text_of(&r)
+    };
     let manifest_name = m
         .path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
     let out_flag = match out {
-        Some(_) => format!(" --out {}", shell_quote(&m.out.display().to_string())),
+        Some(_) => format!(
+            " --out {}",
+            text_of(&shell_quote(&m.out.display().to_string()))?
+        ),
         None => String::new(),
     };
     let mut text = format!(
-        "# Written by `vtex build {manifest_name} --emit ninja` ({VERSION}); it rewrites itself when\n\
-         # the manifest changes. Run `ninja` in this folder.\n\
+        "# Written by `vtex build --emit ninja` ({VERSION}); it rewrites itself when the\n\
+         # manifest changes. Run `ninja` in this folder.\n\
          ninja_required_version = 1.5\n\
+         pipe = |\n\
          vtex = {}\n\
          manifest = {}\n\n\
-         rule step\n  command = $vtex -q step $manifest $name{out_flag} --depfile $dep\n  description = vtex $kind $name\n  depfile = $dep\n  deps = gcc\n\n\
+         rule step\n  command = $vtex -q step $manifest $name{out_flag} --depfile $dep_sh\n  description = vtex $kind $name\n  depfile = $dep\n  deps = gcc\n\n\
          rule emit\n  command = $vtex -q build $manifest{out_flag} --emit ninja\n  description = vtex build --emit ninja\n  generator = 1\n\n\
          build build.ninja: emit {}\n\n",
-        shell_quote(&vtex.display().to_string()),
-        shell_quote(&manifest_name),
-        ninja_path(&manifest_name),
+        text_of(&shell_quote(&vtex.display().to_string()))?,
+        text_of(&shell_quote(&manifest_name))?,
+        text_of(&manifest_name)?,
     );
     let mut defaults = Vec::new();
     for s in &m.steps {
-        let outs: Vec<String> = s.outputs.iter().map(|o| rel(o)).collect();
-        let ins: Vec<String> = s
+        let outs = s
+            .outputs
+            .iter()
+            .map(|o| rel(o))
+            .collect::<Result<Vec<String>>>()?;
+        let ins = s
             .inputs
             .iter()
             .map(|(_, i)| rel(&resolve(&m, &index, i)))
-            .collect();
+            .collect::<Result<Vec<String>>>()?;
         // Every file a step reads beyond its declared inputs (material libraries, a scene's
         // meshes) reaches ninja through the step's depfile.
         let dep = format!("{}.d", relative(&m.dir, &s.outputs[0]));
         text.push_str(&format!(
-            "build {}: step {}\n  name = {}\n  kind = {}\n  dep = {}\n\n",
+            "build {}: step {}\n  name = {}\n  kind = {}\n  dep = {}\n  dep_sh = {}\n\n",
             outs.join(" "),
             ins.join(" "),
             s.name,
             s.kind.name(),
-            shell_quote(&dep)
+            text_of(&dep)?,
+            text_of(&shell_quote(&dep))?,
         ));
         defaults.extend(outs);
     }

@@ -56,6 +56,13 @@ impl State {
         Self::dir(out).join(format!("{name}.json"))
     }
 
+    /// The lock file a build of `manifest` holds while it runs (beside its state).
+    pub fn lock_file(out: &Path, manifest: &Path) -> PathBuf {
+        let mut name = Self::file(out, manifest).into_os_string();
+        name.push(".lock");
+        PathBuf::from(name)
+    }
+
     /// The state of `manifest` in `out`, or an empty one with the notice why the old one was
     /// discarded.
     pub fn load(out: &Path, manifest: &Path) -> (State, Option<String>) {

@@ -47,6 +47,11 @@ struct Common {
     /// The most samples (width x height x spp) one render may take.
     #[arg(long, global = true, default_value_t = vtex::limits::DEFAULT_MAX_SAMPLES)]
     max_samples: u64,
+    /// Read files that an asset names (material libraries, textures, glTF buffers and images)
+    /// even where they lie outside the asset's folder or links lead out of it: for your own
+    /// tree only, never for assets from elsewhere (see the README's trust section).
+    #[arg(long, global = true)]
+    allow_outside: bool,
 }
 
 #[derive(Subcommand)]
@@ -629,6 +634,7 @@ fn run(cli: Cli) -> Result<()> {
     let common = cli.common.clone();
     vtex::limits::set_max_memory(common.max_memory.saturating_mul(1 << 20));
     vtex::limits::set_max_samples(common.max_samples);
+    vtex::limits::set_allow_outside(common.allow_outside);
     if let Some(n) = common.threads {
         if n == 0 {
             return Err(Error::usage("--threads 0: expected at least 1"));

@@ -88,7 +88,7 @@ pub fn cache_entry(data: &[u8]) {
 /// An image as vtex reads one: a texture (PNG or JPEG, by the `image` crate, with its limits),
 /// and an EXR band for `vtex merge`, merged alone when it reads.
 pub fn image(data: &[u8]) {
-    let _ = crate::mesh::texture::Image::decode(&nowhere("fuzz.png"), None, data);
+    let _ = crate::mesh::texture::Image::decode(&nowhere("fuzz.png"), None, data, 0);
     if let Ok(band) = crate::render::image::band_from_bytes(&nowhere("fuzz.exr"), data) {
         let _ = crate::render::image::merge(&[(nowhere("fuzz.exr"), band)]);
     }

@@ -263,6 +263,67 @@ pub fn check_inside(root: &Path, path: &Path) -> std::result::Result<(), String>
     }
 }
 
+/// The file that `name`, written inside an asset (an OBJ's `mtllib`, an MTL's `map_Kd`, a glTF
+/// buffer's or image's URI), stands for: a relative path that stays inside the asset's `folder`,
+/// by its real path once every link is resolved. `Err(why)` otherwise, and the same `why`
+/// whether or not the place outside exists (an asset cannot probe the machine's files). A
+/// missing file inside the folder is left for the read to report. `--allow-outside`
+/// (`limits::allow_outside`) lifts the rule for a user's own tree.
+pub fn asset_file(folder: &Path, name: &str) -> std::result::Result<PathBuf, String> {
+    let rel = Path::new(name);
+    if crate::limits::allow_outside() {
+        return Ok(folder.join(rel));
+    }
+    let outside = || {
+        format!(
+            "{:?} leaves the asset's folder: only paths inside it are read (--allow-outside lifts this for your own files)",
+            shown_str(name)
+        )
+    };
+    let mut depth = 0i32;
+    for c in rel.components() {
+        match c {
+            std::path::Component::Normal(_) => depth += 1,
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => {
+                depth -= 1;
+                if depth < 0 {
+                    return Err(outside());
+                }
+            }
+            _ => {
+                return Err(format!(
+                    "{:?} is an absolute path: only paths inside the asset's folder are read (--allow-outside lifts this for your own files)",
+                    shown_str(name)
+                ));
+            }
+        }
+    }
+    let folder = if folder.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        folder
+    };
+    // A folder that cannot be resolved holds nothing to read: the read reports it.
+    let Ok(root) = folder.canonicalize() else {
+        return Ok(folder.join(rel));
+    };
+    // Down the path one component at a time: each that exists must resolve inside (a link to a
+    // folder elsewhere is refused before anything below it is looked at); the first that does
+    // not exist is inside, and the read reports it missing.
+    let mut path = folder.to_path_buf();
+    for c in rel.components() {
+        path.push(c);
+        if std::fs::symlink_metadata(&path).is_err() {
+            break;
+        }
+        if !path.canonicalize().is_ok_and(|r| r.starts_with(&root)) {
+            return Err(outside());
+        }
+    }
+    Ok(folder.join(rel))
+}
+
 /// Write `bytes` to `path` atomically: an exclusively created temporary with a random name in the
 /// same folder, synced, then renamed over the target. A failed run leaves no output and no
 /// temporary; a symlink at the target is replaced, never followed.

@@ -2,7 +2,7 @@
 //! each refused with a message naming the limit and the flag that raises it. The command line
 //! sets them once at start (`--max-memory`, `--max-samples`); the library reads them here.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 /// Default memory budget for what one file may make vtex allocate when it is decoded (8 GiB:
 /// two jobs fit in this project's 24 GiB machines with room to spare).
@@ -13,6 +13,18 @@ pub const DEFAULT_MAX_SAMPLES: u64 = 1 << 31;
 
 static MAX_MEMORY: AtomicU64 = AtomicU64::new(DEFAULT_MAX_MEMORY);
 static MAX_SAMPLES: AtomicU64 = AtomicU64::new(DEFAULT_MAX_SAMPLES);
+
+static ALLOW_OUTSIDE: AtomicBool = AtomicBool::new(false);
+
+/// Whether files an asset names (material libraries, textures, buffers, images) may lie outside
+/// the asset's folder (`--allow-outside`: for a user's own tree, never for assets from elsewhere).
+pub fn allow_outside() -> bool {
+    ALLOW_OUTSIDE.load(Ordering::Relaxed)
+}
+
+pub fn set_allow_outside(allow: bool) {
+    ALLOW_OUTSIDE.store(allow, Ordering::Relaxed);
+}
 
 pub fn max_memory() -> u64 {
     MAX_MEMORY.load(Ordering::Relaxed)

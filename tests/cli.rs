@@ -3574,4 +3574,371 @@ mod trust {
             assert!(!s.contains(&0x1b), "{}", String::from_utf8_lossy(s));
         }
     }
+
+    /// An asset folder `d/asset` holding `m.obj` (one triangle, `mtllib {lib}`) and, when `mtl`
+    /// is given, `lib.mtl` with that text; `d/outside` holds files an asset should not reach.
+    fn asset_folder(d: &Path, lib: &str, mtl: Option<&str>) -> PathBuf {
+        let a = d.join("asset");
+        std::fs::create_dir_all(&a).expect("mkdir");
+        std::fs::create_dir_all(d.join("outside")).expect("mkdir");
+        std::fs::write(d.join("outside/secret.mtl"), "newmtl m\nKd 1 0 0\n").expect("write");
+        std::fs::copy(
+            fixture("pipelines/images/demo.png"),
+            d.join("outside/tex.png"),
+        )
+        .expect("copy");
+        std::fs::write(
+            a.join("m.obj"),
+            format!("mtllib {lib}\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl m\nf 1/1 2/2 3/3\n"),
+        )
+        .expect("write");
+        if let Some(text) = mtl {
+            std::fs::write(a.join("lib.mtl"), text).expect("write");
+        }
+        a
+    }
+
+    #[test]
+    fn obj_and_mtl_reads_stay_inside_the_asset_folder_by_real_path() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let outside = d.join("outside");
+        let voxelize = |a: &Path, extra: &[&str]| {
+            let mut args = vec!["voxelize", "m.obj", "-r", "4", "-o", "m.vleaf"];
+            args.extend_from_slice(extra);
+            let out = vtex(a, &args);
+            (out, a.join("m.vleaf").exists())
+        };
+        let abs = format!("{}/secret.mtl", outside.display());
+        for (lib, needle) in [
+            (abs.as_str(), "is an absolute path"),
+            ("../outside/secret.mtl", "leaves the asset's folder"),
+            ("link.mtl", "leaves the asset's folder"),
+            ("sub/secret.mtl", "leaves the asset's folder"),
+        ] {
+            let a = asset_folder(d, lib, None);
+            let _ = std::fs::remove_file(a.join("link.mtl"));
+            let _ = std::fs::remove_file(a.join("sub"));
+            std::os::unix::fs::symlink(outside.join("secret.mtl"), a.join("link.mtl")).unwrap();
+            std::os::unix::fs::symlink(&outside, a.join("sub")).unwrap();
+            let (out, wrote) = voxelize(&a, &[]);
+            assert_refused(&out, needle);
+            assert!(stderr(&out).contains("m.obj:1: mtllib"), "{}", stderr(&out));
+            assert!(!wrote, "{lib}: nothing written");
+            // A user's own tree: the flag lifts the rule.
+            let (out, wrote) = voxelize(&a, &["--allow-outside"]);
+            assert!(out.status.success() && wrote, "{lib}: {}", stderr(&out));
+            std::fs::remove_file(a.join("m.vleaf")).unwrap();
+        }
+        // Textures: the same rule, and the same answer whether or not the far file exists (no
+        // oracle of the machine's files: "not a PNG or JPEG image" would say /etc/hostname is).
+        let a = asset_folder(d, "lib.mtl", None);
+        std::os::unix::fs::symlink("/etc/hostname", a.join("host.png")).unwrap();
+        std::os::unix::fs::symlink("/nonexistent/x.png", a.join("none.png")).unwrap();
+        let mut answers = Vec::new();
+        for tex in [
+            "/etc/hostname",
+            "../../../../../../etc/hostname",
+            "../outside/tex.png",
+            "host.png",
+            "none.png",
+            "sub/tex.png",
+            "sub/gone.png",
+        ] {
+            std::fs::write(a.join("lib.mtl"), format!("newmtl m\nmap_Kd {tex}\n")).unwrap();
+            let (out, wrote) = voxelize(&a, &[]);
+            assert_eq!(out.status.code(), Some(2), "{tex}: {}", stderr(&out));
+            assert!(!wrote);
+            let err = stderr(&out);
+            assert!(
+                err.contains("lib.mtl:material m: texture ")
+                    && (err.contains("leaves the asset's folder") || err.contains("absolute path")),
+                "{tex}: {err}"
+            );
+            assert!(!err.contains("PNG or JPEG"), "{err}");
+            answers.push(err.replace(tex, "X"));
+        }
+        assert_eq!(answers[3], answers[4], "a link's far end is not probed");
+        assert_eq!(answers[5], answers[6], "nor a file behind a linked folder");
+        std::fs::write(a.join("lib.mtl"), "newmtl m\nmap_Kd ../outside/tex.png\n").unwrap();
+        let (out, wrote) = voxelize(&a, &["--allow-outside"]);
+        assert!(out.status.success() && wrote, "{}", stderr(&out));
+        // A link that stays inside the folder is fine.
+        std::fs::copy(outside.join("tex.png"), a.join("real.png")).unwrap();
+        std::os::unix::fs::symlink("real.png", a.join("alias.png")).unwrap();
+        std::fs::write(a.join("lib.mtl"), "newmtl m\nmap_Kd alias.png\n").unwrap();
+        std::fs::remove_file(a.join("m.vleaf")).unwrap();
+        let (out, wrote) = voxelize(&a, &[]);
+        assert!(out.status.success() && wrote, "{}", stderr(&out));
+    }
+
+    #[test]
+    fn gltf_buffers_behind_links_that_leave_the_folder_are_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let a = d.join("asset");
+        std::fs::create_dir_all(&a).unwrap();
+        std::fs::create_dir_all(d.join("outside")).unwrap();
+        // One triangle: three float VEC3 positions.
+        let mut bin = Vec::new();
+        for v in [0f32, 0., 0., 1., 0., 0., 0., 1., 0.] {
+            bin.extend_from_slice(&v.to_le_bytes());
+        }
+        std::fs::write(d.join("outside/tri.bin"), &bin).unwrap();
+        let gltf = |uri: &str| {
+            format!(
+                r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+"meshes":[{{"primitives":[{{"attributes":{{"POSITION":0}}}}]}}],
+"buffers":[{{"byteLength":36,"uri":"{uri}"}}],
+"bufferViews":[{{"buffer":0,"byteLength":36}}],
+"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}}]}}"#
+            )
+        };
+        std::os::unix::fs::symlink(d.join("outside/tri.bin"), a.join("link.bin")).unwrap();
+        std::os::unix::fs::symlink(d.join("outside"), a.join("sub")).unwrap();
+        for uri in ["link.bin", "sub/tri.bin"] {
+            std::fs::write(a.join("m.gltf"), gltf(uri)).unwrap();
+            let out = vtex(&a, &["voxelize", "m.gltf", "-r", "4", "-o", "m.vleaf"]);
+            assert_refused(&out, "buffer 0: URI ");
+            assert!(
+                stderr(&out).contains("leaves the asset's folder"),
+                "{}",
+                stderr(&out)
+            );
+            assert!(!a.join("m.vleaf").exists());
+            let out = vtex(
+                &a,
+                &[
+                    "voxelize",
+                    "m.gltf",
+                    "-r",
+                    "4",
+                    "-o",
+                    "m.vleaf",
+                    "--allow-outside",
+                ],
+            );
+            assert!(out.status.success(), "{}", stderr(&out));
+            std::fs::remove_file(a.join("m.vleaf")).unwrap();
+        }
+        // The same bytes inside the folder load.
+        std::fs::copy(d.join("outside/tri.bin"), a.join("tri.bin")).unwrap();
+        std::fs::write(a.join("m.gltf"), gltf("tri.bin")).unwrap();
+        let out = vtex(&a, &["voxelize", "m.gltf", "-r", "4", "-o", "m.vleaf"]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+
+    /// A PNG of `w` x `h` black 8-bit grey pixels (a few hundred KB that unpack to `w h` bytes).
+    fn black_png(w: u32, h: u32) -> Vec<u8> {
+        let mut out = Vec::new();
+        let mut enc = png::Encoder::new(&mut out, w, h);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_compression(png::Compression::Fast);
+        let mut writer = enc.write_header().expect("header");
+        let mut stream = writer.stream_writer().expect("stream");
+        let row = vec![0u8; w as usize];
+        for _ in 0..h {
+            std::io::Write::write_all(&mut stream, &row).expect("row");
+        }
+        stream.finish().expect("finish");
+        drop(writer);
+        out
+    }
+
+    /// A JPEG whose SOF header claims `w` x `h`: an 8 x 8 one with its size fields rewritten.
+    fn lying_jpeg(w: u16, h: u16) -> Vec<u8> {
+        let mut out = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new(&mut out)
+            .encode(&[128u8; 64], 8, 8, image::ExtendedColorType::L8)
+            .expect("jpeg");
+        let sof = out
+            .windows(2)
+            .position(|m| m == [0xff, 0xc0])
+            .expect("SOF0");
+        out[sof + 5..sof + 7].copy_from_slice(&h.to_be_bytes());
+        out[sof + 7..sof + 9].copy_from_slice(&w.to_be_bytes());
+        out
+    }
+
+    #[test]
+    fn texture_bombs_are_refused_before_decoding_under_a_2_gib_cap() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let obj = |maps: &[&str]| {
+            let mut mtl = String::new();
+            let mut faces = String::new();
+            for (i, m) in maps.iter().enumerate() {
+                mtl.push_str(&format!("newmtl m{i}\nmap_Kd {m}\n"));
+                faces.push_str(&format!("usemtl m{i}\nf 1/1 2/2 3/3\n"));
+            }
+            std::fs::write(d.join("m.mtl"), mtl).unwrap();
+            std::fs::write(
+                d.join("m.obj"),
+                format!("mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\n{faces}"),
+            )
+            .unwrap();
+        };
+        // 144 M pixels from about 150 KB: 1.7 GB to decode, over a 1 GiB budget.
+        let bomb = black_png(12_000, 12_000);
+        assert!(bomb.len() < 1 << 20, "{} bytes", bomb.len());
+        std::fs::write(d.join("bomb.png"), &bomb).unwrap();
+        obj(&["bomb.png"]);
+        let args = [
+            "voxelize",
+            "m.obj",
+            "-r",
+            "4",
+            "-o",
+            "m.vleaf",
+            "--max-memory",
+            "1024",
+        ];
+        let out = vtex_capped(d, &args);
+        assert_refused(&out, "bomb.png: a 12000 x 12000 image needs about 1647 MiB");
+        assert!(stderr(&out).contains("--max-memory"), "{}", stderr(&out));
+        assert!(!d.join("m.vleaf").exists());
+        // Four images of 25 M pixels: each alone fits 400 MiB, together they do not.
+        std::fs::write(d.join("big.png"), black_png(5_000, 5_000)).unwrap();
+        obj(&["big.png"]);
+        let args = [
+            "voxelize",
+            "m.obj",
+            "-r",
+            "4",
+            "-o",
+            "m.vleaf",
+            "--max-memory",
+            "400",
+        ];
+        let out = vtex_capped(d, &args);
+        assert!(out.status.success(), "one fits: {}", stderr(&out));
+        std::fs::remove_file(d.join("m.vleaf")).unwrap();
+        obj(&["big.png", "big.png", "big.png", "big.png"]);
+        assert_refused(
+            &vtex_capped(d, &args),
+            "with the 190 MiB of textures decoded before it",
+        );
+        assert!(!d.join("m.vleaf").exists());
+        // A 600-byte JPEG claiming 16000 x 16000, alone and four times, at the default budget.
+        let liar = lying_jpeg(16_000, 16_000);
+        assert!(liar.len() < 1000, "{} bytes", liar.len());
+        std::fs::write(d.join("liar.jpg"), &liar).unwrap();
+        for maps in [&["liar.jpg"][..], &["liar.jpg"; 4][..]] {
+            obj(maps);
+            let out = vtex_capped(d, &["voxelize", "m.obj", "-r", "4", "-o", "m.vleaf"]);
+            assert_refused(&out, "claims 16000 x 16000 pixels");
+            assert!(!d.join("m.vleaf").exists());
+        }
+    }
+
+    /// A glTF of one triangle whose primitive's JSON is `prim`, over accessors 0 (the positions,
+    /// float VEC3), 1 (three u16 indices), 2 (a float SCALAR), 3 (a u16 VEC2), in one buffer.
+    fn accessor_gltf(prim: &str, glb: bool) -> Vec<u8> {
+        let mut bin = Vec::new();
+        for v in [0f32, 0., 0., 1., 0., 0., 0., 1., 0.] {
+            bin.extend_from_slice(&v.to_le_bytes());
+        }
+        for i in [0u16, 1, 2, 0] {
+            bin.extend_from_slice(&i.to_le_bytes());
+        }
+        for v in [0.5f32; 3] {
+            bin.extend_from_slice(&v.to_le_bytes());
+        }
+        for i in [0u16; 6] {
+            bin.extend_from_slice(&i.to_le_bytes());
+        }
+        let uri = if glb {
+            String::new()
+        } else {
+            format!(
+                r#","uri":"data:application/octet-stream;base64,{}""#,
+                base64::encode(&bin)
+            )
+        };
+        let json = format!(
+            r#"{{"asset":{{"version":"2.0"}},"scene":0,"scenes":[{{"nodes":[0]}}],"nodes":[{{"mesh":0}}],
+"meshes":[{{"primitives":[{prim}]}}],
+"buffers":[{{"byteLength":{len}{uri}}}],
+"bufferViews":[{{"buffer":0,"byteOffset":0,"byteLength":36}},{{"buffer":0,"byteOffset":36,"byteLength":8}},{{"buffer":0,"byteOffset":44,"byteLength":12}},{{"buffer":0,"byteOffset":56,"byteLength":12}}],
+"accessors":[{{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}},
+{{"bufferView":1,"componentType":5123,"count":3,"type":"SCALAR"}},
+{{"bufferView":2,"componentType":5126,"count":3,"type":"SCALAR"}},
+{{"bufferView":3,"componentType":5123,"count":3,"type":"VEC2"}}]}}"#,
+            len = bin.len()
+        );
+        if !glb {
+            return json.into_bytes();
+        }
+        let mut json = json.into_bytes();
+        while json.len() % 4 != 0 {
+            json.push(b' ');
+        }
+        let total = 12 + 8 + json.len() + 8 + bin.len();
+        let mut out = Vec::new();
+        out.extend_from_slice(b"glTF");
+        out.extend_from_slice(&2u32.to_le_bytes());
+        out.extend_from_slice(&(total as u32).to_le_bytes());
+        out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"JSON");
+        out.extend_from_slice(&json);
+        out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
+        out.extend_from_slice(b"BIN\0");
+        out.extend_from_slice(&bin);
+        out
+    }
+
+    #[test]
+    fn accessors_of_the_wrong_kind_are_refused_not_panicked_on() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let ok = r#"{"attributes":{"POSITION":0},"indices":1}"#;
+        for glb in [false, true] {
+            let name = if glb { "ok.glb" } else { "ok.gltf" };
+            std::fs::write(d.join(name), accessor_gltf(ok, glb)).unwrap();
+            let out = vtex(d, &["voxelize", name, "-r", "4", "-o", "ok.vleaf"]);
+            assert!(out.status.success(), "the control loads: {}", stderr(&out));
+        }
+        for (i, (prim, glb, needle)) in [
+            (
+                r#"{"attributes":{"POSITION":0},"indices":0}"#,
+                false,
+                "accessor 0: indices accessor is Vec3 of F32",
+            ),
+            (
+                r#"{"attributes":{"POSITION":0},"indices":3}"#,
+                false,
+                "accessor 3: indices accessor is Vec2 of U16",
+            ),
+            (
+                r#"{"attributes":{"POSITION":0,"COLOR_0":2},"indices":1}"#,
+                false,
+                "accessor 2: COLOR_0 accessor is Scalar of F32",
+            ),
+            (
+                r#"{"attributes":{"POSITION":0,"NORMAL":1},"indices":1}"#,
+                true,
+                "accessor 1: NORMAL accessor is Scalar of U16",
+            ),
+            (
+                r#"{"attributes":{"POSITION":0},"indices":2}"#,
+                true,
+                "accessor 2: indices accessor is Scalar of F32",
+            ),
+            (
+                r#"{"attributes":{"POSITION":0,"TEXCOORD_0":2},"indices":1}"#,
+                true,
+                "accessor 2: TEXCOORD accessor is Scalar of F32",
+            ),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let name = format!("bad{i}.{}", if glb { "glb" } else { "gltf" });
+            std::fs::write(d.join(&name), accessor_gltf(prim, glb)).unwrap();
+            let out = vtex(d, &["voxelize", &name, "-r", "4", "-o", "bad.vleaf"]);
+            assert_refused(&out, needle);
+            assert!(!d.join("bad.vleaf").exists());
+        }
+    }
 }

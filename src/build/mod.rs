@@ -1116,13 +1116,17 @@ pub fn emit_ninja(
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let out_flag = match out {
+    let mut out_flag = match out {
         Some(_) => format!(
             " --out {}",
             text_of(&shell_quote(&m.out.display().to_string()))?
         ),
         None => String::new(),
     };
+    // The edges read what this build would: an asset rule lifted here is lifted there.
+    if crate::limits::allow_outside() {
+        out_flag.push_str(" --allow-outside");
+    }
     let mut text = format!(
         "# Written by `vtex build --emit ninja` ({VERSION}); it rewrites itself when the\n\
          # manifest changes. Run `ninja` in this folder.\n\

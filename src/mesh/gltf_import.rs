@@ -152,7 +152,8 @@ fn texture_of(
                 }
                 gltf::image::Source::Uri { uri, .. } => load_uri(path, &place, base, uri, files)?,
             };
-            let decoded_image = Image::decode(path, Some(&place), &bytes)?;
+            let spent = mesh.images.iter().map(Image::bytes).sum();
+            let decoded_image = Image::decode(path, Some(&place), &bytes, spent)?;
             mesh.images.push(decoded_image);
             let i = (mesh.images.len() - 1) as u32;
             decoded[image.index()] = Some(i);
@@ -207,6 +208,61 @@ fn check_glb_header(path: &Path, bytes: &[u8]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+/// What an attribute or index accessor may hold (glTF 2.0, 3.7.2.1 and 3.7.2.2): the gltf crate
+/// reads any other kind by panicking, so `check_kind` refuses it first.
+enum Kind {
+    Positions,
+    Normals,
+    TexCoords,
+    Colors,
+    Indices,
+}
+
+/// Refuse an accessor whose type and component type are not ones `kind` allows.
+fn check_kind(path: &Path, place: &str, kind: Kind, a: &gltf::Accessor) -> Result<()> {
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    let (name, ok, allowed) = match kind {
+        Kind::Positions => (
+            "POSITION",
+            a.dimensions() == D::Vec3 && a.data_type() == T::F32,
+            "VEC3 of FLOAT",
+        ),
+        Kind::Normals => (
+            "NORMAL",
+            a.dimensions() == D::Vec3 && a.data_type() == T::F32,
+            "VEC3 of FLOAT",
+        ),
+        Kind::TexCoords => (
+            "TEXCOORD",
+            a.dimensions() == D::Vec2 && matches!(a.data_type(), T::F32 | T::U8 | T::U16),
+            "VEC2 of FLOAT, UNSIGNED_BYTE or UNSIGNED_SHORT",
+        ),
+        Kind::Colors => (
+            "COLOR_0",
+            matches!(a.dimensions(), D::Vec3 | D::Vec4)
+                && matches!(a.data_type(), T::F32 | T::U8 | T::U16),
+            "VEC3 or VEC4 of FLOAT, UNSIGNED_BYTE or UNSIGNED_SHORT",
+        ),
+        Kind::Indices => (
+            "indices",
+            a.dimensions() == D::Scalar && matches!(a.data_type(), T::U8 | T::U16 | T::U32),
+            "SCALAR of UNSIGNED_BYTE, UNSIGNED_SHORT or UNSIGNED_INT",
+        ),
+    };
+    if ok {
+        return Ok(());
+    }
+    Err(Error::input(
+        path,
+        Some(&format!("{place}, accessor {}", a.index())),
+        format!(
+            "{name} accessor is {:?} of {:?}; it must be {allowed}",
+            a.dimensions(),
+            a.data_type()
+        ),
+    ))
 }
 
 /// Check that an accessor's elements lie inside its view and the view inside its buffer.
@@ -273,6 +329,7 @@ fn add_primitive(
     let pos_acc = prim
         .get(&gltf::Semantic::Positions)
         .ok_or_else(|| bad("primitive has no POSITION attribute"))?;
+    check_kind(path, place, Kind::Positions, &pos_acc)?;
     check_accessor(path, place, &pos_acc, buffers)?;
     let positions: Vec<[f32; 3]> = reader
         .read_positions()
@@ -280,6 +337,7 @@ fn add_primitive(
         .collect();
     let normals: Option<Vec<[f32; 3]>> = match prim.get(&gltf::Semantic::Normals) {
         Some(acc) => {
+            check_kind(path, place, Kind::Normals, &acc)?;
             check_accessor(path, place, &acc, buffers)?;
             reader.read_normals().map(|it| it.collect())
         }
@@ -288,6 +346,7 @@ fn add_primitive(
     let set = uv_set(&prim.material());
     let uvs: Option<Vec<[f32; 2]>> = match prim.get(&gltf::Semantic::TexCoords(set)) {
         Some(acc) => {
+            check_kind(path, place, Kind::TexCoords, &acc)?;
             check_accessor(path, place, &acc, buffers)?;
             reader
                 .read_tex_coords(set)
@@ -297,6 +356,7 @@ fn add_primitive(
     };
     let colors: Option<Vec<[f32; 4]>> = match prim.get(&gltf::Semantic::Colors(0)) {
         Some(acc) => {
+            check_kind(path, place, Kind::Colors, &acc)?;
             check_accessor(path, place, &acc, buffers)?;
             reader.read_colors(0).map(|it| it.into_rgba_f32().collect())
         }
@@ -304,6 +364,7 @@ fn add_primitive(
     };
     let indices: Vec<u32> = match prim.indices() {
         Some(acc) => {
+            check_kind(path, place, Kind::Indices, &acc)?;
             check_accessor(path, place, &acc, buffers)?;
             reader
                 .read_indices()
@@ -560,8 +621,8 @@ fn load_uri(
     }
 }
 
-/// A relative URI (percent-decoded) as a path under `base`; absolute paths, other schemes and
-/// `..` components that climb out of `base` are refused.
+/// A relative URI (percent-decoded) as a path under `base`; other schemes, and paths that
+/// leave `base` (absolute, `..` above it, or a link on the way: `io::asset_file`) are refused.
 pub(super) fn resolve_uri(path: &Path, place: &str, base: &Path, uri: &str) -> Result<PathBuf> {
     let bad = |why: String| Error::input(path, Some(place), why);
     let decoded = percent_decode(uri).ok_or_else(|| {
@@ -579,30 +640,7 @@ pub(super) fn resolve_uri(path: &Path, place: &str, base: &Path, uri: &str) -> R
             )));
         }
     }
-    let rel = Path::new(&decoded);
-    let mut depth = 0i32;
-    for c in rel.components() {
-        match c {
-            std::path::Component::Normal(_) => depth += 1,
-            std::path::Component::CurDir => {}
-            std::path::Component::ParentDir => {
-                depth -= 1;
-                if depth < 0 {
-                    return Err(bad(format!(
-                        "URI {:?} leaves the asset's folder",
-                        crate::io::shown_str(&decoded)
-                    )));
-                }
-            }
-            _ => {
-                return Err(bad(format!(
-                    "URI {:?} is an absolute path: only paths inside the asset's folder are read",
-                    crate::io::shown_str(&decoded)
-                )));
-            }
-        }
-    }
-    Ok(base.join(rel))
+    crate::io::asset_file(base, &decoded).map_err(|why| bad(format!("URI {why}")))
 }
 
 /// RFC 3986 percent-decoding into UTF-8; `None` for a bad escape or invalid UTF-8.

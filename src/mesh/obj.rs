@@ -58,8 +58,21 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
     let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     let mtl_warnings = std::cell::RefCell::new(Vec::new());
     let mtl_files = std::cell::RefCell::new(Vec::new());
+    let refused = std::cell::RefCell::new(None);
     let result = tobj::load_obj_buf(&mut reader, &options, |mtl: &Path| {
-        let mtl_path = dir.join(mtl);
+        // A library outside the asset's folder is refused (not read, and not a default-colour
+        // warning: the asset is wrong, or hostile).
+        let mtl_path = match crate::io::asset_file(&dir, &mtl.to_string_lossy()) {
+            Ok(p) => p,
+            Err(why) => {
+                refused.borrow_mut().get_or_insert(Error::input(
+                    path,
+                    Some(&lines.get().max(1).to_string()),
+                    format!("mtllib {why}"),
+                ));
+                return Err(tobj::LoadError::OpenFileFailed);
+            }
+        };
         // Read through the same rules as every input (a regular file, bounded), then parse.
         let r = match crate::io::read_input(&mtl_path) {
             Ok(bytes) => {
@@ -81,6 +94,9 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
             tobj::LoadError::OpenFileFailed
         })
     });
+    if let Some(e) = refused.into_inner() {
+        return Err(e);
+    }
     let libraries = mtl_files.into_inner();
     files.extend(libraries.iter().map(|(p, _)| p.clone()));
     let (models, materials) = match result {
@@ -201,10 +217,12 @@ fn material(
     let mut load = |statement: &str, srgb: bool| -> Result<Texture> {
         let (name, mut t) =
             texture_statement(statement).map_err(|why| Error::input(lib, Some(&place), why))?;
-        let file = lib.parent().unwrap_or(Path::new(".")).join(&name);
+        let file = crate::io::asset_file(lib.parent().unwrap_or(Path::new(".")), &name)
+            .map_err(|why| Error::input(lib, Some(&place), format!("texture {why}")))?;
         let bytes = crate::io::read_input(&file)
             .map_err(|e| Error::input(lib, Some(&place), format!("texture: {e}")))?;
-        images.push(Image::decode(&file, None, &bytes)?);
+        let spent = images.iter().map(Image::bytes).sum();
+        images.push(Image::decode(&file, None, &bytes, spent)?);
         files.push(file);
         t.image = (images.len() - 1) as u32;
         t.srgb = srgb;

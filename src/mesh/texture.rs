@@ -10,6 +10,15 @@ use std::sync::OnceLock;
 /// Largest side of an image accepted, and the most bytes its decoding may allocate.
 pub const MAX_IMAGE_SIDE: u32 = 16384;
 pub const MAX_IMAGE_BYTES: u64 = 1 << 30;
+/// Peak bytes per pixel while one image decodes: the decoder's own buffer (up to 8 for 16-bit
+/// RGBA) and the RGBA8 copy, or that copy and the texels made from it (4 + 4).
+pub const DECODE_BYTES_PER_PIXEL: u64 = 12;
+/// The most pixels one byte of a PNG or JPEG can stand for: deflate expands at most 1032 times
+/// and a 1-bit PNG packs 8 pixels a byte (8256); a JPEG spends at least one bit on each 8 x 8
+/// block (512). Above it a header lies about its size.
+pub const MAX_PIXELS_PER_BYTE: u64 = 8300;
+/// Images up to this many pixels (1024 x 1024) are never refused as lies.
+const MIN_PIXELS_CHECKED: u64 = 1 << 20;
 
 /// How a coordinate outside `[0, 1]` is brought back (glTF samplers; OBJ's `-clamp`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -133,29 +142,67 @@ impl Texture {
 
 impl Image {
     /// Decode `bytes` (PNG or JPEG, told by content) read from `file`; `place` names the image
-    /// inside it for errors.
-    pub fn decode(file: &Path, place: Option<&str>, bytes: &[u8]) -> Result<Image> {
+    /// inside it for errors. `spent` is what the mesh's images decoded so far hold: this one's
+    /// peak cost (`DECODE_BYTES_PER_PIXEL`, from the size its header declares) is counted with
+    /// it against `--max-memory` before anything is allocated, and a header that claims more
+    /// pixels than its bytes could hold (`MAX_PIXELS_PER_BYTE`) is refused as a lie.
+    pub fn decode(file: &Path, place: Option<&str>, bytes: &[u8], spent: u64) -> Result<Image> {
         let bad = |why: String| Error::input(file, place, why);
-        let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
-            .with_guessed_format()
-            .map_err(|e| bad(format!("cannot read the image: {e}")))?;
-        let mut limits = image::Limits::default();
-        limits.max_image_width = Some(MAX_IMAGE_SIDE);
-        limits.max_image_height = Some(MAX_IMAGE_SIDE);
-        limits.max_alloc = Some(MAX_IMAGE_BYTES);
-        reader.limits(limits);
-        if reader.format().is_none() {
-            return Err(bad("not a PNG or JPEG image".into()));
+        let reader = || {
+            let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+                .with_guessed_format()
+                .map_err(|e| bad(format!("cannot read the image: {e}")))?;
+            let mut limits = image::Limits::default();
+            limits.max_image_width = Some(MAX_IMAGE_SIDE);
+            limits.max_image_height = Some(MAX_IMAGE_SIDE);
+            limits.max_alloc = Some(MAX_IMAGE_BYTES);
+            reader.limits(limits);
+            if reader.format().is_none() {
+                return Err(bad("not a PNG or JPEG image".into()));
+            }
+            Ok(reader)
+        };
+        let (w, h) = reader()?
+            .into_dimensions()
+            .map_err(|e| bad(format!("cannot decode the image: {e}")))?;
+        let pixels = w as u64 * h as u64;
+        if pixels > MIN_PIXELS_CHECKED && pixels > bytes.len() as u64 * MAX_PIXELS_PER_BYTE {
+            return Err(bad(format!(
+                "its header claims {w} x {h} pixels, more than {} bytes can encode",
+                bytes.len()
+            )));
         }
-        let img = reader
+        let need = pixels * DECODE_BYTES_PER_PIXEL;
+        let limit = crate::limits::max_memory();
+        if need.saturating_add(spent) > limit {
+            let before = if spent > 0 {
+                format!(
+                    " with the {} MiB of textures decoded before it",
+                    spent >> 20
+                )
+            } else {
+                String::new()
+            };
+            return Err(bad(format!(
+                "a {w} x {h} image needs about {} MiB to decode{before}, more than the limit of {} MiB (raise it with --max-memory MIB)",
+                need >> 20,
+                limit >> 20
+            )));
+        }
+        let img = reader()?
             .decode()
             .map_err(|e| bad(format!("cannot decode the image: {e}")))?
-            .to_rgba8();
+            .into_rgba8();
         let (width, height) = img.dimensions();
         if width == 0 || height == 0 {
             return Err(bad("the image is empty".into()));
         }
-        let texels: Vec<[u8; 4]> = img.pixels().map(|p| p.0).collect();
+        let texels: Vec<[u8; 4]> = img
+            .as_raw()
+            .chunks_exact(4)
+            .map(|p| [p[0], p[1], p[2], p[3]])
+            .collect();
+        drop(img);
         let opaque = texels.iter().all(|p| p[3] == 255);
         Ok(Image {
             width,
@@ -163,6 +210,11 @@ impl Image {
             texels,
             opaque,
         })
+    }
+
+    /// The bytes the decoded image holds.
+    pub fn bytes(&self) -> u64 {
+        self.texels.len() as u64 * 4
     }
 }
 

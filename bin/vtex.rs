@@ -303,6 +303,10 @@ struct BuildArgs {
     /// Use no shared cache, whatever VTEX_CACHE or the manifest say.
     #[arg(long)]
     no_cache: bool,
+    /// The longest one cache request may take, connection to last byte, in seconds; a request
+    /// that runs past it turns the cache off for the rest of the build.
+    #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
+    cache_timeout: f64,
     /// Build only this step and the steps it needs (repeatable; default: every step). A farm
     /// task builds its frame or band this way, the rest coming from the shared cache.
     #[arg(long = "target", value_name = "STEP")]
@@ -533,6 +537,17 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
         out: args.out.clone(),
         cache,
         targets: args.targets.clone(),
+        cache_timeout: Some(
+            std::time::Duration::try_from_secs_f64(args.cache_timeout)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .ok_or_else(|| {
+                    Error::usage(format!(
+                        "--cache-timeout {}: expected a positive number of seconds",
+                        args.cache_timeout
+                    ))
+                })?,
+        ),
     };
     let lines = BuildLines {
         multi: (!common.quiet && std::io::stderr().is_terminal())

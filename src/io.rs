@@ -299,6 +299,7 @@ pub fn asset_file(folder: &Path, name: &str) -> std::result::Result<PathBuf, Str
             }
         }
     }
+    let named = folder.join(rel);
     let folder = if folder.as_os_str().is_empty() {
         Path::new(".")
     } else {
@@ -306,7 +307,7 @@ pub fn asset_file(folder: &Path, name: &str) -> std::result::Result<PathBuf, Str
     };
     // A folder that cannot be resolved holds nothing to read: the read reports it.
     let Ok(root) = folder.canonicalize() else {
-        return Ok(folder.join(rel));
+        return Ok(named);
     };
     // Down the path one component at a time: each that exists must resolve inside (a link to a
     // folder elsewhere is refused before anything below it is looked at); the first that does
@@ -321,7 +322,7 @@ pub fn asset_file(folder: &Path, name: &str) -> std::result::Result<PathBuf, Str
             return Err(outside());
         }
     }
-    Ok(folder.join(rel))
+    Ok(named)
 }
 
 /// Write `bytes` to `path` atomically: an exclusively created temporary with a random name in the

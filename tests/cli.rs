@@ -1652,14 +1652,30 @@ mod hardening {
             &vtex_capped(d, &["render", "s.toml", "-o", "x.png"]),
             "p.vpatch:section TEXL: its texel: /dev/zero: not a regular file",
         );
-        // An OBJ whose material library is a device: a warning, the default colours, no hang.
+        // An OBJ whose material library is a link to a device: outside the asset's folder, so
+        // refused; with --allow-outside, a warning, the default colours, no hang.
         std::fs::write(
             d.join("m.obj"),
             "mtllib zero.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
         )
         .expect("write");
         std::os::unix::fs::symlink("/dev/zero", d.join("zero.mtl")).expect("link");
-        let out = vtex_capped(d, &["voxelize", "m.obj", "-r", "4", "-o", "m.vleaf"]);
+        assert_refused(
+            &vtex_capped(d, &["voxelize", "m.obj", "-r", "4", "-o", "m.vleaf"]),
+            "mtllib \"zero.mtl\" leaves the asset's folder",
+        );
+        let out = vtex_capped(
+            d,
+            &[
+                "voxelize",
+                "m.obj",
+                "-r",
+                "4",
+                "-o",
+                "m.vleaf",
+                "--allow-outside",
+            ],
+        );
         assert!(out.status.success(), "{}", stderr(&out));
         assert!(
             stderr(&out).contains("not a regular file"),
@@ -1753,7 +1769,7 @@ mod hardening {
             ("percent.gltf", "invalid percent-encoding"),
             ("absolute.gltf", "absolute path"),
             ("escape.gltf", "leaves the asset's folder"),
-            ("device.gltf", "not a regular file"),
+            ("device.gltf", "\"zero.bin\" leaves the asset's folder"),
             ("missing.gltf", "gone.bin: no such file"),
         ];
         for (file, needle) in cases {
@@ -1762,6 +1778,20 @@ mod hardening {
                 needle,
             );
         }
+        // Allowed outside, the device is still no regular file.
+        assert_refused(
+            &vtex_capped(
+                d,
+                &[
+                    "voxelize",
+                    "device.gltf",
+                    "-o",
+                    "x.vleaf",
+                    "--allow-outside",
+                ],
+            ),
+            "not a regular file",
+        );
         assert!(!d.join("x.vleaf").exists());
     }
 
@@ -3940,5 +3970,288 @@ mod trust {
             assert_refused(&out, needle);
             assert!(!d.join("bad.vleaf").exists());
         }
+    }
+
+    /// A cache server on loopback speaking just enough HTTP/1.1 for vtex's cache client: `GET`
+    /// and `PUT` of whole resources, one request per connection. `slow: Some(n)`: every `GET`
+    /// answers a `Content-Length` of `n` and then one byte each 200 ms (a slowloris).
+    struct MiniCache {
+        port: u16,
+        store: std::sync::Arc<std::sync::Mutex<std::collections::BTreeMap<String, Vec<u8>>>>,
+        requests: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    }
+
+    impl MiniCache {
+        fn start(slow: Option<u64>) -> MiniCache {
+            use std::io::{BufRead, Read, Write};
+            let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+            let port = listener.local_addr().expect("addr").port();
+            let store =
+                std::sync::Arc::new(std::sync::Mutex::new(std::collections::BTreeMap::new()));
+            let requests = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+            let (st, rq) = (store.clone(), requests.clone());
+            std::thread::spawn(move || {
+                for conn in listener.incoming().flatten() {
+                    let (st, rq) = (st.clone(), rq.clone());
+                    std::thread::spawn(move || {
+                        let mut r = std::io::BufReader::new(conn.try_clone().expect("clone"));
+                        let mut w = conn;
+                        let mut line = String::new();
+                        if r.read_line(&mut line).is_err() {
+                            return;
+                        }
+                        rq.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                        let mut parts = line.split_whitespace();
+                        let (method, path) = (
+                            parts.next().unwrap_or("").to_string(),
+                            parts.next().unwrap_or("").to_string(),
+                        );
+                        let mut length = 0usize;
+                        loop {
+                            let mut h = String::new();
+                            if r.read_line(&mut h).unwrap_or(0) == 0 || h.trim().is_empty() {
+                                break;
+                            }
+                            if let Some((k, v)) = h.split_once(':')
+                                && k.eq_ignore_ascii_case("content-length")
+                            {
+                                length = v.trim().parse().unwrap_or(0);
+                            }
+                        }
+                        if method == "PUT" {
+                            let mut body = vec![0u8; length];
+                            if r.read_exact(&mut body).is_ok() {
+                                st.lock().unwrap().insert(path, body);
+                            }
+                            let _ = w.write_all(b"HTTP/1.1 201 Created\r\nContent-Length: 0\r\nConnection: close\r\n\r\n");
+                        } else if let Some(n) = slow {
+                            let _ = w.write_all(format!("HTTP/1.1 200 OK\r\nContent-Length: {n}\r\nConnection: close\r\n\r\n").as_bytes());
+                            for _ in 0..600 {
+                                std::thread::sleep(std::time::Duration::from_millis(200));
+                                if w.write_all(b"x").and_then(|_| w.flush()).is_err() {
+                                    break;
+                                }
+                            }
+                        } else {
+                            let body = st.lock().unwrap().get(&path).cloned();
+                            let _ = match body {
+                                Some(b) => w
+                                    .write_all(format!("HTTP/1.1 200 OK\r\nContent-Length: {}\r\nConnection: close\r\n\r\n", b.len()).as_bytes())
+                                    .and_then(|_| w.write_all(&b)),
+                                None => w.write_all(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"),
+                            };
+                        }
+                    });
+                }
+            });
+            MiniCache {
+                port,
+                store,
+                requests,
+            }
+        }
+
+        fn url(&self) -> String {
+            format!("http://127.0.0.1:{}", self.port)
+        }
+
+        /// Rewrite every stored entry with `edit`.
+        fn edit_entries(&self, edit: impl Fn(&mut vtex::build::cache::Entry)) {
+            let mut st = self.store.lock().unwrap();
+            for (k, v) in st.iter_mut() {
+                if k.starts_with("/ac/") {
+                    let mut e = vtex::build::cache::proto::decode(v).expect("entry");
+                    edit(&mut e);
+                    *v = vtex::build::cache::proto::encode(&e);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_slow_cache_is_cut_off_by_its_deadline_and_turned_off() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        one_bake(d);
+        std::fs::write(
+            d.join("vtex.toml"),
+            "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"out/lawn.vtex\"\nresolution = 8\n\
+             [bake.other]\ninput = \"lawn.obj\"\noutput = \"out/other.vtex\"\nresolution = 4\n",
+        )
+        .expect("write");
+        // A 2 GB answer is refused on its header; a 1,000-byte one dripping a byte each 200 ms
+        // (200 s in all) by the 1 s deadline.
+        for (announced, needle) in [
+            (2_000_000_000u64, "announces 2000000000 bytes"),
+            (1000, "cache GET ac/"),
+        ] {
+            let server = MiniCache::start(Some(announced));
+            let url = server.url();
+            let _ = std::fs::remove_dir_all(d.join(".vtex-build"));
+            let started = std::time::Instant::now();
+            let out = vtex(
+                d,
+                &[
+                    "build",
+                    "--json",
+                    "-j",
+                    "1",
+                    "--cache",
+                    &url,
+                    "--cache-timeout",
+                    "1",
+                ],
+            );
+            let v = json(&out);
+            assert_eq!(v["steps_run"], 2, "{v}");
+            assert!(v["cache_errors"].as_u64().unwrap() >= 1, "{v}");
+            let err = stderr(&out);
+            assert!(
+                err.contains(needle) && err.contains("not used for the rest of this build"),
+                "{err}"
+            );
+            // One stalled request, then the cache is off: no second lookup, no upload.
+            assert_eq!(server.requests.load(std::sync::atomic::Ordering::SeqCst), 1);
+            eprintln!(
+                "a build against a {announced}-byte slowloris: {:?}",
+                started.elapsed()
+            );
+        }
+        let out = vtex(
+            d,
+            &[
+                "build",
+                "--cache",
+                "http://127.0.0.1:9",
+                "--cache-timeout",
+                "0",
+            ],
+        );
+        assert_refused(&out, "--cache-timeout 0");
+    }
+
+    #[test]
+    fn a_cache_entry_is_trusted_with_nothing_it_cannot_prove() {
+        let server = MiniCache::start(None);
+        let url = server.url();
+        let setup = |d: &Path| {
+            one_bake(d);
+            std::fs::copy(fixture("bases/plane.obj"), d.join("plane.obj")).expect("copy");
+            std::fs::write(
+                d.join("vtex.toml"),
+                "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"out/lawn.vtex\"\nresolution = 8\n\
+                 [map.plane]\ninput = \"plane.obj\"\ntexel = \"@lawn\"\noutput = \"out/p.vpatch\"\nheight = 0.1\n",
+            )
+            .expect("write");
+        };
+        let a = tempfile::tempdir().expect("tempdir");
+        setup(a.path());
+        let v = json(&vtex(a.path(), &["build", "--json", "--cache", &url]));
+        assert_eq!(v["cache_uploads"], 2, "{v}");
+        let want = std::fs::read(a.path().join("out/lawn.vtex")).expect("read");
+        let fresh = || {
+            let b = tempfile::tempdir().expect("tempdir");
+            setup(b.path());
+            b
+        };
+        let ran = |v: &Value| -> Vec<String> {
+            v["steps"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .filter(|s| s["status"] == "ran")
+                .map(|s| s["name"].as_str().unwrap().to_string())
+                .collect()
+        };
+        // The control: a fresh folder builds from the cache alone, the bake's reads (its
+        // material library) hashed as the step would read them.
+        let b = fresh();
+        let v = json(&vtex(b.path(), &["build", "--json", "--cache", &url]));
+        assert_eq!(v["cache_hits"], 2, "{v}");
+        // A read list naming files the step does not read: a miss, reported, whether or not the
+        // entry guessed the file's hash (no oracle), and /proc/self/pagemap is never hashed.
+        let hostname = std::fs::read("/etc/hostname").unwrap_or_default();
+        let guessed = blake3::hash(&hostname).to_hex().to_string();
+        for (forged, hash) in [
+            ("/etc/hostname", guessed.as_str()),
+            ("/proc/self/pagemap", "00"),
+        ] {
+            server.edit_entries(|e| {
+                if e.outputs.iter().any(|o| o.path.ends_with("lawn.vtex")) {
+                    e.meta["reads"][forged] = Value::String(hash.to_string());
+                }
+            });
+            let b = fresh();
+            let out = vtex(b.path(), &["build", "--json", "--cache", &url]);
+            let v = json(&out);
+            assert_eq!(ran(&v), ["lawn"], "{v}");
+            assert!(
+                stderr(&out).contains(&format!(
+                    "lists {forged} among the files read, which the step does not read"
+                )),
+                "{}",
+                stderr(&out)
+            );
+            assert_eq!(std::fs::read(b.path().join("out/lawn.vtex")).unwrap(), want);
+            server.edit_entries(|e| {
+                if let Some(r) = e.meta["reads"].as_object_mut() {
+                    r.remove(forged);
+                }
+            });
+        }
+        // A poisoned entry: the bake's output named with the digest of another blob the cache
+        // holds (the patch set), which matches its digest but is no texel. Never installed.
+        let patch = std::fs::read(a.path().join("out/p.vpatch")).expect("read");
+        let sha = vtex::build::cache::sha256_hex(&patch);
+        server.edit_entries(|e| {
+            for o in &mut e.outputs {
+                if o.path.ends_with("lawn.vtex") {
+                    o.sha256 = sha.clone();
+                    o.size = patch.len() as u64;
+                }
+            }
+        });
+        let b = fresh();
+        let out = vtex(b.path(), &["build", "--json", "--cache", &url]);
+        let v = json(&out);
+        assert_eq!(ran(&v), ["lawn"], "{v}");
+        assert!(stderr(&out).contains("ignored"), "{}", stderr(&out));
+        assert_eq!(std::fs::read(b.path().join("out/lawn.vtex")).unwrap(), want);
+        // ...and the patch set's entry pointed at a patch set mapped from another texel.
+        let c = tempfile::tempdir().expect("tempdir");
+        setup(c.path());
+        let text = std::fs::read_to_string(c.path().join("vtex.toml")).unwrap();
+        std::fs::write(
+            c.path().join("vtex.toml"),
+            text.replace("resolution = 8", "resolution = 4"),
+        )
+        .unwrap();
+        json(&vtex(c.path(), &["build", "--json", "--no-cache"]));
+        let other = std::fs::read(c.path().join("out/p.vpatch")).expect("read");
+        assert_ne!(other, patch);
+        let sha = vtex::build::cache::sha256_hex(&other);
+        server
+            .store
+            .lock()
+            .unwrap()
+            .insert(format!("/cas/{sha}"), other.clone());
+        server.edit_entries(|e| {
+            for o in &mut e.outputs {
+                if o.path.ends_with("p.vpatch") {
+                    o.sha256 = sha.clone();
+                    o.size = other.len() as u64;
+                }
+            }
+        });
+        let b = fresh();
+        let out = vtex(b.path(), &["build", "--json", "--cache", &url]);
+        let v = json(&out);
+        assert!(ran(&v).contains(&"plane".to_string()), "{v}");
+        assert!(
+            stderr(&out).contains("was mapped from other bytes than"),
+            "{}",
+            stderr(&out)
+        );
+        assert_eq!(std::fs::read(b.path().join("out/p.vpatch")).unwrap(), patch);
     }
 }

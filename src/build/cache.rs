@@ -7,16 +7,22 @@
 //! Nothing from the cache is trusted: every blob's digest and size are checked before anything
 //! is installed, a step's cached entry is used only when the files it read last time (beyond
 //! its key's inputs) still hash the same, and any failure — unreachable server, HTTP error, bad
-//! digest — is reported and the step runs locally. After the first connection failure the
-//! cache is left alone for the rest of the build (no timeout per step against a dead server).
+//! digest — is reported and the step runs locally. After the first connection failure, timeout
+//! or broken answer the cache is left alone for the rest of the build (no timeout per step
+//! against a dead or hostile server). Every request has a total deadline (`--cache-timeout`,
+//! 10 s by default), and no answer is read past the size its entry declares.
 
 use sha2::{Digest, Sha256};
 use std::io::Read;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-/// The largest blob or entry downloaded.
+/// The largest blob downloaded.
 pub const MAX_BLOB: u64 = 4 << 30;
+/// The largest entry (`ac/`) downloaded: a step's record and the files it read.
+pub const MAX_ENTRY: u64 = 16 << 20;
+/// The default total deadline of one request, connection to last byte.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// One output of a cached step.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -53,8 +59,9 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 impl Cache {
-    /// A cache at `url` (`http://host:port[/prefix]`).
-    pub fn new(url: &str) -> std::result::Result<Cache, String> {
+    /// A cache at `url` (`http://host:port[/prefix]`), each request bounded by `deadline` from
+    /// its connection to its last byte.
+    pub fn new(url: &str, deadline: Duration) -> std::result::Result<Cache, String> {
         let base = url.trim_end_matches('/').to_string();
         if !base.starts_with("http://") || base.len() <= "http://".len() {
             return Err(format!(
@@ -62,9 +69,10 @@ impl Cache {
                 crate::io::shown_str(url)
             ));
         }
+        // ureq's `timeout` is the whole request's: connection, headers and body.
         let agent = ureq::AgentBuilder::new()
-            .timeout_connect(Duration::from_secs(3))
-            .timeout(Duration::from_secs(120))
+            .timeout_connect(deadline.min(Duration::from_secs(3)))
+            .timeout(deadline)
             .build();
         Ok(Cache {
             base,
@@ -97,25 +105,38 @@ impl Cache {
         }
     }
 
-    /// `GET` a resource: `Ok(None)` when the server does not have it.
-    fn get(&self, path: &str) -> std::result::Result<Option<Vec<u8>>, String> {
+    /// A failure that turns the cache off for the rest of the build: no answer, a timeout, an
+    /// answer cut short or longer than it may be.
+    fn broken(&self, why: String) -> String {
+        self.errors.fetch_add(1, Ordering::Relaxed);
+        self.down.store(true, Ordering::Relaxed);
+        format!("{why} (the cache is not used for the rest of this build)")
+    }
+
+    /// `GET` a resource of at most `limit` bytes: `Ok(None)` when the server does not have it.
+    fn get(&self, path: &str, limit: u64) -> std::result::Result<Option<Vec<u8>>, String> {
         if self.is_down() {
             return Err("cache is down".into());
         }
         let url = format!("{}/{path}", self.base);
         match self.agent.get(&url).call() {
             Ok(resp) => {
+                let declared = resp
+                    .header("Content-Length")
+                    .and_then(|v| v.trim().parse::<u64>().ok());
+                if let Some(n) = declared.filter(|&n| n > limit) {
+                    return Err(self.broken(format!(
+                        "cache GET {path}: the server announces {n} bytes, more than the {limit} expected"
+                    )));
+                }
                 let mut buf = Vec::new();
-                resp.into_reader()
-                    .take(MAX_BLOB + 1)
-                    .read_to_end(&mut buf)
-                    .map_err(|e| {
-                        self.errors.fetch_add(1, Ordering::Relaxed);
-                        format!("cache GET {path}: {e}")
-                    })?;
-                if buf.len() as u64 > MAX_BLOB {
-                    self.errors.fetch_add(1, Ordering::Relaxed);
-                    return Err(format!("cache GET {path}: more than {MAX_BLOB} bytes"));
+                if let Err(e) = resp.into_reader().take(limit + 1).read_to_end(&mut buf) {
+                    return Err(self.broken(format!("cache GET {path}: {e}")));
+                }
+                if buf.len() as u64 > limit {
+                    return Err(self.broken(format!(
+                        "cache GET {path}: more than the {limit} bytes expected"
+                    )));
                 }
                 Ok(Some(buf))
             }
@@ -139,7 +160,7 @@ impl Cache {
 
     /// The entry stored for `key`, if any.
     pub fn lookup(&self, key: &str) -> std::result::Result<Option<Entry>, String> {
-        match self.get(&format!("ac/{key}"))? {
+        match self.get(&format!("ac/{key}"), MAX_ENTRY)? {
             None => Ok(None),
             Some(bytes) => proto::decode(&bytes).map(Some).map_err(|e| {
                 self.errors.fetch_add(1, Ordering::Relaxed);
@@ -151,7 +172,7 @@ impl Cache {
     /// The bytes of one output, checked against its digest and size.
     pub fn fetch(&self, f: &OutputFile) -> std::result::Result<Vec<u8>, String> {
         let bytes = self
-            .get(&format!("cas/{}", f.sha256))?
+            .get(&format!("cas/{}", f.sha256), f.size.min(MAX_BLOB))?
             .ok_or_else(|| format!("cache blob cas/{} is missing", f.sha256))?;
         let got = sha256_hex(&bytes);
         if got != f.sha256 || bytes.len() as u64 != f.size {
@@ -359,7 +380,7 @@ mod tests {
             let _ = proto::decode(&bytes[..n]);
         }
         assert!(proto::decode(&[0x12, 0xff, 0xff, 0xff, 0xff, 0x0f]).is_err());
-        assert!(Cache::new("https://cache.example").is_err());
-        assert!(Cache::new("http://127.0.0.1:9/prefix/").is_ok());
+        assert!(Cache::new("https://cache.example", DEFAULT_TIMEOUT).is_err());
+        assert!(Cache::new("http://127.0.0.1:9/prefix/", DEFAULT_TIMEOUT).is_ok());
     }
 }

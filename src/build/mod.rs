@@ -42,6 +42,8 @@ pub struct Options {
     pub cache: Option<String>,
     /// Build only these steps and the steps they need (empty: every step).
     pub targets: Vec<String>,
+    /// The total deadline of one cache request (`None`: `cache::DEFAULT_TIMEOUT`).
+    pub cache_timeout: Option<std::time::Duration>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -359,6 +361,7 @@ type CacheHit = (Value, String, BTreeMap<String, String>);
 fn from_cache(
     c: &cache::Cache,
     m: &Manifest,
+    index: &BTreeMap<&str, &Step>,
     step: &Step,
     key: &str,
     hashes: &Hashes,
@@ -375,12 +378,23 @@ fn from_cache(
             "cache entry ac/{key} names outputs {named:?}, the step writes {want:?}; ignored"
         ));
     }
-    // What it read beyond its inputs must be what is here now.
+    // What it read beyond its inputs must be what is here now; and only files this step would
+    // read itself are looked at (a list naming any other file is a miss: a hostile entry must
+    // not make vtex hash /proc/self/pagemap, or learn a file's contents from hit or miss).
     let mut reads = BTreeMap::new();
     if let Some(r) = entry.meta["reads"].as_object() {
+        let own = own_reads(m, index, step).map_err(|e| {
+            format!("cache entry ac/{key}: the step's own reads cannot be told ({e}); ignored")
+        })?;
         for (rel, h) in r {
             let p = m.dir.join(rel);
             let p = std::path::absolute(&p).unwrap_or(p);
+            if !own.contains(&p) {
+                return Err(format!(
+                    "cache entry ac/{key} lists {} among the files read, which the step does not read; ignored",
+                    crate::io::shown(&p)
+                ));
+            }
             let here = hashes.get(&p);
             if here.as_deref() != h.as_str() {
                 return Ok(None);
@@ -390,7 +404,11 @@ fn from_cache(
     }
     let mut blobs = Vec::with_capacity(entry.outputs.len());
     for f in &entry.outputs {
-        blobs.push((m.out.join(&f.path), c.fetch(f)?));
+        let path = m.out.join(&f.path);
+        let bytes = c.fetch(f)?;
+        check_blob(m, index, step, &path, &bytes)
+            .map_err(|e| format!("cache blob cas/{} for {}: {e}; ignored", f.sha256, f.path))?;
+        blobs.push((path, bytes));
     }
     for (p, b) in &blobs {
         crate::io::write_atomic(p, b).map_err(|e| format!("installing a cached output: {e}"))?;
@@ -399,6 +417,136 @@ fn from_cache(
     c.hits.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let line = entry.meta["line"].as_str().unwrap_or_default().to_string();
     Ok(Some((entry.meta["stats"].clone(), line, reads)))
+}
+
+/// Check a cached output's bytes as its reader will: the format's magic, version and checksums
+/// for leaves, texels and patch sets (a patch set's texel must be the step's texel input, by
+/// path and content hash), a decodable image, a JSON document. A blob whose digest matches but
+/// that is not a file this step could have made is never installed.
+fn check_blob(
+    m: &Manifest,
+    index: &BTreeMap<&str, &Step>,
+    step: &Step,
+    path: &Path,
+    bytes: &[u8],
+) -> Result<()> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let bad = |why: String| Error::input(path, None, why);
+    match ext.as_str() {
+        e if crate::steps::LEAVES_EXT.contains(&e) => {
+            crate::format::leaves::decode(path, bytes)?;
+        }
+        e if crate::steps::TEXEL_EXT.contains(&e) => {
+            crate::format::vtex::decode(path, bytes)?;
+        }
+        e if crate::steps::PATCHES_EXT.contains(&e) => {
+            let set = crate::format::vpatch::decode(path, bytes)?;
+            let texel = step
+                .inputs
+                .iter()
+                .find(|(r, _)| r == "texel")
+                .map(|(_, i)| resolve(m, index, i))
+                .ok_or_else(|| bad("a patch set from a step without a texel".into()))?;
+            let named = crate::io::parent_dir(path).join(&set.texel.path);
+            let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+            if abs(&named) != abs(&texel) {
+                return Err(bad(format!(
+                    "names texel {}, the step maps {}",
+                    crate::io::shown(&named),
+                    crate::io::shown(&texel)
+                )));
+            }
+            let here = crate::io::read_input(&texel)?;
+            if *blake3::hash(&here).as_bytes() != set.texel.hash {
+                return Err(bad(format!(
+                    "was mapped from other bytes than {}",
+                    crate::io::shown(&texel)
+                )));
+            }
+        }
+        "png" | "exr" => {
+            crate::render::image::from_bytes(path, bytes)?;
+        }
+        "json" => {
+            serde_json::from_slice::<Value>(bytes).map_err(|e| bad(format!("json: {e}")))?;
+        }
+        other => return Err(bad(format!("no check for a .{other} output"))),
+    }
+    Ok(())
+}
+
+/// A render step's scene: its inline table (paths from the manifest's folder) or its `scene`
+/// file, with every step's output to resolve `@NAME`.
+fn scene_source(
+    m: &Manifest,
+    index: &BTreeMap<&str, &Step>,
+    inline: Option<&toml::Table>,
+    file: &Path,
+) -> crate::render::scene::Source {
+    let outputs = index
+        .iter()
+        .map(|(n, s)| (n.to_string(), s.outputs[0].clone()))
+        .collect();
+    match inline {
+        Some(table) => crate::render::scene::Source {
+            origin: m.path.clone(),
+            inline: Some(table.clone()),
+            dir: m.dir.clone(),
+            outputs,
+            frame: None,
+        },
+        None => {
+            let mut s = crate::render::scene::Source::file(file);
+            s.outputs = outputs;
+            s
+        }
+    }
+}
+
+/// Every file `step` reads when it runs (absolute), told from its inputs without running it:
+/// its inputs, and the files they name as the step resolves them (a mesh's material libraries,
+/// textures and buffers; a scene's meshes, patch sets and texels). A cache hit hashes these
+/// and nothing else.
+fn own_reads(
+    m: &Manifest,
+    index: &BTreeMap<&str, &Step>,
+    step: &Step,
+) -> Result<std::collections::BTreeSet<PathBuf>> {
+    let mut files: Vec<PathBuf> = step
+        .inputs
+        .iter()
+        .map(|(_, i)| resolve(m, index, i))
+        .collect();
+    let input = |role: &str| {
+        step.inputs
+            .iter()
+            .find(|(r, _)| r == role)
+            .map(|(_, i)| resolve(m, index, i))
+    };
+    match &step.params {
+        Params::Voxelize(_) | Params::Bake(..) | Params::Map(_) => {
+            if let Some(mesh) = input("input") {
+                files.extend(crate::mesh::load(&mesh)?.files);
+            }
+        }
+        Params::Render(_, inline) => {
+            let source = scene_source(
+                m,
+                index,
+                inline.as_ref(),
+                &input("scene").unwrap_or_default(),
+            );
+            files.extend(crate::render::scene::named_files(&source)?);
+        }
+        Params::Filter(_) | Params::Compare(_) | Params::Montage | Params::Merge => {}
+    }
+    Ok(files
+        .into_iter()
+        .map(|p| std::path::absolute(&p).unwrap_or(p))
+        .collect())
 }
 
 /// Run one step through the library function of its subcommand.
@@ -418,25 +566,7 @@ fn execute(m: &Manifest, index: &BTreeMap<&str, &Step>, step: &Step) -> Result<O
         Params::Bake(v, f) => crate::steps::bake(&input("input"), out, v, f, silent),
         Params::Map(p) => crate::steps::map(&input("input"), &input("texel"), out, p),
         Params::Render(p, inline) => {
-            let outputs = index
-                .iter()
-                .map(|(n, s)| (n.to_string(), s.outputs[0].clone()))
-                .collect();
-            let source = match inline {
-                Some(table) => crate::render::scene::Source {
-                    origin: m.path.clone(),
-                    inline: Some(table.clone()),
-                    dir: m.dir.clone(),
-                    outputs,
-                    frame: None,
-                },
-                None => {
-                    let file = input("scene");
-                    let mut s = crate::render::scene::Source::file(&file);
-                    s.outputs = outputs;
-                    s
-                }
-            };
+            let source = scene_source(m, index, inline.as_ref(), &input("scene"));
             crate::steps::render(&source, out, p, silent)
         }
         Params::Compare(p) => {
@@ -589,7 +719,8 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
     }
     let cache = match options.cache.clone().or(m.cache.clone()) {
         Some(url) if !url.is_empty() => {
-            Some(cache::Cache::new(&url).map_err(|e| Error::input(&m.path, None, e))?)
+            let deadline = options.cache_timeout.unwrap_or(cache::DEFAULT_TIMEOUT);
+            Some(cache::Cache::new(&url, deadline).map_err(|e| Error::input(&m.path, None, e))?)
         }
         _ => None,
     };
@@ -706,7 +837,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         };
         let mut cache_warnings = Vec::new();
         if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
-            match from_cache(c, &m, step, &key, &hashes) {
+            match from_cache(c, &m, &index, step, &key, &hashes) {
                 Ok(Some((stats, line, reads))) => {
                     let record = record_of(
                         step,

@@ -311,10 +311,14 @@ pub const MAX_SIDE: u64 = 16384;
 
 /// Read a `.png` (sRGB decoded to linear) or `.exr` (linear) image.
 pub fn read(path: &Path) -> Result<Image> {
-    let bytes = crate::io::read_input(path)?;
+    from_bytes(path, &crate::io::read_input(path)?)
+}
+
+/// The image the bytes of a `.png` or `.exr` file hold, told by `path`'s extension.
+pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Image> {
     match extension(path).as_deref() {
         Some("png") => {
-            let dec = png::Decoder::new(Cursor::new(&bytes));
+            let dec = png::Decoder::new(Cursor::new(bytes));
             let mut reader = dec
                 .read_info()
                 .map_err(|e| Error::input(path, None, format!("png: {e}")))?;
@@ -365,7 +369,7 @@ pub fn read(path: &Path) -> Result<Image> {
             })
         }
         Some("exr") => {
-            let (w, h, pixels) = exr_io::read_rgb(&bytes)
+            let (w, h, pixels) = exr_io::read_rgb(bytes)
                 .map_err(|e| Error::input(path, None, format!("exr: {e}")))?;
             Ok(Image {
                 width: w as u32,

@@ -572,24 +572,67 @@ pub fn step_references(table: &toml::Table) -> Vec<String> {
     out
 }
 
-/// Load a scene from its source, with everything it names.
-pub fn load_source(source: &Source) -> Result<Loaded> {
+/// A scene's description, and its file's text (empty for an inline scene: errors then have no
+/// line); the file joins `files`.
+fn read_desc(source: &Source, files: &mut Vec<PathBuf>) -> Result<(SceneFile, String)> {
     let path = source.origin();
-    let mut files = Vec::new();
-    // The file's text, to give semantic errors a line (empty for an inline scene).
-    let mut scene_text = String::new();
-    let mut desc: SceneFile = match &source.inline {
-        Some(table) => SceneFile::deserialize(toml::Value::Table(table.clone()))
-            .map_err(|e| Error::input(path, None, format!("scene: {}", e.message().trim())))?,
+    match &source.inline {
+        Some(table) => Ok((
+            SceneFile::deserialize(toml::Value::Table(table.clone()))
+                .map_err(|e| Error::input(path, None, format!("scene: {}", e.message().trim())))?,
+            String::new(),
+        )),
         None => {
             let text = crate::io::read_input_text(path)?;
             files.push(path.to_path_buf());
             let parsed =
                 toml::from_str(&text).map_err(|e| crate::error::toml_error(path, &text, &e))?;
-            scene_text = text;
-            parsed
+            Ok((parsed, text))
         }
+    }
+}
+
+/// Every file that loading the scene reads (what `Loaded::files` lists once it has loaded),
+/// found without loading texels or baking samples: the scene file, the meshes it names with
+/// their material libraries, textures and buffers, its patch sets with the texel each names,
+/// and its texels. What `vtex build` may hash when a cache entry lists a scene's reads.
+pub fn named_files(source: &Source) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    let (desc, _) = read_desc(source, &mut files)?;
+    let rel = |p: &str| source.resolve(p);
+    let mesh = |p: &str, files: &mut Vec<PathBuf>| -> Result<()> {
+        files.extend(crate::mesh::load(&rel(p)?)?.files);
+        Ok(())
     };
+    for m in &desc.mesh {
+        mesh(&m.path, &mut files)?;
+    }
+    for t in &desc.texel {
+        if let Some(p) = &t.patches {
+            let file = rel(p)?;
+            let set = crate::format::vpatch::decode(&file, &crate::io::read_input(&file)?)?;
+            files.push(crate::io::parent_dir(&file).join(&set.texel.path));
+            files.push(file);
+        }
+        if let Some(m) = &t.mesh {
+            mesh(m, &mut files)?;
+        }
+        if let Some(tx) = &t.texel {
+            files.push(rel(tx)?);
+        }
+        if let Some(s) = &t.sample {
+            mesh(s, &mut files)?;
+        }
+    }
+    Ok(files)
+}
+
+/// Load a scene from its source, with everything it names.
+pub fn load_source(source: &Source) -> Result<Loaded> {
+    let path = source.origin();
+    let mut files = Vec::new();
+    // The file's text, to give semantic errors a line (empty for an inline scene).
+    let (mut desc, scene_text) = read_desc(source, &mut files)?;
     let rel = |p: &str| source.resolve(p);
     let at = |table: &str, index: Option<usize>, why: String| {
         let line = crate::error::toml_table_line(&scene_text, table, index).map(|l| l.to_string());

@@ -186,7 +186,20 @@ pub fn check_output(path: &Path, what: &str, extensions: &[&str], inputs: &[&Pat
             format!("{what}'s folder {} does not exist", shown(dir)),
         ));
     }
-    same_as_input(path, what, inputs)
+    same_as_input(path, what, inputs)?;
+    // A folder that takes no new file (read-only, a read-only mount, full of inodes) fails now,
+    // not after the work: the atomic write needs a temporary beside the output.
+    tempfile::Builder::new()
+        .prefix(".vtex-tmp-probe-")
+        .tempfile_in(dir)
+        .map(drop)
+        .map_err(|e| {
+            Error::input(
+                path,
+                None,
+                format!("{what}'s folder {} cannot be written: {e}", shown(dir)),
+            )
+        })
 }
 
 /// Refuse `path` when it is one of `inputs` (see `check_output`).

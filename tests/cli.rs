@@ -2446,6 +2446,30 @@ mod build {
                 "[bake.b]\ninput = \"lawn.obj\"\noutput = \"b.png\"\n",
                 "must end in .vtex",
             ),
+            // Checked when the manifest is read, not when the step runs (issue 30).
+            (
+                "[map.b]\ninput = \"lawn.obj\"\ntexel = \"@a\"\noutput = \"b.vpatch\"\nheight = inf\n",
+                "m.toml:6: ",
+            ),
+            (
+                "[bake.b]\ninput = \"lawn.obj\"\noutput = \"b.vtex\"\nresolution = 12\n",
+                "not a power of two",
+            ),
+            (
+                "[render.b]\noutput = \"b.png\"\n[render.b.scene]\ncamera = { eye = [0.0, -1.0, 1.0], target = [0.0, 0.0, 0.0] }\nlamp = 3\n",
+                "unknown field `lamp`",
+            ),
+            (
+                "[bake.b]\ninput = \"lawn.obj\"\noutput = \"b\\u0000.vtex\"\n",
+                "holds a NUL byte",
+            ),
+            (
+                &format!(
+                    "[bake.b]\ninput = \"lawn.obj\"\noutput = \"{}.vtex\"\n",
+                    "x".repeat(300)
+                ),
+                "longer than a file system takes",
+            ),
         ];
         for (extra, needle) in cases {
             std::fs::write(d.join("m.toml"), format!("{ok}{extra}")).expect("write");
@@ -4253,5 +4277,76 @@ mod trust {
             stderr(&out)
         );
         assert_eq!(std::fs::read(b.path().join("out/p.vpatch")).unwrap(), patch);
+    }
+
+    /// A folder that refuses new files: chmod 555, or (as root, whom a mode does not stop) a
+    /// read-only bind mount, undone on drop.
+    struct ReadOnly {
+        path: PathBuf,
+        mounted: bool,
+    }
+
+    impl ReadOnly {
+        fn new(path: &Path) -> ReadOnly {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::create_dir_all(path).expect("mkdir");
+            std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o555)).expect("chmod");
+            let probe = path.join("probe");
+            if std::fs::write(&probe, b"x").is_err() {
+                return ReadOnly {
+                    path: path.to_path_buf(),
+                    mounted: false,
+                };
+            }
+            std::fs::remove_file(&probe).expect("rm");
+            let p = path.to_str().expect("utf-8 path");
+            for args in [
+                vec!["--bind", p, p],
+                vec!["-o", "remount,ro,bind", p],
+            ] {
+                let st = Command::new("mount").args(&args).status().expect(
+                    "running as root, the test needs mount(8) for a read-only bind mount",
+                );
+                assert!(st.success(), "mount {args:?} failed: the test needs a read-only mount as root");
+            }
+            assert!(std::fs::write(&probe, b"x").is_err(), "the mount is read-only");
+            ReadOnly {
+                path: path.to_path_buf(),
+                mounted: true,
+            }
+        }
+    }
+
+    impl Drop for ReadOnly {
+        fn drop(&mut self) {
+            use std::os::unix::fs::PermissionsExt;
+            if self.mounted {
+                let _ = Command::new("umount").arg(&self.path).status();
+            }
+            let _ = std::fs::set_permissions(&self.path, std::fs::Permissions::from_mode(0o755));
+        }
+    }
+
+    #[test]
+    fn a_folder_that_cannot_be_written_fails_before_the_work() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let ro = ReadOnly::new(&d.join("ro"));
+        std::fs::write(
+            d.join("s.toml"),
+            format!(
+                "[camera]\neye = [0.5, -1.0, 1.2]\ntarget = [0.5, 0.5, 0.0]\nwidth = 64\nheight = 64\n{}",
+                on_plane("lawn.obj", "height = 0.2\n")
+            ),
+        )
+        .expect("write");
+        let out = vtex(d, &["render", "s.toml", "-o", "ro/x.png", "--json"]);
+        assert_refused(&out, "cannot be written");
+        assert!(out.stdout.is_empty(), "no render report: nothing was rendered");
+        let lawn = fixture("samples/lawn.obj");
+        let out = vtex(d, &["bake", lawn.to_str().unwrap(), "-r", "8", "-o", "ro/t.vtex"]);
+        assert_refused(&out, "cannot be written");
+        drop(ro);
+        assert_eq!(std::fs::read_dir(d.join("ro")).expect("ls").count(), 0);
     }
 }

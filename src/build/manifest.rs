@@ -379,6 +379,11 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
 }
 
 /// One step's table into a `Step`.
+/// The longest file name and relative output path accepted (Linux's `NAME_MAX`, and well
+/// under its `PATH_MAX` of 4096 once the output folder is joined).
+const MAX_NAME_BYTES: usize = 255;
+const MAX_PATH_BYTES: usize = 3072;
+
 fn parse_step(
     dir: &Path,
     out: &Path,
@@ -462,6 +467,22 @@ fn parse_step(
         let s = v
             .as_str()
             .ok_or_else(|| at(Some(key), format!("`{key}` must be a path string")))?;
+        // What the file system cannot name is refused here, not when the step writes.
+        if s.contains('\0') {
+            return Err(at(Some(key), format!("`{key}` holds a NUL byte")));
+        }
+        if s.len() > MAX_PATH_BYTES
+            || Path::new(s)
+                .components()
+                .any(|c| c.as_os_str().len() > MAX_NAME_BYTES)
+        {
+            return Err(at(
+                Some(key),
+                format!(
+                    "`{key}` is longer than a file system takes ({MAX_NAME_BYTES} bytes a name, {MAX_PATH_BYTES} in all)"
+                ),
+            ));
+        }
         let rel = Path::new(s);
         let inside = !s.is_empty()
             && rel.components().all(|c| {
@@ -573,10 +594,15 @@ fn parse_step(
             )
         }
         Kind::Map => Params::Map(MapParams::deserialize(params_of(t)?).map_err(bad_key)?),
-        Kind::Render => Params::Render(
-            RenderParams::deserialize(params_of(t)?).map_err(bad_key)?,
-            scene_table,
-        ),
+        Kind::Render => {
+            if let Some(table) = &scene_table {
+                crate::render::scene::check_table(table).map_err(|why| at(Some("scene"), why))?;
+            }
+            Params::Render(
+                RenderParams::deserialize(params_of(t)?).map_err(bad_key)?,
+                scene_table,
+            )
+        }
         Kind::Compare => {
             Params::Compare(CompareParams::deserialize(params_of(t)?).map_err(bad_key)?)
         }
@@ -594,6 +620,16 @@ fn parse_step(
             }
         }
     };
+    // The parameters' own checks, as the step makes them before its work: a bad value is
+    // refused now, not when its step runs.
+    let checked = match &params {
+        Params::Voxelize(v) => v.options().map(drop),
+        Params::Filter(f) => f.options().map(drop),
+        Params::Bake(v, f) => v.options().and_then(|_| f.options()).map(drop),
+        Params::Map(p) => p.options().map(drop),
+        Params::Render(..) | Params::Compare(_) | Params::Montage | Params::Merge => Ok(()),
+    };
+    checked.map_err(|e| at(None, e.to_string()))?;
     Ok(Step {
         name: name.to_string(),
         kind,

@@ -592,6 +592,14 @@ fn read_desc(source: &Source, files: &mut Vec<PathBuf>) -> Result<(SceneFile, St
     }
 }
 
+/// Check an inline scene table's keys and their types as loading it would, without reading
+/// anything it names (`vtex build` refuses a bad one before any step runs).
+pub fn check_table(table: &toml::Table) -> std::result::Result<(), String> {
+    SceneFile::deserialize(toml::Value::Table(table.clone()))
+        .map(drop)
+        .map_err(|e| format!("scene: {}", e.message().trim()))
+}
+
 /// Every file that loading the scene reads (what `Loaded::files` lists once it has loaded),
 /// found without loading texels or baking samples: the scene file, the meshes it names with
 /// their material libraries, textures and buffers, its patch sets with the texel each names,

@@ -80,15 +80,25 @@ pub fn mesh(data: &[u8]) {
     }
 }
 
-/// A shared cache's entry (an `ActionResult` protocol buffer from the network).
+/// A shared cache's entry (an `ActionResult` protocol buffer from the network), and when it
+/// decodes, its list of files read checked against a step's own reads (an OBJ and its library).
 pub fn cache_entry(data: &[u8]) {
-    let _ = crate::build::cache::proto::decode(data);
+    let Ok(entry) = crate::build::cache::proto::decode(data) else {
+        return;
+    };
+    let own = [nowhere("lawn.obj"), nowhere("lawn.mtl")]
+        .into_iter()
+        .collect();
+    let _ = crate::build::entry_reads(&entry.meta, &nowhere(""), &own);
 }
 
-/// An image as vtex reads one: a texture (PNG or JPEG, by the `image` crate, with its limits),
-/// and an EXR band for `vtex merge`, merged alone when it reads.
+/// An image as vtex reads one: a texture (PNG or JPEG, by the `image` crate, with its limits)
+/// under a memory budget of 1 to 256 MiB left by the textures decoded before it (told by the
+/// first byte), and an EXR band for `vtex merge`, merged alone when it reads.
 pub fn image(data: &[u8]) {
-    let _ = crate::mesh::texture::Image::decode(&nowhere("fuzz.png"), None, data, 0);
+    let left = (1 + data.first().copied().unwrap_or(0) as u64) << 20;
+    let spent = crate::limits::max_memory().saturating_sub(left);
+    let _ = crate::mesh::texture::Image::decode(&nowhere("fuzz.png"), None, data, spent);
     if let Ok(band) = crate::render::image::band_from_bytes(&nowhere("fuzz.exr"), data) {
         let _ = crate::render::image::merge(&[(nowhere("fuzz.exr"), band)]);
     }
@@ -158,14 +168,23 @@ pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
             // One triangle in a glTF with a base64 buffer, placed twice.
             br#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0,"children":[1]},{"mesh":0,"scale":[2,2,2]}],"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"buffers":[{"byteLength":36,"uri":"data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA"}],"bufferViews":[{"buffer":0,"byteLength":36}],"accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}]}"#.to_vec(),
         ],
-        "cache_entry" => vec![crate::build::cache::proto::encode(&crate::build::cache::Entry {
-            outputs: vec![crate::build::cache::OutputFile {
-                path: "out/lawn.vtex".into(),
-                sha256: crate::build::cache::sha256_hex(b"seed"),
-                size: 4,
-            }],
-            meta: serde_json::json!({"line": "lawn", "stats": {}, "reads": {"../samples/lawn.mtl": "00"}}),
-        })],
+        "cache_entry" => [
+            serde_json::json!({"../samples/lawn.mtl": "00"}),
+            serde_json::json!({"lawn.obj": "00", "lawn.mtl": "11"}),
+            serde_json::json!({"lawn.mtl": "00", "/etc/hostname": "22"}),
+        ]
+        .into_iter()
+        .map(|reads| {
+            crate::build::cache::proto::encode(&crate::build::cache::Entry {
+                outputs: vec![crate::build::cache::OutputFile {
+                    path: "out/lawn.vtex".into(),
+                    sha256: crate::build::cache::sha256_hex(b"seed"),
+                    size: 4,
+                }],
+                meta: serde_json::json!({"line": "lawn", "stats": {}, "reads": reads}),
+            })
+        })
+        .collect(),
         "image" => {
             let img = crate::render::trace::Image {
                 width: 3,

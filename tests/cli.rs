@@ -4300,16 +4300,20 @@ mod trust {
             }
             std::fs::remove_file(&probe).expect("rm");
             let p = path.to_str().expect("utf-8 path");
-            for args in [
-                vec!["--bind", p, p],
-                vec!["-o", "remount,ro,bind", p],
-            ] {
-                let st = Command::new("mount").args(&args).status().expect(
-                    "running as root, the test needs mount(8) for a read-only bind mount",
+            for args in [vec!["--bind", p, p], vec!["-o", "remount,ro,bind", p]] {
+                let st = Command::new("mount")
+                    .args(&args)
+                    .status()
+                    .expect("running as root, the test needs mount(8) for a read-only bind mount");
+                assert!(
+                    st.success(),
+                    "mount {args:?} failed: the test needs a read-only mount as root"
                 );
-                assert!(st.success(), "mount {args:?} failed: the test needs a read-only mount as root");
             }
-            assert!(std::fs::write(&probe, b"x").is_err(), "the mount is read-only");
+            assert!(
+                std::fs::write(&probe, b"x").is_err(),
+                "the mount is read-only"
+            );
             ReadOnly {
                 path: path.to_path_buf(),
                 mounted: true,
@@ -4342,9 +4346,15 @@ mod trust {
         .expect("write");
         let out = vtex(d, &["render", "s.toml", "-o", "ro/x.png", "--json"]);
         assert_refused(&out, "cannot be written");
-        assert!(out.stdout.is_empty(), "no render report: nothing was rendered");
+        assert!(
+            out.stdout.is_empty(),
+            "no render report: nothing was rendered"
+        );
         let lawn = fixture("samples/lawn.obj");
-        let out = vtex(d, &["bake", lawn.to_str().unwrap(), "-r", "8", "-o", "ro/t.vtex"]);
+        let out = vtex(
+            d,
+            &["bake", lawn.to_str().unwrap(), "-r", "8", "-o", "ro/t.vtex"],
+        );
         assert_refused(&out, "cannot be written");
         drop(ro);
         assert_eq!(std::fs::read_dir(d.join("ro")).expect("ls").count(), 0);

@@ -382,21 +382,15 @@ fn from_cache(
     // read itself are looked at (a list naming any other file is a miss: a hostile entry must
     // not make vtex hash /proc/self/pagemap, or learn a file's contents from hit or miss).
     let mut reads = BTreeMap::new();
-    if let Some(r) = entry.meta["reads"].as_object() {
+    if entry.meta["reads"].is_object() {
         let own = own_reads(m, index, step).map_err(|e| {
             format!("cache entry ac/{key}: the step's own reads cannot be told ({e}); ignored")
         })?;
-        for (rel, h) in r {
-            let p = m.dir.join(rel);
-            let p = std::path::absolute(&p).unwrap_or(p);
-            if !own.contains(&p) {
-                return Err(format!(
-                    "cache entry ac/{key} lists {} among the files read, which the step does not read; ignored",
-                    crate::io::shown(&p)
-                ));
-            }
+        for (p, h) in entry_reads(&entry.meta, &m.dir, &own)
+            .map_err(|e| format!("cache entry ac/{key} {e}; ignored"))?
+        {
             let here = hashes.get(&p);
-            if here.as_deref() != h.as_str() {
+            if here.is_none() || here != h {
                 return Ok(None);
             }
             reads.insert(p.display().to_string(), here.unwrap_or_default());
@@ -504,6 +498,32 @@ fn scene_source(
             s
         }
     }
+}
+
+/// The files a cache entry's `reads` names (relative to the manifest's folder `dir`, made
+/// absolute) with the hashes it records for them, when each is one of the step's `own` reads;
+/// `Err` names the first that is not. Nothing is read here: the caller hashes what this returns.
+pub fn entry_reads(
+    meta: &Value,
+    dir: &Path,
+    own: &std::collections::BTreeSet<PathBuf>,
+) -> std::result::Result<Vec<(PathBuf, Option<String>)>, String> {
+    let Some(r) = meta["reads"].as_object() else {
+        return Ok(Vec::new());
+    };
+    r.iter()
+        .map(|(rel, h)| {
+            let p = dir.join(rel);
+            let p = std::path::absolute(&p).unwrap_or(p);
+            if !own.contains(&p) {
+                return Err(format!(
+                    "lists {} among the files read, which the step does not read",
+                    crate::io::shown(&p)
+                ));
+            }
+            Ok((p, h.as_str().map(str::to_string)))
+        })
+        .collect()
 }
 
 /// Every file `step` reads when it runs (absolute), told from its inputs without running it:

@@ -4103,29 +4103,21 @@ mod trust {
              [bake.other]\ninput = \"lawn.obj\"\noutput = \"out/other.vtex\"\nresolution = 4\n",
         )
         .expect("write");
-        // A 2 GB answer is refused on its header; a 1,000-byte one dripping a byte each 200 ms
-        // (200 s in all) by the 1 s deadline.
-        for (announced, needle) in [
-            (2_000_000_000u64, "announces 2000000000 bytes"),
-            (1000, "cache GET ac/"),
+        // A 2 GB answer is refused on its header (at the default deadline); a 1,000-byte one
+        // dripping a byte each 200 ms (200 s in all) by a 1 s deadline.
+        for (announced, needle, deadline) in [
+            (2_000_000_000u64, "announces 2000000000 bytes", None),
+            (1000, "cache GET ac/", Some("1")),
         ] {
             let server = MiniCache::start(Some(announced));
             let url = server.url();
             let _ = std::fs::remove_dir_all(d.join(".vtex-build"));
             let started = std::time::Instant::now();
-            let out = vtex(
-                d,
-                &[
-                    "build",
-                    "--json",
-                    "-j",
-                    "1",
-                    "--cache",
-                    &url,
-                    "--cache-timeout",
-                    "1",
-                ],
-            );
+            let mut args = vec!["build", "--json", "-j", "1", "--cache", &url];
+            if let Some(s) = deadline {
+                args.extend(["--cache-timeout", s]);
+            }
+            let out = vtex(d, &args);
             let v = json(&out);
             assert_eq!(v["steps_run"], 2, "{v}");
             assert!(v["cache_errors"].as_u64().unwrap() >= 1, "{v}");

@@ -445,8 +445,9 @@ fn check_blob(
                 .map(|(_, i)| resolve(m, index, i))
                 .ok_or_else(|| bad("a patch set from a step without a texel".into()))?;
             let named = crate::io::parent_dir(path).join(&set.texel.path);
-            let abs = |p: &Path| std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-            if abs(&named) != abs(&texel) {
+            // By real path: the stored path may climb (`../t.vtex`) where the input does not.
+            let real = |p: &Path| crate::io::real_path(p).unwrap_or_else(|_| p.to_path_buf());
+            if real(&named) != real(&texel) {
                 return Err(bad(format!(
                     "names texel {}, the step maps {}",
                     crate::io::shown(&named),

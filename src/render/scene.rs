@@ -1128,6 +1128,48 @@ mod tests {
     use crate::map::patch::{Crossing, inside_intervals};
 
     #[test]
+    fn named_files_are_the_files_loading_reads() {
+        // A scene over every kind of reference: an opaque mesh, a patch set (and the texel it
+        // names), a texel mapped on the fly, a sample baked on the fly (with its library).
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let silent = &crate::progress::Silent;
+        let voxel = crate::steps::VoxelParams {
+            resolution: 8,
+            ..Default::default()
+        };
+        let lawn = fixtures.join("samples/lawn.obj");
+        crate::steps::bake(
+            &lawn,
+            &d.join("t.vtex"),
+            &voxel,
+            &Default::default(),
+            silent,
+        )
+        .expect("bake");
+        let map: crate::steps::MapParams = toml::from_str("height = 0.1").expect("params");
+        let plane = fixtures.join("bases/plane.obj");
+        crate::steps::map(&plane, &d.join("t.vtex"), &d.join("p.vpatch"), &map).expect("map");
+        let text = format!(
+            "[camera]\neye = [0.5, -1.0, 1.0]\ntarget = [0.5, 0.5, 0.0]\nwidth = 4\nheight = 4\n\
+             [[mesh]]\npath = {hill:?}\n\
+             [[texel]]\npatches = \"p.vpatch\"\n\
+             [[texel]]\nmesh = {plane:?}\ntexel = \"t.vtex\"\nheight = 0.1\n\
+             [[texel]]\nmesh = {plane:?}\nsample = {lawn:?}\nresolution = 8\nheight = 0.1\n",
+            hill = fixtures.join("bases/hill.obj"),
+        );
+        std::fs::write(d.join("s.toml"), text).expect("write");
+        let source = Source::file(&d.join("s.toml"));
+        let set = |v: Vec<PathBuf>| v.into_iter().collect::<std::collections::BTreeSet<_>>();
+        let named = set(named_files(&source).expect("named"));
+        let read = set(load_source(&source).expect("loads").files);
+        assert_eq!(named, read);
+        assert!(named.iter().any(|p| p.ends_with("lawn.mtl")), "{named:?}");
+        assert_eq!(named.len(), 7, "{named:?}");
+    }
+
+    #[test]
     fn the_default_lod_bias_filters_as_wide_as_the_pixel_box() {
         // Brute force, in one dimension: a leaf at `y` reaches a read at `x` through the voxel
         // (size `v`) holding it, whose value the read interpolates linearly between voxel

@@ -117,7 +117,7 @@ enum Command {
     /// Compression is the paper's count: 1 - stored nodes / N^3 (dense leaf voxels).
     #[command(after_help = "Example:\n  vtex inspect -l lawn.vtex")]
     Inspect {
-        /// A .vleaf or .vtex file.
+        /// A .vleaf, .vtex or .vpatch file.
         file: PathBuf,
         /// Add the per-level table.
         #[arg(short = 'l', long = "levels")]

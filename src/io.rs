@@ -45,18 +45,15 @@ pub fn shown_str(text: &str) -> String {
 /// `text` with its control characters escaped (tabs kept), however long: what reaches a
 /// terminal from a file is never an escape sequence.
 pub fn escaped(text: &str) -> String {
-    if !text.chars().any(|c| c.is_control() && c != '\t') {
-        return text.to_string();
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        if c.is_control() && c != '\t' {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
     }
-    text.chars()
-        .map(|c| {
-            if c.is_control() && c != '\t' {
-                c.escape_default().to_string()
-            } else {
-                c.to_string()
-            }
-        })
-        .collect()
+    out
 }
 
 /// Metadata of an input that must be a regular file of at most `MAX_INPUT_BYTES`.
@@ -190,7 +187,7 @@ pub fn check_output(path: &Path, what: &str, extensions: &[&str], inputs: &[&Pat
     // A folder that takes no new file (read-only, a read-only mount, full of inodes) fails now,
     // not after the work: the atomic write needs a temporary beside the output.
     tempfile::Builder::new()
-        .prefix(".vtex-tmp-probe-")
+        .prefix(&format!("{TEMP_PREFIX}probe-"))
         .tempfile_in(dir)
         .map(drop)
         .map_err(|e| {

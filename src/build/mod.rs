@@ -400,7 +400,7 @@ fn from_cache(
     for f in &entry.outputs {
         let path = m.out.join(&f.path);
         let bytes = c.fetch(f)?;
-        check_blob(m, index, step, &path, &bytes)
+        check_blob(m, index, step, hashes, &path, &bytes)
             .map_err(|e| format!("cache blob cas/{} for {}: {e}; ignored", f.sha256, f.path))?;
         blobs.push((path, bytes));
     }
@@ -421,6 +421,7 @@ fn check_blob(
     m: &Manifest,
     index: &BTreeMap<&str, &Step>,
     step: &Step,
+    hashes: &Hashes,
     path: &Path,
     bytes: &[u8],
 ) -> Result<()> {
@@ -454,8 +455,9 @@ fn check_blob(
                     crate::io::shown(&texel)
                 )));
             }
-            let here = crate::io::read_input(&texel)?;
-            if *blake3::hash(&here).as_bytes() != set.texel.hash {
+            // The build has hashed the texel input already (BLAKE3, as the patch set stores it).
+            let stored = hex(&blake3::Hash::from_bytes(set.texel.hash));
+            if hashes.get(&texel).as_deref() != Some(stored.as_str()) {
                 return Err(bad(format!(
                     "was mapped from other bytes than {}",
                     crate::io::shown(&texel)
@@ -697,6 +699,11 @@ fn fence(m: &Manifest) -> Result<()> {
             })?;
         }
     }
+    fence_state(m)
+}
+
+/// Refuse a build state that would land outside the output folder by its real path.
+fn fence_state(m: &Manifest) -> Result<()> {
     crate::io::check_inside(&m.out, &State::file(&m.out, &m.path))
         .map_err(|why| Error::input(&m.path, None, format!("build state: {why}")))
 }
@@ -1080,9 +1087,8 @@ pub struct Cleaned {
 /// resolves outside the output folder, is kept and reported.
 pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     let m = manifest::load(manifest_path, out)?;
-    crate::io::check_inside(&m.out, &State::file(&m.out, &m.path))
-        .map_err(|why| Error::input(&m.path, None, format!("build state: {why}")))?;
-    let _lock = if State::dir(&m.out).is_dir() {
+    fence_state(&m)?;
+    let held = if State::dir(&m.out).is_dir() {
         Some(lock_state(&m, &Quiet)?)
     } else {
         None
@@ -1136,7 +1142,7 @@ pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     if std::fs::remove_file(&file).is_ok() {
         cleaned.files.push(file);
     }
-    drop(_lock);
+    drop(held);
     let lock = State::lock_file(&m.out, &m.path);
     if std::fs::remove_file(&lock).is_ok() {
         cleaned.files.push(lock);
@@ -1149,11 +1155,8 @@ pub fn clean(manifest_path: &Path, out: Option<&Path>) -> Result<Cleaned> {
     // Deepest first, so nested created folders go too.
     dirs.sort_by_key(|d| std::cmp::Reverse(d.components().count()));
     for d in dirs {
-        if d.starts_with(&m.out)
-            && inside(&d.join("x"))
-            && std::fs::symlink_metadata(&d).is_ok_and(|md| md.is_dir())
-            && std::fs::remove_dir(&d).is_ok()
-        {
+        // `inside` of a name in `d`: `d` itself resolves inside (`remove_dir` of a link fails).
+        if d.starts_with(&m.out) && inside(&d.join("x")) && std::fs::remove_dir(&d).is_ok() {
             cleaned.dirs.push(d);
         }
     }

@@ -377,30 +377,24 @@ fn emit_ninja_carries_hostile_names_or_refuses_them() {
     std::fs::copy(root().join("fixtures/bases/plane.obj"), d.join("plane.obj")).expect("copy");
     let manifest = "[bake.lawn]\ninput = \"lawn.obj\"\noutput = \"o u t/$x $(touch PWNED) #a:b.vtex\"\nresolution = 8\n\
          [map.plane]\ninput = \"plane.obj\"\ntexel = \"@lawn\"\noutput = \"o u t/p$$.vpatch\"\nheight = 0.1\n";
-    // A newline in the manifest's name: ninja cannot carry it, so nothing is written.
-    let bad = "m\ntouch PWNED\n.toml";
-    std::fs::write(d.join(bad), manifest).expect("write");
-    let out = vtex(d, &["build", bad, "--emit", "ninja"]);
-    assert_eq!(
-        out.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    // Refused with exit 2 and `needle`, nothing written.
+    let refused = |name: &str, text: &str, needle: &str| {
+        std::fs::write(d.join(name), text).expect("write");
+        let out = vtex(d, &["build", name, "--emit", "ninja"]);
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(needle), "{err}");
+        assert!(!d.join("build.ninja").exists());
+        std::fs::remove_file(d.join(name)).expect("rm");
+    };
+    // A newline in the manifest's name: ninja cannot carry it.
+    refused("m\ntouch PWNED\n.toml", manifest, "newline");
+    // Characters ninja's depfiles cannot carry, in a step's output.
+    refused(
+        "q.toml",
+        &manifest.replace("#a", "it's |"),
+        "depfile reader cannot carry",
     );
-    assert!(String::from_utf8_lossy(&out.stderr).contains("newline"));
-    assert!(!d.join("build.ninja").exists());
-    std::fs::remove_file(d.join(bad)).expect("rm");
-    // Characters ninja's depfiles cannot carry, in a step's output: refused, nothing written.
-    std::fs::write(d.join("q.toml"), manifest.replace("#a", "it's |")).expect("write");
-    let out = vtex(d, &["build", "q.toml", "--emit", "ninja"]);
-    assert_eq!(
-        out.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(String::from_utf8_lossy(&out.stderr).contains("depfile reader cannot carry"));
-    assert!(!d.join("build.ninja").exists());
     // The manifest's own name is no step's input or output: quotes and `|` are carried.
     let name = "my 'm' $y|z.toml";
     std::fs::write(d.join(name), manifest).expect("write");

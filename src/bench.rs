@@ -2,10 +2,10 @@
 //! check — nothing here asserts a time. Numbers are only meaningful from a release build.
 
 use crate::error::Result;
-use crate::octree::{
-    BuildOptions, FilterRule, build as build_octree, hemisphere_directions, rule_error,
-};
+use crate::filter::{BuildOptions, build as build_octree, rule_error};
+use crate::math::hemisphere_directions;
 use crate::progress::Silent;
+use crate::texel::octree::FilterRule;
 use crate::voxelize::{VoxelizeOptions, voxelize as run_voxelize};
 use rayon::prelude::*;
 use serde_json::{Map, Value, json};
@@ -141,7 +141,7 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
         let (leaves, _) = run_voxelize(&mesh, &options, &Silent)?;
         let (seconds, octree) =
             best_of(repeat, || build_octree(&leaves, &BuildOptions::default()))?;
-        let texel = crate::format::vtex::Texel {
+        let texel = crate::texel::Texel {
             octree,
             phong: Default::default(),
         };
@@ -191,7 +191,7 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
         // across the texel, the triangles' against each level's, calibrated or not.
         // One build; calibrating its octree is what `build` does by default (these fixtures
         // are not alpha-cut), so the filtered and calibrated texels differ only in `KEXT`.
-        let filtered = crate::format::vtex::Texel {
+        let filtered = crate::texel::Texel {
             octree: build_octree(
                 &leaves,
                 &BuildOptions {
@@ -201,12 +201,13 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
             )?,
             phong: Default::default(),
         };
-        let (extinction, fits) = crate::calibrate::calibrate(&filtered.octree);
+        let (extinction, fits) = crate::filter::calibrate::calibrate(&filtered.octree);
         let mut calibrated = filtered.clone();
         calibrated.octree.extinction = extinction;
         // And calibrated against chains of cells (`--calibrate-chains`).
         let mut chains = filtered.clone();
-        chains.octree.extinction = crate::calibrate::calibrate_with(&filtered.octree, true).0;
+        chains.octree.extinction =
+            crate::filter::calibrate::calibrate_with(&filtered.octree, true).0;
         let (geo, levels) = transmittance_by_level(&[&calibrated, &chains, &filtered], 4000, None);
         let mut v = Map::new();
         v.insert("T_geometry".into(), json!(geo));
@@ -247,7 +248,8 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
 pub fn map(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
     let assets = &inputs.assets;
     use crate::format::vpatch::{PatchSet, TexelRef, encode};
-    use crate::map::{MapOptions, build_patches, grid_mesh};
+    use crate::map::{build_patches, grid_mesh};
+    use crate::patches::MapOptions;
     let bases = inputs.fixtures.join("bases");
     let mut cases: Vec<(String, crate::mesh::Mesh)> =
         vec![("grid 224x224x2 triangles".into(), grid_mesh(224, 224))];
@@ -292,20 +294,6 @@ pub fn map(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
         ));
     }
     Ok(out)
-}
-
-/// Peak resident memory of this process so far (Linux `VmHWM`), or 0 where unknown.
-pub fn peak_rss_bytes() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
-                l.split_whitespace()
-                    .nth(1)
-                    .and_then(|k| k.parse::<u64>().ok())
-            })
-        })
-        .map_or(0, |kb| kb * 1024)
 }
 
 const SKY: &str = "background = [0.55, 0.7, 0.9]\nambient = [0.12, 0.14, 0.18]\n";
@@ -464,8 +452,8 @@ fn prepare(inputs: &Inputs, dir: &Path) -> Result<()> {
             chains: inputs.calibrate_chains,
             ..Default::default()
         };
-        let (octree, _) = crate::octree::bake(&mesh, &options, &build)?;
-        let bytes = crate::format::vtex::encode(&crate::format::vtex::Texel {
+        let (octree, _) = crate::filter::bake(&mesh, &options, &build)?;
+        let bytes = crate::format::vtex::encode(&crate::texel::Texel {
             octree,
             phong: Default::default(),
         })?;
@@ -954,11 +942,11 @@ pub fn build(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResult
 /// texel's medium at each level: `(geometry, per texel per level)`. The lines are the same for
 /// every texel and level.
 pub fn transmittance_by_level(
-    texels: &[&crate::format::vtex::Texel],
+    texels: &[&crate::texel::Texel],
     lines: usize,
     dir: Option<glam::DVec3>,
 ) -> (f64, Vec<Vec<f64>>) {
-    use crate::calibrate::{hits, slab, triangles};
+    use crate::filter::calibrate::{hits, slab, triangles};
     let Some(first) = texels.first() else {
         return (1.0, Vec::new());
     };

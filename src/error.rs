@@ -20,8 +20,8 @@ impl Error {
     /// An input error at `path` (and `place`, such as `12` for a line or `offset 0x40`).
     pub fn input(path: &Path, place: Option<&str>, why: impl fmt::Display) -> Error {
         match place {
-            Some(place) => Error::Input(format!("{}:{}: {}", crate::io::shown(path), place, why)),
-            None => Error::Input(format!("{}: {}", crate::io::shown(path), why)),
+            Some(place) => Error::Input(format!("{}:{}: {}", crate::text::shown(path), place, why)),
+            None => Error::Input(format!("{}: {}", crate::text::shown(path), why)),
         }
     }
 

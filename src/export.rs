@@ -18,8 +18,8 @@
 //! of the level they stand for.
 
 use crate::error::{Error, Result};
-use crate::format::vtex::Texel;
 use crate::math::Sym3;
+use crate::texel::Texel;
 use glam::{DMat3, DVec3};
 
 /// One exported voxel.
@@ -177,7 +177,7 @@ pub fn vdb_bytes(l: &Level, uuid_seed: &[u8]) -> Vec<u8> {
     crate::format::vdb::encode(
         &grids,
         &crate::format::vdb::uuid_from(&id),
-        crate::build::VERSION,
+        crate::version::VERSION,
     )
 }
 
@@ -293,7 +293,7 @@ pub fn mitsuba_scene(l: &Level, spp: u32, size: u32) -> String {
     </shape>
 </scene>
 "#,
-        version = crate::build::VERSION,
+        version = crate::version::VERSION,
         level = l.level,
         res = l.resolution,
         eye = v(eye),
@@ -345,7 +345,7 @@ mod tests {
                 rng.range(0.01, 1.0),
             );
             let e = crate::ellipsoid::Ellipsoid::from_axis_areas(basis, p).normalised();
-            let node = crate::octree::Voxel {
+            let node = crate::texel::octree::Voxel {
                 rho: rng.range(0.5, 40.0) as f32,
                 albedo: [0.5; 3],
                 ellipsoid: e.to_stored(),
@@ -354,7 +354,7 @@ mod tests {
             let (density, s) = convert(node.rho as f64, &stored.sggx(), DVec3::ONE / extent);
             let s = Sym3(s.map(f64::from));
             let mut mean = 0.0;
-            let dirs = crate::octree::hemisphere_directions(4000);
+            let dirs = crate::math::hemisphere_directions(4000);
             for d in &dirs {
                 let exported = density as f64 * s.quad(*d).max(0.0).sqrt();
                 let r = *d / extent;

@@ -137,8 +137,8 @@ pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
             vec![raw(crate::format::leaves::encode(&l)?)?]
         }
         "texel" => {
-            let (octree, _) = crate::octree::bake(&lawn()?, &options, &Default::default())?;
-            let t = crate::format::vtex::Texel {
+            let (octree, _) = crate::filter::bake(&lawn()?, &options, &Default::default())?;
+            let t = crate::texel::Texel {
                 octree,
                 phong: Default::default(),
             };
@@ -204,7 +204,7 @@ pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
         other => {
             return Err(crate::Error::usage(format!(
                 "no fuzz target {:?}",
-                crate::io::shown_str(other)
+                crate::text::shown_str(other)
             )));
         }
     })

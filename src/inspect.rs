@@ -4,7 +4,7 @@
 
 use crate::error::{Error, Result};
 use crate::format::{leaves, vpatch, vtex};
-use crate::octree::{Octree, Voxel};
+use crate::texel::octree::{Octree, Voxel};
 use serde::Serialize;
 use std::path::Path;
 
@@ -144,8 +144,8 @@ pub fn inspect(path: &Path) -> Result<Inspected> {
             version: vpatch::VERSION,
             patches: set.patches.patches.len() as u64,
             input_faces: set.patches.input_faces as u64,
-            folded: count(crate::map::FLAG_FOLDED),
-            degenerate: count(crate::map::FLAG_DEGENERATE),
+            folded: count(crate::patches::FLAG_FOLDED),
+            degenerate: count(crate::patches::FLAG_DEGENERATE),
             height: set.options.height,
             tiles: set.options.tiles.to_array(),
             uses_uvs: set.patches.uses_uvs,

@@ -9,6 +9,7 @@
 //! run left, so `vtex build --clean` can remove them.
 
 use crate::error::{Error, Result};
+use crate::text::{shown, shown_str};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -17,44 +18,6 @@ pub const MAX_INPUT_BYTES: u64 = 4 << 30;
 
 /// The prefix of every temporary file vtex creates.
 pub const TEMP_PREFIX: &str = ".vtex-tmp-";
-
-/// A path as printed in a message: control characters escaped (no terminal escape injection)
-/// and shortened to at most 200 characters (a path read from a file may be huge).
-pub fn shown(path: &Path) -> String {
-    shown_str(&path.to_string_lossy())
-}
-
-/// `shown` for text that came from a file.
-pub fn shown_str(text: &str) -> String {
-    const MAX: usize = 200;
-    let mut out = String::new();
-    for (count, c) in text.chars().enumerate() {
-        if count == MAX {
-            out.push_str("...");
-            break;
-        }
-        if c.is_control() {
-            out.extend(c.escape_default());
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
-/// `text` with its control characters escaped (tabs kept), however long: what reaches a
-/// terminal from a file is never an escape sequence.
-pub fn escaped(text: &str) -> String {
-    let mut out = String::with_capacity(text.len());
-    for c in text.chars() {
-        if c.is_control() && c != '\t' {
-            out.extend(c.escape_default());
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
 
 /// Metadata of an input that must be a regular file of at most `MAX_INPUT_BYTES`.
 fn check_regular(path: &Path) -> Result<u64> {
@@ -451,12 +414,5 @@ mod tests {
             0o044,
             "readable by others as an ordinary file: {mode:o}"
         );
-    }
-
-    #[test]
-    fn messages_escape_control_characters_and_stay_short() {
-        assert_eq!(shown_str("a\x1b[31mb"), "a\\u{1b}[31mb");
-        let long = "x".repeat(10_000);
-        assert!(shown_str(&long).len() < 210);
     }
 }

@@ -6,10 +6,10 @@
 
 pub mod bench;
 pub mod build;
-pub mod calibrate;
 pub mod ellipsoid;
 pub mod error;
 pub mod export;
+pub mod filter;
 pub mod format;
 pub mod fuzz;
 pub mod inspect;
@@ -18,11 +18,14 @@ pub mod limits;
 pub mod map;
 pub mod math;
 pub mod mesh;
-pub mod octree;
+pub mod patches;
 pub mod progress;
 pub mod render;
 pub mod samples;
 pub mod steps;
+pub mod texel;
+pub mod text;
+pub mod version;
 pub mod voxelize;
 
 pub use error::{Error, Result};

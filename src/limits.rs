@@ -54,3 +54,17 @@ pub fn memory_exceeded(what: &str, count: u64, bytes_each: u64) -> Option<String
         )
     })
 }
+
+/// Peak resident memory of this process so far (Linux `VmHWM`), or 0 where unknown.
+pub fn peak_rss_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|k| k.parse::<u64>().ok())
+            })
+        })
+        .map_or(0, |kb| kb * 1024)
+}

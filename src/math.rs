@@ -339,6 +339,20 @@ impl Rng {
     }
 }
 
+/// Directions for error measurement: a spherical Fibonacci set over the upper hemisphere
+/// (apparent surfaces are symmetric, `sigma(w) = sigma(-w)`).
+pub fn hemisphere_directions(count: usize) -> Vec<DVec3> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..count)
+        .map(|i| {
+            let z = 1.0 - (i as f64 + 0.5) / count as f64;
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * i as f64;
+            DVec3::new(r * phi.cos(), r * phi.sin(), z)
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

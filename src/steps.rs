@@ -305,7 +305,7 @@ impl Default for VoxelParams {
 impl VoxelParams {
     /// Validate (before any file is read) and build the options.
     pub fn options(&self) -> Result<crate::voxelize::VoxelizeOptions> {
-        crate::voxelize::check_resolution(self.resolution)
+        crate::texel::leaves::check_resolution(self.resolution)
             .map_err(|e| Error::usage(format!("--{e}")))?;
         let bounds = match self.bounds {
             Some(Floats(v)) => {
@@ -322,8 +322,8 @@ impl VoxelParams {
             solid: self.solid,
             cyclic: self.cyclic,
             density: match self.density {
-                DensityArg::Coverage => crate::voxelize::DensityMode::Coverage,
-                DensityArg::Area => crate::voxelize::DensityMode::Area,
+                DensityArg::Coverage => crate::texel::leaves::DensityMode::Coverage,
+                DensityArg::Area => crate::texel::leaves::DensityMode::Area,
             },
             max_voxels: self.max_voxels,
             ignore_alpha: self.ignore_alpha,
@@ -399,8 +399,8 @@ impl Default for FilterParams {
 
 impl FilterParams {
     /// Validate and build the options and shading defaults.
-    pub fn options(&self) -> Result<(crate::octree::BuildOptions, crate::format::vtex::Phong)> {
-        use crate::octree::FilterRule;
+    pub fn options(&self) -> Result<(crate::filter::BuildOptions, crate::texel::Phong)> {
+        use crate::texel::octree::FilterRule;
         if !(self.tolerance >= 0.0 && self.tolerance.is_finite()) {
             return Err(Error::usage(format!(
                 "--tolerance {}: expected a finite number >= 0",
@@ -424,13 +424,13 @@ impl FilterParams {
             RuleArg::Neyret => FilterRule::Neyret,
         };
         Ok((
-            crate::octree::BuildOptions {
+            crate::filter::BuildOptions {
                 rule,
                 tolerance: self.tolerance,
                 calibrate: self.calibrate,
                 chains: self.calibrate_chains,
             },
-            crate::format::vtex::Phong {
+            crate::texel::Phong {
                 kd: self.kd,
                 ks: self.ks,
                 shininess: self.shininess,
@@ -473,8 +473,8 @@ pub struct MapParams {
 }
 
 impl MapParams {
-    pub fn options(&self) -> Result<crate::map::MapOptions> {
-        let options = crate::map::MapOptions {
+    pub fn options(&self) -> Result<crate::patches::MapOptions> {
+        let options = crate::patches::MapOptions {
             height: self.height,
             tiles: glam::DVec2::from_array(self.tiles.0),
             jitter: self.jitter,
@@ -636,7 +636,7 @@ fn empty_warning(input: &Path, stats: &crate::voxelize::VoxelizeStats) -> Option
     (stats.voxels == 0 && stats.triangles > 0).then(|| {
         format!(
             "{}: none of its {} triangles lies inside the box: the texel is empty",
-            crate::io::shown(input),
+            crate::text::shown(input),
             stats.triangles
         )
     })
@@ -644,15 +644,15 @@ fn empty_warning(input: &Path, stats: &crate::voxelize::VoxelizeStats) -> Option
 
 /// Filter leaves into a texel, write it; `extra` keys are added to the statistics.
 fn filter_and_write(
-    leaves: &crate::voxelize::Leaves,
+    leaves: &crate::texel::leaves::Leaves,
     params: &FilterParams,
     output: &Path,
     start: Instant,
     extra: Value,
 ) -> Result<(Value, String)> {
     let (options, phong) = params.options()?;
-    let octree = crate::octree::build(leaves, &options)?;
-    let texel = crate::format::vtex::Texel { octree, phong };
+    let octree = crate::filter::build(leaves, &options)?;
+    let texel = crate::texel::Texel { octree, phong };
     let bytes = crate::format::vtex::encode(&texel)?;
     crate::io::write_atomic(output, &bytes)?;
     let t = &texel.octree;
@@ -935,7 +935,7 @@ fn render_one(
         "lod_shells": scene.lod_shells(),
         "triangles": scene.triangles.len(),
         "file_bytes": bytes,
-        "peak_rss_bytes": crate::bench::peak_rss_bytes(),
+        "peak_rss_bytes": crate::limits::peak_rss_bytes(),
     });
     let what = match (rows, source.frame) {
         (Some((a, b)), _) => format!(" rows {a}..{b}"),
@@ -1028,8 +1028,8 @@ pub fn compare(a: &Path, b: &Path, diff: Option<&Path>, params: &CompareParams) 
         if let Some(limit) = limit.filter(|l| got > *l) {
             return Err(Error::failure(format!(
                 "{} vs {}: {what} {got:.6} exceeds --max-{what} {limit} ({line})",
-                crate::io::shown(a),
-                crate::io::shown(b)
+                crate::text::shown(a),
+                crate::text::shown(b)
             )));
         }
     }
@@ -1248,7 +1248,7 @@ pub fn export(texel: &Path, output: &Path, params: &ExportParams) -> Result<Outc
                     None,
                     format!(
                         "output's folder {} does not exist",
-                        crate::io::shown(crate::io::parent_dir(output))
+                        crate::text::shown(crate::io::parent_dir(output))
                     ),
                 ));
             }

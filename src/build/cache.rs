@@ -66,7 +66,7 @@ impl Cache {
         if !base.starts_with("http://") || base.len() <= "http://".len() {
             return Err(format!(
                 "cache URL {:?}: expected http://HOST[:PORT][/PREFIX]",
-                crate::io::shown_str(url)
+                crate::text::shown_str(url)
             ));
         }
         // ureq's `timeout` is the whole request's: connection, headers and body.

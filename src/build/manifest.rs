@@ -279,7 +279,7 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
                     Error::input(
                         path,
                         Some(&line_of(text, "render", &name, key).to_string()),
-                        format!("step {:?}: {why}", crate::io::shown_str(&name)),
+                        format!("step {:?}: {why}", crate::text::shown_str(&name)),
                     )
                 };
                 for (sub, kind, t) in expand_render(&name, t, &at)? {
@@ -295,7 +295,7 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
                 Error::input(
                     path,
                     Some(&line_of(text, declared_kind.name(), &declared, key).to_string()),
-                    format!("step {:?}: {why}", crate::io::shown_str(&name)),
+                    format!("step {:?}: {why}", crate::text::shown_str(&name)),
                 )
             };
             if name.is_empty()
@@ -329,7 +329,7 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
             if !names.contains_key(&d) {
                 return Err(at(format!(
                     "@{} names no step in this manifest",
-                    crate::io::shown_str(&d)
+                    crate::text::shown_str(&d)
                 )));
             }
             if d == s.name {
@@ -340,7 +340,7 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
             if let Some(other) = owners.insert(o.clone(), s.name.clone()) {
                 return Err(at(format!(
                     "output {} is also step {other:?}'s",
-                    crate::io::shown(o)
+                    crate::text::shown(o)
                 )));
             }
         }
@@ -348,7 +348,10 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
             if let Input::File(f) = i
                 && !f.is_file()
             {
-                return Err(at(format!("{role} {}: no such file", crate::io::shown(f))));
+                return Err(at(format!(
+                    "{role} {}: no such file",
+                    crate::text::shown(f)
+                )));
             }
         }
     }
@@ -496,7 +499,7 @@ fn parse_step(
                 Some(key),
                 format!(
                     "{key} {:?} must be a relative path inside the output folder (no `..`, not absolute)",
-                    crate::io::shown_str(s)
+                    crate::text::shown_str(s)
                 ),
             ));
         }
@@ -509,7 +512,7 @@ fn parse_step(
                 Some(key),
                 format!(
                     "{key} {:?} must end in .{}",
-                    crate::io::shown_str(s),
+                    crate::text::shown_str(s),
                     extensions.join(" or .")
                 ),
             ));

@@ -26,9 +26,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Condvar, Mutex};
 use std::time::Instant;
 
-/// The version a step's key covers, with the git commit vtex was built from: a new vtex
-/// rebuilds everything. (Uncommitted edits to vtex itself are not seen.)
-pub const VERSION: &str = concat!("vtex ", env!("CARGO_PKG_VERSION"), " ", env!("VTEX_COMMIT"));
+use crate::version::VERSION;
 
 #[derive(Debug, Clone, Default)]
 pub struct Options {
@@ -451,8 +449,8 @@ fn check_blob(
             if real(&named) != real(&texel) {
                 return Err(bad(format!(
                     "names texel {}, the step maps {}",
-                    crate::io::shown(&named),
-                    crate::io::shown(&texel)
+                    crate::text::shown(&named),
+                    crate::text::shown(&texel)
                 )));
             }
             // The build has hashed the texel input already (BLAKE3, as the patch set stores it).
@@ -460,7 +458,7 @@ fn check_blob(
             if hashes.get(&texel).as_deref() != Some(stored.as_str()) {
                 return Err(bad(format!(
                     "was mapped from other bytes than {}",
-                    crate::io::shown(&texel)
+                    crate::text::shown(&texel)
                 )));
             }
         }
@@ -521,7 +519,7 @@ pub fn entry_reads(
             if !own.contains(&p) {
                 return Err(format!(
                     "lists {} among the files read, which the step does not read",
-                    crate::io::shown(&p)
+                    crate::text::shown(&p)
                 ));
             }
             Ok((p, h.as_str().map(str::to_string)))
@@ -665,8 +663,8 @@ fn needed(m: &Manifest, targets: &[String]) -> Result<Vec<Step>> {
         if !index.contains_key(t.as_str()) {
             return Err(Error::usage(format!(
                 "--target {}: {} has no such step",
-                crate::io::shown_str(t),
-                crate::io::shown(&m.path)
+                crate::text::shown_str(t),
+                crate::text::shown(&m.path)
             )));
         }
         todo.push(t.clone());
@@ -714,7 +712,10 @@ fn fence_state(m: &Manifest) -> Result<()> {
 fn lock_state(m: &Manifest, observer: &dyn Observer) -> Result<std::fs::File> {
     let dir = State::dir(&m.out);
     let fail = |e: std::io::Error| {
-        Error::failure(format!("{}: build state lock: {e}", crate::io::shown(&dir)))
+        Error::failure(format!(
+            "{}: build state lock: {e}",
+            crate::text::shown(&dir)
+        ))
     };
     std::fs::create_dir_all(&dir).map_err(fail)?;
     let file = std::fs::OpenOptions::new()
@@ -728,8 +729,8 @@ fn lock_state(m: &Manifest, observer: &dyn Observer) -> Result<std::fs::File> {
         Err(std::fs::TryLockError::WouldBlock) => {
             observer.waiting(&format!(
                 "another build of {} holds {}: waiting for it",
-                crate::io::shown(&m.path),
-                crate::io::shown(&State::lock_file(&m.out, &m.path))
+                crate::text::shown(&m.path),
+                crate::text::shown(&State::lock_file(&m.out, &m.path))
             ));
             file.lock().map_err(fail)?;
         }
@@ -840,7 +841,7 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
             }
             if let Err(e) = std::fs::create_dir_all(crate::io::parent_dir(o)) {
                 let mut r = base(Status::Failed, reason);
-                r.error = Some(format!("{}: cannot create: {e}", crate::io::shown(o)));
+                r.error = Some(format!("{}: cannot create: {e}", crate::text::shown(o)));
                 return r;
             }
             made.extend(missing);
@@ -1178,8 +1179,8 @@ pub fn run_step(
     let step = index.get(name).ok_or_else(|| {
         Error::usage(format!(
             "{}: no step {:?} (steps: {})",
-            crate::io::shown(manifest_path),
-            crate::io::shown_str(name),
+            crate::text::shown(manifest_path),
+            crate::text::shown_str(name),
             m.steps
                 .iter()
                 .map(|s| s.name.as_str())
@@ -1219,7 +1220,7 @@ fn ninja_text(s: &str) -> std::result::Result<String, String> {
             '\n' | '\r' | '\0' => {
                 return Err(format!(
                     "{:?} holds a {}, which ninja cannot carry",
-                    crate::io::shown_str(s),
+                    crate::text::shown_str(s),
                     match c {
                         '\n' => "newline",
                         '\r' => "carriage return",
@@ -1261,7 +1262,7 @@ pub fn emit_ninja(
         if let Some(c) = r.chars().find(|&c| !depfile_char(c)) {
             return Err(refuse(format!(
                 "{:?} holds {c:?}, which ninja's depfile reader cannot carry: rename it",
-                crate::io::shown_str(&r)
+                crate::text::shown_str(&r)
             )));
         }
         text_of(&r)

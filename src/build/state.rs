@@ -80,15 +80,15 @@ impl State {
                 empty,
                 Some(format!(
                     "{}: build state of format {:?} is not {FORMAT:?}: discarded, everything rebuilds",
-                    crate::io::shown(&path),
-                    crate::io::shown_str(&s.format)
+                    crate::text::shown(&path),
+                    crate::text::shown_str(&s.format)
                 )),
             ),
             Err(e) => (
                 empty,
                 Some(format!(
                     "{}: damaged build state ({e}): discarded, everything rebuilds",
-                    crate::io::shown(&path)
+                    crate::text::shown(&path)
                 )),
             ),
         }
@@ -98,7 +98,7 @@ impl State {
     pub fn save(&self, out: &Path, manifest: &Path) -> Result<()> {
         let dir = Self::dir(out);
         std::fs::create_dir_all(&dir).map_err(|e| {
-            crate::Error::failure(format!("{}: cannot create: {e}", crate::io::shown(&dir)))
+            crate::Error::failure(format!("{}: cannot create: {e}", crate::text::shown(&dir)))
         })?;
         let text = serde_json::to_string_pretty(self)
             .map_err(|e| crate::Error::failure(format!("build state: {e}")))?;

@@ -109,7 +109,7 @@ pub fn get_u32(bytes: &[u8]) -> Option<Vec<u32>> {
 }
 
 /// Source triangles as 12 f32 each (3 vertices, then the albedo), byte-shuffled.
-pub fn put_triangles(tris: &[crate::voxelize::SourceTriangle]) -> Vec<u8> {
+pub fn put_triangles(tris: &[crate::texel::leaves::SourceTriangle]) -> Vec<u8> {
     let flat: Vec<f32> = tris
         .iter()
         .flat_map(|t| t.v.iter().flatten().copied().chain(t.albedo))
@@ -119,14 +119,14 @@ pub fn put_triangles(tris: &[crate::voxelize::SourceTriangle]) -> Vec<u8> {
 
 /// The inverse of `put_triangles`: `None` if the length is not whole triangles or a value is not
 /// finite.
-pub fn get_triangles(bytes: &[u8]) -> Option<Vec<crate::voxelize::SourceTriangle>> {
+pub fn get_triangles(bytes: &[u8]) -> Option<Vec<crate::texel::leaves::SourceTriangle>> {
     let v = get_f32(bytes)?;
     if v.len() % 12 != 0 || v.iter().any(|x| !x.is_finite()) {
         return None;
     }
     Some(
         v.chunks_exact(12)
-            .map(|c| crate::voxelize::SourceTriangle {
+            .map(|c| crate::texel::leaves::SourceTriangle {
                 v: [[c[0], c[1], c[2]], [c[3], c[4], c[5]], [c[6], c[7], c[8]]],
                 albedo: [c[9], c[10], c[11]],
             })

@@ -5,7 +5,7 @@ use super::columns::{get_sorted_u32, get_triangles, put_f32, put_sorted_u32, put
 use super::container::{Reader, Writer};
 use crate::ellipsoid::StoredEllipsoid;
 use crate::error::{Error, Result};
-use crate::voxelize::{DensityMode, Leaf, Leaves, check_resolution};
+use crate::texel::leaves::{DensityMode, Leaf, Leaves, check_resolution};
 use glam::DVec3;
 use std::path::Path;
 
@@ -174,7 +174,7 @@ pub fn decode_sections(h: &LeavesHeader) -> Result<Leaves> {
     let limit = (h.resolution as u64).pow(3);
     let mut leaves = Vec::with_capacity(n);
     for i in 0..n {
-        let (x, y, z) = crate::voxelize::morton_decode(keys[i]);
+        let (x, y, z) = crate::texel::leaves::morton_decode(keys[i]);
         if (x.max(y).max(z) as u64) >= h.resolution as u64 || keys[i] as u64 >= limit {
             return Err(
                 r.section_error(&KEYS, format!("leaf {i}: key {} outside the grid", keys[i]))
@@ -219,7 +219,7 @@ pub fn decode_sections(h: &LeavesHeader) -> Result<Leaves> {
 }
 
 /// The optional source-triangle section: empty when absent.
-pub fn read_source(r: &Reader, id: &[u8; 4]) -> Result<Vec<crate::voxelize::SourceTriangle>> {
+pub fn read_source(r: &Reader, id: &[u8; 4]) -> Result<Vec<crate::texel::leaves::SourceTriangle>> {
     if !r.sections.iter().any(|s| &s.id == id) {
         return Ok(Vec::new());
     }

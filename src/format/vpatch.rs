@@ -4,8 +4,8 @@
 use super::columns::{get_u32, put_f32, put_u32};
 use super::container::{PREAMBLE_BYTES, Reader, Writer};
 use crate::error::{Error, Result};
-use crate::map::patch::Patch;
-use crate::map::{MAX_COORDINATE, MAX_TILE_SPAN, MapOptions, Patches};
+use crate::patches::patch::Patch;
+use crate::patches::{MAX_COORDINATE, MAX_TILE_SPAN, MapOptions, Patches};
 use glam::{DVec2, DVec3};
 use std::path::Path;
 

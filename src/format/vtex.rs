@@ -6,8 +6,9 @@
 use super::container::{PREAMBLE_BYTES, Reader, Writer};
 use crate::ellipsoid::{Ellipsoid, StoredEllipsoid};
 use crate::error::{Error, Result};
-use crate::octree::{FilterRule, Octree, Voxel, first_children};
-use crate::voxelize::check_resolution;
+use crate::texel::leaves::check_resolution;
+use crate::texel::octree::{FilterRule, Octree, Voxel, first_children};
+use crate::texel::{Phong, Texel};
 use bincode::{Decode, Encode};
 use glam::{DMat3, DQuat, DVec3};
 use std::f64::consts::PI;
@@ -39,31 +40,6 @@ pub const EXTINCTION: [u8; 4] = *b"KEXT";
 pub const NODE_BYTES: usize = 29;
 /// Largest apparent surface along a principal axis of a normalised ellipsoid (mean of 3 is 1).
 const SIGMA_MAX: f64 = 3.0;
-
-/// The per-texel shading defaults stored in the header (paper §3: Phong per texel).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Phong {
-    pub kd: f32,
-    pub ks: f32,
-    pub shininess: f32,
-}
-
-impl Default for Phong {
-    fn default() -> Self {
-        Phong {
-            kd: 1.0,
-            ks: 0.0,
-            shininess: 20.0,
-        }
-    }
-}
-
-/// A texel as stored: the octree and its shading defaults.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Texel {
-    pub octree: Octree,
-    pub phong: Phong,
-}
 
 fn config() -> impl bincode::config::Config {
     bincode::config::standard()
@@ -513,7 +489,7 @@ mod tests {
 #[cfg(test)]
 mod corruption {
     use super::*;
-    use crate::octree::{BuildOptions, bake};
+    use crate::filter::{BuildOptions, bake};
     use crate::voxelize::VoxelizeOptions;
 
     fn texel_bytes() -> (Texel, Vec<u8>) {
@@ -563,7 +539,7 @@ mod corruption {
             (b.resolution, b.rule, b.leaf_count, b.bounds)
         );
         assert_eq!(texel.phong, back.phong);
-        let dirs = crate::octree::hemisphere_directions(16);
+        let dirs = crate::math::hemisphere_directions(16);
         for (x, y) in a.nodes.iter().zip(&b.nodes) {
             assert_eq!(
                 x.rho.to_bits(),

@@ -479,7 +479,7 @@ fn check_indices(path: &Path, json: &gltf::json::Root) -> Result<()> {
                         Some(&format!("mesh {m} primitive {p}")),
                         format!(
                             "{} accessor {} does not exist (the file has {accessors})",
-                            crate::io::shown_str(&name),
+                            crate::text::shown_str(&name),
                             index.value()
                         ),
                     ));
@@ -628,7 +628,7 @@ pub(super) fn resolve_uri(path: &Path, place: &str, base: &Path, uri: &str) -> R
     let decoded = percent_decode(uri).ok_or_else(|| {
         bad(format!(
             "URI {:?} has invalid percent-encoding",
-            crate::io::shown_str(uri)
+            crate::text::shown_str(uri)
         ))
     })?;
     if decoded.contains(':') && !decoded.starts_with("./") {
@@ -636,7 +636,7 @@ pub(super) fn resolve_uri(path: &Path, place: &str, base: &Path, uri: &str) -> R
         if !scheme.contains('/') && scheme.len() > 1 {
             return Err(bad(format!(
                 "URI {:?}: only relative file paths and data: URIs are read",
-                crate::io::shown_str(&decoded)
+                crate::text::shown_str(&decoded)
             )));
         }
     }

@@ -88,8 +88,8 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
         r.map_err(|e| {
             mtl_warnings.borrow_mut().push(format!(
                 "{}: material library {}: {e}; using default colours",
-                crate::io::shown(path),
-                crate::io::shown(&mtl_path)
+                crate::text::shown(path),
+                crate::text::shown(&mtl_path)
             ));
             tobj::LoadError::OpenFileFailed
         })
@@ -213,7 +213,7 @@ fn material(
     images: &mut Vec<Image>,
     files: &mut Vec<PathBuf>,
 ) -> Result<Material> {
-    let place = format!("material {}", crate::io::shown_str(&m.name));
+    let place = format!("material {}", crate::text::shown_str(&m.name));
     let mut load = |statement: &str, srgb: bool| -> Result<Texture> {
         let (name, mut t) =
             texture_statement(statement).map_err(|why| Error::input(lib, Some(&place), why))?;
@@ -316,7 +316,7 @@ fn texture_statement(s: &str) -> std::result::Result<(String, Texture), String> 
             _ => {
                 return Err(format!(
                     "unknown texture option {}",
-                    crate::io::shown_str(option)
+                    crate::text::shown_str(option)
                 ));
             }
         }

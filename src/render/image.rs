@@ -169,7 +169,7 @@ pub fn merge(parts: &[(std::path::PathBuf, Band)]) -> Result<Image> {
                     "a part of a {}x{} image; {} is a part of {w}x{h}",
                     b.full.0,
                     b.full.1,
-                    crate::io::shown(first_path)
+                    crate::text::shown(first_path)
                 ),
             ));
         }

@@ -15,7 +15,7 @@
 //! by one node. Where a ray changes node the two shells differ by at most the error, a fraction
 //! of the footprint.
 
-use crate::map::patch::Patch;
+use crate::patches::patch::Patch;
 use glam::{DVec2, DVec3};
 
 /// A node stands for its patches where its error is at most this fraction of the cone's radius
@@ -138,7 +138,7 @@ pub fn build_trees(patches: &[Patch], first_shell: u32, nodes: &mut Vec<LodNode>
         let tol = 1e-6 * (1.0 + a.abs().max_element());
         (d1 - d1.round()).abs().max_element() < tol && (d1 - d2).abs().max_element() < tol
     };
-    let grids = crate::map::merge::rectangles(
+    let grids = crate::patches::merge::rectangles(
         patches,
         &all,
         |a, b| continues(a.st[1], b.st[0], a.st[2], b.st[3]),
@@ -346,8 +346,9 @@ const EMPTY: LodNode = LodNode {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::{MapOptions, build_patches, quad_grid_mesh};
+    use crate::map::{build_patches, quad_grid_mesh};
     use crate::math::Rng;
+    use crate::patches::MapOptions;
 
     /// A grid of `nx * ny` quads over a smooth hill, `tiles` per patch.
     fn hill(nx: u32, ny: u32, tiles: f64) -> Vec<Patch> {

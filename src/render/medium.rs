@@ -10,10 +10,10 @@
 //! `w` in [0, 1] is height. Octree cell `(x, y, z)` of level `m` covers
 //! `[x, x + 1] / 2^m` in `s`, `y` in `t`, `z` in `w` (of its tile).
 
-use crate::format::vtex::Texel;
 use crate::math::{Sym3, ceil, floor};
 use crate::render::shading::PhongParams;
-use crate::voxelize::SourceTriangle;
+use crate::texel::Texel;
+use crate::texel::leaves::SourceTriangle;
 use glam::DVec3;
 use rayon::prelude::*;
 use std::f64::consts::PI;
@@ -290,7 +290,7 @@ impl Default for Finders {
 impl RenderTexel {
     pub fn from_texel(texel: &Texel) -> RenderTexel {
         let t = &texel.octree;
-        let shape_is_sggx = t.rule != crate::octree::FilterRule::Neyret;
+        let shape_is_sggx = t.rule != crate::texel::octree::FilterRule::Neyret;
         // Node by node in parallel (each on its own, collected in order: the same bytes at any
         // thread count); a calibrated node's `E` found by binary search.
         let nodes = t
@@ -712,8 +712,8 @@ impl RenderTexel {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::format::vtex::Phong;
-    use crate::octree::{BuildOptions, bake};
+    use crate::filter::{BuildOptions, bake};
+    use crate::texel::Phong;
     use crate::voxelize::VoxelizeOptions;
     use std::path::Path;
 
@@ -731,7 +731,7 @@ pub(crate) mod tests {
         lawn_with_octree().0
     }
 
-    fn lawn_with_octree() -> (RenderTexel, crate::octree::Octree) {
+    fn lawn_with_octree() -> (RenderTexel, crate::texel::octree::Octree) {
         let mesh = crate::mesh::load(
             &Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures/samples/lawn.obj"),
         )

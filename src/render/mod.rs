@@ -12,11 +12,11 @@ pub mod trace;
 #[cfg(test)]
 mod tests {
     use crate::ellipsoid::Ellipsoid;
-    use crate::format::vtex::{Phong, Texel};
-    use crate::octree::{BuildOptions, build};
+    use crate::filter::{BuildOptions, build};
     use crate::render::scene;
     use crate::render::trace::{Image, Mode, RenderOptions, render};
-    use crate::voxelize::{DensityMode, Leaf, Leaves, morton_encode};
+    use crate::texel::leaves::{DensityMode, Leaf, Leaves, morton_encode};
+    use crate::texel::{Phong, Texel};
     use glam::{DMat3, DVec3};
     use std::path::Path;
 

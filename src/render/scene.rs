@@ -4,13 +4,14 @@
 //! Loading reads every file the scene names and builds the BVHs; tracing reads nothing.
 
 use crate::error::{Error, Result};
-use crate::format::vtex::Texel;
-use crate::map::merge::{is_affine, merge_affine};
-use crate::map::patch::Patch;
-use crate::map::{FLAG_DEGENERATE, MapOptions, build_patches};
+use crate::map::build_patches;
+use crate::patches::merge::{is_affine, merge_affine};
+use crate::patches::patch::Patch;
+use crate::patches::{FLAG_DEGENERATE, MapOptions};
 use crate::render::bvh::Bvh;
 use crate::render::medium::RenderTexel;
 use crate::render::shading::PhongParams;
+use crate::texel::Texel;
 use glam::{DVec2, DVec3, Vec3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
@@ -305,7 +306,7 @@ pub struct Triangle {
 pub struct Shell {
     pub patch: Patch,
     /// The patch's six faces, built once at load.
-    pub faces: crate::map::patch::ShellFaces,
+    pub faces: crate::patches::patch::ShellFaces,
     pub texel: u32,
     /// The material of the opaque base surface, if rendered.
     pub base: Option<u32>,
@@ -520,8 +521,8 @@ impl Source {
                     None,
                     format!(
                         "{:?} names the output of build step {:?}, which only `vtex build` knows",
-                        crate::io::shown_str(p),
-                        crate::io::shown_str(name)
+                        crate::text::shown_str(p),
+                        crate::text::shown_str(name)
                     ),
                 )
             }),
@@ -747,7 +748,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
                     Some(i),
                     format!(
                         "light {i}: unknown kind {:?}: expected \"directional\" or \"point\"",
-                        crate::io::shown_str(k)
+                        crate::text::shown_str(k)
                     ),
                 ));
             }
@@ -865,7 +866,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
                 files.push(file.clone());
                 crate::format::vtex::decode(&file, &bytes)?
             } else if let Some(s) = &t.sample {
-                crate::voxelize::check_resolution(t.resolution.unwrap_or(64))
+                crate::texel::leaves::check_resolution(t.resolution.unwrap_or(64))
                     .map_err(|e| where_(e.to_string()))?;
                 let (texel, sample_files) = bake_sample(&rel(s)?, t)?;
                 files.extend(sample_files);
@@ -1096,8 +1097,8 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
         crate::voxelize::check_bounds(lo, hi)?;
     }
     let density = match t.density.as_deref() {
-        None | Some("coverage") => crate::voxelize::DensityMode::Coverage,
-        Some("area") => crate::voxelize::DensityMode::Area,
+        None | Some("coverage") => crate::texel::leaves::DensityMode::Coverage,
+        Some("area") => crate::texel::leaves::DensityMode::Area,
         Some(other) => {
             return Err(Error::usage(format!(
                 "texel density {other:?}: expected \"coverage\" or \"area\""
@@ -1112,7 +1113,7 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
         solid: t.solid.unwrap_or(false),
         ..Default::default()
     };
-    let (octree, _) = crate::octree::bake(&mesh, &options, &Default::default())?;
+    let (octree, _) = crate::filter::bake(&mesh, &options, &Default::default())?;
     Ok((
         Texel {
             octree,
@@ -1125,7 +1126,7 @@ fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::patch::{Crossing, inside_intervals};
+    use crate::patches::patch::{Crossing, inside_intervals};
 
     #[test]
     fn named_files_are_the_files_loading_reads() {

@@ -23,8 +23,8 @@
 //! (pixel, sample, seed); the image does not depend on the thread count.
 
 use crate::error::{Error, Result};
-use crate::map::patch::{Crossing, Face, Patch, inside_intervals};
 use crate::math::{Rng, Sym3};
+use crate::patches::patch::{Crossing, Face, Patch, inside_intervals};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
 use crate::render::medium::{Finders, RenderTexel, Step, Taps};

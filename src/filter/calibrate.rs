@@ -25,7 +25,8 @@
 //! and the work is split by rayon over nodes, so the result does not depend on the thread count.
 
 use crate::math::Sym3;
-use crate::octree::{Octree, hemisphere_directions};
+use crate::math::hemisphere_directions;
+use crate::texel::octree::Octree;
 use glam::DVec3;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -1008,11 +1009,11 @@ mod tests {
     fn calibrated_nodes_transmit_like_their_triangles() {
         for (name, cyclic, bound) in [("lawn.obj", true, 0.05), ("bush.obj", false, 0.06)] {
             let leaves = crate::voxelize::fixture_leaves(name, 32, cyclic);
-            let options = crate::octree::BuildOptions {
+            let options = crate::filter::BuildOptions {
                 calibrate: false,
                 ..Default::default()
             };
-            let mut octree = crate::octree::build(&leaves, &options).expect("builds");
+            let mut octree = crate::filter::build(&leaves, &options).expect("builds");
             octree.extinction = calibrate_with(&octree, false).0;
             assert!(!octree.extinction.is_empty(), "{name}: nothing calibrated");
             let tris = triangles(&octree);
@@ -1100,15 +1101,15 @@ mod tests {
     /// direction, for the texel calibrated against chains, per cell, and filtered.
     #[test]
     fn chain_calibrated_levels_transmit_like_their_triangles_along_chains() {
-        use crate::format::vtex::Texel;
         use crate::render::medium::RenderTexel;
+        use crate::texel::Texel;
         for (name, cyclic) in [("lawn.obj", true), ("bush.obj", false)] {
             let leaves = crate::voxelize::fixture_leaves(name, 32, cyclic);
-            let options = crate::octree::BuildOptions {
+            let options = crate::filter::BuildOptions {
                 calibrate: false,
                 ..Default::default()
             };
-            let filtered = crate::octree::build(&leaves, &options).expect("builds");
+            let filtered = crate::filter::build(&leaves, &options).expect("builds");
             let tris = triangles(&filtered);
             let mut chains = filtered.clone();
             chains.extinction = calibrate_with(&filtered, true).0;

@@ -284,9 +284,10 @@ fn tolerance_of(patches: &[Patch]) -> Tol {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::{MapOptions, build_patches, quad_grid_mesh};
+    use crate::map::{build_patches, quad_grid_mesh};
     use crate::math::Rng;
     use crate::mesh::Mesh;
+    use crate::patches::MapOptions;
 
     fn patches_of(mesh: &Mesh, tiles: f64) -> Vec<Patch> {
         let options = MapOptions {

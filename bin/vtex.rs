@@ -383,7 +383,7 @@ fn emit(text: &str) {
     let mut out = std::io::stdout().lock();
     let mut written = Ok(());
     for line in text.split('\n') {
-        written = written.and_then(|_| writeln!(out, "{}", vtex::io::escaped(line)));
+        written = written.and_then(|_| writeln!(out, "{}", vtex::text::escaped(line)));
     }
     if written.and_then(|_| out.flush()).is_err() {
         std::process::exit(0);
@@ -393,7 +393,7 @@ fn emit(text: &str) {
 fn warn(common: &Common, warnings: &[String]) {
     if !common.quiet {
         for w in warnings {
-            eprintln!("vtex: warning: {}", vtex::io::escaped(w));
+            eprintln!("vtex: warning: {}", vtex::text::escaped(w));
         }
     }
 }
@@ -448,8 +448,8 @@ impl vtex::build::Observer for BuildLines {
         use vtex::build::Status;
         // Lines go above the spinners: stderr for diagnostics, stdout for the step lines.
         let say = |line: String| match &self.multi {
-            Some(m) => m.suspend(|| eprintln!("{}", vtex::io::escaped(&line))),
-            None => eprintln!("{}", vtex::io::escaped(&line)),
+            Some(m) => m.suspend(|| eprintln!("{}", vtex::text::escaped(&line))),
+            None => eprintln!("{}", vtex::text::escaped(&line)),
         };
         if self.explain {
             let verb = match r.status {
@@ -504,7 +504,7 @@ fn build(args: &BuildArgs, common: &Common) -> Result<()> {
         let kept: Vec<String> = c
             .kept
             .iter()
-            .map(|(p, why)| format!("kept {}: {why}", vtex::io::shown(p)))
+            .map(|(p, why)| format!("kept {}: {why}", vtex::text::shown(p)))
             .collect();
         warn(common, &kept);
         print_json_or(
@@ -816,7 +816,7 @@ fn parse() -> std::result::Result<Cli, ExitCode> {
             let first = first.strip_prefix("error: ").unwrap_or(first);
             eprintln!(
                 "vtex: error: {} (see vtex --help)",
-                vtex::io::shown_str(first)
+                vtex::text::shown_str(first)
             );
             Err(ExitCode::from(2))
         }

@@ -1,12 +1,17 @@
 #!/usr/bin/env bash
 # Run every fuzz target for RUNS executions (default 1,000,000) under a 2 GB RSS limit and a
-# 10 s per-input timeout, growing fuzz/corpus/TARGET; prints one summary line per target.
+# 10 s per-input timeout, growing fuzz/corpus/TARGET; prints one summary line per target. The
+# corpus is not in git: a target whose folder is missing starts from the seeds `seed_corpus`
+# writes from the committed fixtures.
 # Needs the nightly toolchain and cargo-fuzz (`cargo install cargo-fuzz`).
 set -euo pipefail
 cd "$(dirname "$0")"
 runs=${RUNS:-1000000}
 targets=${*:-leaves texel patches scene manifest mesh cache_entry image}
 cargo +nightly fuzz build -O
+for t in $targets; do
+    [ -d "corpus/$t" ] || { cargo run -q --release --bin seed_corpus > /dev/null; break; }
+done
 for t in $targets; do
     log=$(mktemp)
     start=$(date +%s)

@@ -488,9 +488,9 @@ fn converged_truth(
     tag: &str,
     world: bool,
 ) -> Result<(
-    crate::render::trace::Image,
+    crate::render::image::Image,
     f64,
-    crate::render::trace::Image,
+    crate::render::image::Image,
 )> {
     let mut halves = Vec::new();
     let mut fine = Vec::new();
@@ -520,7 +520,7 @@ fn converged_truth(
 
 /// vtex's render of `scene` at 1 spp and `TRUTH_SCALE` times the fidelity size (written to
 /// `scratch`, then removed), box-averaged down to the fidelity size as the truth is.
-fn fine_box(scene: &Path, scratch: &Path) -> Result<crate::render::trace::Image> {
+fn fine_box(scene: &Path, scratch: &Path) -> Result<crate::render::image::Image> {
     let params = crate::steps::RenderParams {
         spp: Some(1),
         width: Some(FIDELITY_SIZE * TRUTH_SCALE),
@@ -535,7 +535,7 @@ fn fine_box(scene: &Path, scratch: &Path) -> Result<crate::render::trace::Image>
 
 fn render_with(scene: &Path, out: &Path, params: &crate::steps::RenderParams) -> Result<Value> {
     let _ = std::fs::write("/proc/self/clear_refs", "5");
-    let source = crate::render::scene::Source::file(scene);
+    let source = crate::load::Source::file(scene);
     Ok(crate::steps::render(&source, out, params, &Silent)?.json)
 }
 
@@ -765,13 +765,12 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         };
         drop(fine);
         // The world-space truth, where a shell is curved (on affine ones it is the same).
-        let curved =
-            crate::render::scene::load_source(&crate::render::scene::Source::file(&scene))?
-                .scene
-                .shells
-                .iter()
-                .filter(|s| s.inverse.is_none())
-                .count();
+        let curved = crate::load::load_source(&crate::load::Source::file(&scene))?
+            .scene
+            .shells
+            .iter()
+            .filter(|s| s.inverse.is_none())
+            .count();
         let world = if curved > 0 {
             let (truth, noise, _) = converged_truth(&scene, &reseeded, &img, "truth-world", true)?;
             Some((truth, noise))
@@ -810,12 +809,12 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         // level's error however well it is read over the pixel.
         let pixel_level = {
             let lowered = dir.join(format!("{name}-pixel-level.toml"));
-            let bias = crate::render::scene::LOD_BIAS - (TRUTH_SCALE as f64).log2();
+            let bias = crate::render::settings::LOD_BIAS - (TRUTH_SCALE as f64).log2();
             crate::io::write_atomic(&lowered, format!("lod_bias = {bias}\n{text}").as_bytes())?;
             fine_box(&lowered, &img("pixel-level"))?
         };
         let pixel_level_vs_truth = crate::render::image::compare(&pixel_level, &truth)?;
-        let detail = |img: &crate::render::trace::Image| -> Result<Value> {
+        let detail = |img: &crate::render::image::Image| -> Result<Value> {
             let (rms, rms_truth, corr) = crate::render::image::detail_correlation(img, &truth)?;
             Ok(json!({ "rms": rms, "rms_reference": rms_truth, "correlation": corr }))
         };
@@ -832,7 +831,7 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
         let one_world = crate::render::image::compare(&vtex1, world_truth)?;
         // The error left once both are blurred by a Gaussian of 1 pixel: vtex's bias at
         // scales larger than a pixel, without the detail as large as one.
-        let blur = |img: &crate::render::trace::Image| {
+        let blur = |img: &crate::render::image::Image| {
             crate::render::image::kernel_average(
                 img,
                 1,
@@ -986,7 +985,7 @@ pub fn transmittance_by_level(
                                 w,
                                 t1 - t0,
                                 l as f64,
-                                crate::render::scene::Lookup::Trilinear,
+                                crate::render::medium::Lookup::Trilinear,
                             );
                             (-depth).exp()
                         })

@@ -38,14 +38,14 @@ pub fn scene(data: &[u8]) {
     let Ok(table) = text.parse::<toml::Table>() else {
         return;
     };
-    let source = crate::render::scene::Source {
+    let source = crate::load::Source {
         origin: nowhere("fuzz.toml"),
         inline: Some(table),
         dir: nowhere(""),
         outputs: Default::default(),
         frame: None,
     };
-    let _ = crate::render::scene::load_source(&source);
+    let _ = crate::load::load_source(&source);
 }
 
 /// A build manifest's text, parsed and checked.
@@ -186,7 +186,7 @@ pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
         })
         .collect(),
         "image" => {
-            let img = crate::render::trace::Image {
+            let img = crate::render::image::Image {
                 width: 3,
                 height: 2,
                 pixels: vec![[0.1, 0.5, 0.9]; 6],

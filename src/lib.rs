@@ -15,6 +15,7 @@ pub mod fuzz;
 pub mod inspect;
 pub mod io;
 pub mod limits;
+pub mod load;
 pub mod map;
 pub mod math;
 pub mod mesh;

@@ -790,7 +790,7 @@ pub fn map(input: &Path, texel: &Path, output: &Path, params: &MapParams) -> Res
 
 /// Render a loaded scene's source to `output`.
 pub fn render(
-    source: &crate::render::scene::Source,
+    source: &crate::load::Source,
     output: &Path,
     params: &RenderParams,
     progress: &dyn Progress,
@@ -856,7 +856,7 @@ pub fn render(
 
 /// One image, one frame (or the scene as it stands), whole or one band.
 fn render_one(
-    source: &crate::render::scene::Source,
+    source: &crate::load::Source,
     output: &Path,
     params: &RenderParams,
     progress: &dyn Progress,
@@ -868,7 +868,7 @@ fn render_one(
         IMAGE_EXT
     };
     crate::io::check_output(output, "output", exts, &[source.origin()])?;
-    let loaded = crate::render::scene::load_source(source)?;
+    let loaded = crate::load::load_source(source)?;
     let read: Vec<&Path> = loaded.files.iter().map(|f| f.as_path()).collect();
     crate::io::same_as_input(output, "output", &read)?;
     let scene = &loaded.scene;
@@ -910,7 +910,7 @@ fn render_one(
         None => crate::render::image::write(output, &image)?,
     };
     let seconds = start.elapsed().as_secs_f64();
-    let spp = options.spp.unwrap_or(scene.spp);
+    let spp = options.spp.unwrap_or(scene.settings.spp);
     let json = json!({
         "scene": source.origin().display().to_string(),
         "output": output.display().to_string(),
@@ -1127,14 +1127,14 @@ pub fn preview(texel: &Path, output: &Path, size: u32) -> Result<Outcome> {
         "texel".into(),
         toml::Value::Array(vec![toml::Value::Table(desc)]),
     );
-    let source = crate::render::scene::Source {
+    let source = crate::load::Source {
         origin: texel.to_path_buf(),
         inline: Some(table),
         dir: tmp.path().to_path_buf(),
         outputs: Default::default(),
         frame: None,
     };
-    let mut loaded = crate::render::scene::load_source(&source)?;
+    let mut loaded = crate::load::load_source(&source)?;
     let depth = octree.levels() as u32 - 1;
     let options = crate::render::trace::RenderOptions {
         width: Some(size),
@@ -1146,7 +1146,7 @@ pub fn preview(texel: &Path, output: &Path, size: u32) -> Result<Outcome> {
     };
     let mut panels = Vec::new();
     for level in (depth.min(2)..=depth).rev() {
-        loaded.scene.max_level = level as f64;
+        loaded.scene.settings.max_level = level as f64;
         let (mut img, _) =
             crate::render::trace::render(&loaded.scene, &options, &crate::progress::Silent)?;
         let res = 1u64 << level;

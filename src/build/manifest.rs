@@ -430,7 +430,7 @@ fn parse_step(
             let refs = match required("scene")? {
                 toml::Value::Table(table) => {
                     scene_table = Some(table.clone());
-                    crate::render::scene::step_references(table)
+                    crate::load::step_references(table)
                 }
                 v => {
                     let scene = input("scene", v)?;
@@ -440,7 +440,7 @@ fn parse_step(
                         Input::File(f) => std::fs::read_to_string(f)
                             .ok()
                             .and_then(|text| text.parse::<toml::Table>().ok())
-                            .map(|t| crate::render::scene::step_references(&t))
+                            .map(|t| crate::load::step_references(&t))
                             .unwrap_or_default(),
                         Input::Step(_) => Vec::new(),
                     };
@@ -599,7 +599,7 @@ fn parse_step(
         Kind::Map => Params::Map(MapParams::deserialize(params_of(t)?).map_err(bad_key)?),
         Kind::Render => {
             if let Some(table) = &scene_table {
-                crate::render::scene::check_table(table).map_err(|why| at(Some("scene"), why))?;
+                crate::load::check_table(table).map_err(|why| at(Some("scene"), why))?;
             }
             Params::Render(
                 RenderParams::deserialize(params_of(t)?).map_err(bad_key)?,

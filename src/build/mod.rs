@@ -480,13 +480,13 @@ fn scene_source(
     index: &BTreeMap<&str, &Step>,
     inline: Option<&toml::Table>,
     file: &Path,
-) -> crate::render::scene::Source {
+) -> crate::load::Source {
     let outputs = index
         .iter()
         .map(|(n, s)| (n.to_string(), s.outputs[0].clone()))
         .collect();
     match inline {
-        Some(table) => crate::render::scene::Source {
+        Some(table) => crate::load::Source {
             origin: m.path.clone(),
             inline: Some(table.clone()),
             dir: m.dir.clone(),
@@ -494,7 +494,7 @@ fn scene_source(
             frame: None,
         },
         None => {
-            let mut s = crate::render::scene::Source::file(file);
+            let mut s = crate::load::Source::file(file);
             s.outputs = outputs;
             s
         }
@@ -560,7 +560,7 @@ fn own_reads(
                 inline.as_ref(),
                 &input("scene").unwrap_or_default(),
             );
-            files.extend(crate::render::scene::named_files(&source)?);
+            files.extend(crate::load::named_files(&source)?);
         }
         Params::Filter(_) | Params::Compare(_) | Params::Montage | Params::Merge => {}
     }

@@ -1150,7 +1150,7 @@ mod tests {
                                 w,
                                 len,
                                 level as f64,
-                                crate::render::scene::Lookup::Trilinear,
+                                crate::render::medium::Lookup::Trilinear,
                             );
                             *m += (-depth).exp();
                         }

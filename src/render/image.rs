@@ -3,9 +3,16 @@
 //! through the `nv-flip` wrapper of NVIDIA's reference implementation) on the sRGB images.
 
 use crate::error::{Error, Result};
-use crate::render::trace::Image;
 use std::io::Cursor;
 use std::path::Path;
+
+/// A linear RGB image, rows top to bottom.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Image {
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<[f32; 3]>,
+}
 
 /// Linear to sRGB-encoded value in [0, 1].
 pub fn linear_to_srgb(x: f32) -> f32 {

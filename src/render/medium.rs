@@ -14,8 +14,9 @@ use crate::math::{Sym3, ceil, floor};
 use crate::render::shading::PhongParams;
 use crate::texel::Texel;
 use crate::texel::leaves::SourceTriangle;
-use glam::DVec3;
+use glam::{DVec3, Vec3};
 use rayon::prelude::*;
+use serde::Deserialize;
 use std::f64::consts::PI;
 
 /// Where an octree node's children are: the descent reads only these, so they are kept apart
@@ -709,6 +710,140 @@ impl RenderTexel {
     }
 }
 
+/// `rho sigma(w)` of step `s` of the path `a -> b`, read once as `lookup` reads the medium:
+/// the step's nearest cells, or trilinear at the step's middle (clamped to the occupied cells
+/// for `trilinear`). `finders` serves the interpolated reads; `None` (kept for `nearest`, which
+/// needs none) reads the nearest cells.
+#[inline]
+pub fn step_extinction(
+    texel: &RenderTexel,
+    lookup: Lookup,
+    s: &Step,
+    a: DVec3,
+    b: DVec3,
+    w: DVec3,
+    finders: Option<&mut Finders>,
+) -> f64 {
+    match (lookup, finders) {
+        (Lookup::Nearest, _) | (_, None) => blend_extinction(texel, s, w),
+        (Lookup::Trilinear | Lookup::Smooth, Some(finders)) => {
+            let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
+            let clamped = lookup == Lookup::Trilinear;
+            taps_extinction(texel, &texel.trilinear(p, s, clamped, finders), w)
+        }
+    }
+}
+
+/// Walk `a -> b` as a `lookup` reads the medium: `smooth` reaches into empty cells
+/// (`walk_filtered`), the others stay inside the cells that are not empty (`walk`).
+pub fn walk_as(
+    texel: &RenderTexel,
+    lookup: Lookup,
+    a: DVec3,
+    b: DVec3,
+    level: impl Fn(f64) -> f64,
+    visit: impl FnMut(&Step) -> bool,
+) -> u64 {
+    match lookup {
+        Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
+        Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),
+    }
+}
+
+/// The SGGX matrix of a step, its levels weighted by density (for `slab_factor`).
+#[inline]
+pub fn blend_sggx(texel: &RenderTexel, s: &Step) -> Sym3 {
+    let mut a = Sym3::ZERO;
+    for (n, weight) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
+        if let Some(i) = n {
+            let node = &texel.nodes[i as usize];
+            a.add_scaled(&Sym3(node.sggx.map(|x| x as f64)), weight * node.rho as f64);
+        }
+    }
+    a
+}
+
+/// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
+#[inline]
+pub fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
+    let e = |n: Option<u32>| n.map_or(0.0, |i| texel.nodes[i as usize].extinction(w));
+    match (s.coarse, s.fine) {
+        (c, f) if c == f || s.w_fine <= 0.0 => e(c),
+        (_, f) if s.w_fine >= 1.0 => e(f),
+        (c, f) => (1.0 - s.w_fine) * e(c) + s.w_fine * e(f),
+    }
+}
+
+/// `rho sigma(w)` of a sample's taps, before the scene's `tau`.
+#[inline]
+pub fn taps_extinction(texel: &RenderTexel, taps: &Taps, w: DVec3) -> f64 {
+    taps.iter()
+        .map(|(n, weight)| weight * texel.nodes[n as usize].extinction(w))
+        .sum()
+}
+
+/// What a sample of the medium reads from its taps, along unit texture direction `w`.
+pub struct Blend {
+    /// `rho sigma(w)`, before the scene's `tau`.
+    pub ext: f64,
+    /// The shape (`Q^-1` up to scale): the taps' shapes averaged as the texel's filter rule
+    /// averages children (`S` for the `sggx` rules, `Q^-1` for the paper's), each weighted by
+    /// its share of the extinction along `w`.
+    pub q_inv: Sym3,
+    /// Albedo, weighted likewise.
+    pub albedo: DVec3,
+}
+
+#[inline]
+pub fn blend(texel: &RenderTexel, taps: &Taps, w: DVec3) -> Blend {
+    // In f32, as the nodes are stored: up to 16 taps a step, each read once.
+    let w = w.as_vec3();
+    let mut shape = [0f32; 6];
+    let mut albedo = [0f32; 3];
+    let mut total = 0f32;
+    for (i, weight) in taps.iter() {
+        let node = &texel.nodes[i as usize];
+        let k = weight as f32 * node.extinction_f32(w);
+        if k > 0.0 {
+            for (a, s) in shape.iter_mut().zip(node.shape) {
+                *a += k * s;
+            }
+            for (a, s) in albedo.iter_mut().zip(node.albedo) {
+                *a += k * s;
+            }
+            total += k;
+        }
+    }
+    if total > 0.0 {
+        let a = Sym3(shape.map(|x| (x / total) as f64));
+        Blend {
+            ext: total as f64,
+            q_inv: if texel.shape_is_sggx { a.adjugate() } else { a },
+            albedo: Vec3::from_array(albedo).as_dvec3() / total as f64,
+        }
+    } else {
+        Blend {
+            ext: 0.0,
+            q_inv: Sym3::IDENTITY,
+            albedo: DVec3::ZERO,
+        }
+    }
+}
+
+/// How view rays read a level of the octree (formats/scene.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Lookup {
+    /// Trilinear interpolation between the 8 cells around the sample point, kept inside the
+    /// cells that are not empty.
+    Trilinear,
+    /// Trilinear interpolation everywhere, empty cells counting as zero: continuous across
+    /// the borders of empty space too, at 2-3 times the cost.
+    Smooth,
+    /// The cell holding the sample point.
+    Nearest,
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -1018,7 +1153,7 @@ pub(crate) mod tests {
                     let mut taps = Taps::new();
                     let finder = &mut finders.0[level as usize];
                     texel.push_trilinear(level, p, 1.0, own, finder, &mut taps);
-                    let got = crate::render::trace::taps_extinction(&texel, &taps, w);
+                    let got = crate::render::medium::taps_extinction(&texel, &taps, w);
                     let want = trilinear_reference(&texel, level, p, own, w);
                     assert!(
                         (got - want).abs() <= 1e-9 * want.max(1.0),
@@ -1038,7 +1173,7 @@ pub(crate) mod tests {
         let w = DVec3::new(0.6, 0.1, -0.7).normalize();
         let mut finders = Finders::new();
         let mut sample = |p: DVec3, step: &Step| {
-            crate::render::trace::taps_extinction(
+            crate::render::medium::taps_extinction(
                 &texel,
                 &texel.trilinear(p, step, false, &mut finders),
                 w,
@@ -1150,7 +1285,7 @@ pub(crate) mod tests {
                         walked += dense(s.f0, s.f1, 64);
                         let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
                         let taps = texel.trilinear(p, s, false, &mut finders);
-                        middle += crate::render::trace::taps_extinction(&texel, &taps, w)
+                        middle += crate::render::medium::taps_extinction(&texel, &taps, w)
                             * (s.f1 - s.f0)
                             * len;
                         true

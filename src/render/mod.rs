@@ -1,10 +1,12 @@
 //! `vtex render`: the compact cone tracer for texel scenes (paper §2.1, §3, §3.2).
 
 pub mod bvh;
+pub mod camera;
 pub mod image;
 pub mod lod;
 pub mod medium;
 pub mod scene;
+pub mod settings;
 pub mod shading;
 pub mod shadow_table;
 pub mod trace;
@@ -13,8 +15,8 @@ pub mod trace;
 mod tests {
     use crate::ellipsoid::Ellipsoid;
     use crate::filter::{BuildOptions, build};
-    use crate::render::scene;
-    use crate::render::trace::{Image, Mode, RenderOptions, render};
+    use crate::render::image::Image;
+    use crate::render::trace::{Mode, RenderOptions, render};
     use crate::texel::leaves::{DensityMode, Leaf, Leaves, morton_encode};
     use crate::texel::{Phong, Texel};
     use glam::{DMat3, DVec3};
@@ -84,7 +86,7 @@ mod tests {
     fn render_scene_in(dir: &Path, text: &str, threads: usize, mode: Mode) -> Image {
         let path = dir.join("scene.toml");
         std::fs::write(&path, text).expect("writes");
-        let scene = scene::load(&path).expect("scene loads");
+        let scene = crate::load::load(&path).expect("scene loads");
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -150,7 +152,9 @@ mod tests {
             "background = [1.0, 1.0, 1.0]\ntau = {tau}\n{CAMERA}\n[[texel]]\nmesh = \"plane.obj\"\ntexel = \"u.vtex\"\nheight = {h}\nbase = false\n"
         );
         let img = render_scene(d, &text, 2);
-        let cam = scene::load(&d.join("scene.toml")).expect("loads").camera;
+        let cam = crate::load::load(&d.join("scene.toml"))
+            .expect("loads")
+            .camera;
         let mut checked = 0;
         for y in 0..img.height {
             for x in 0..img.width {

@@ -16,9 +16,9 @@
 //! shadow rays read it.
 
 use crate::math::floor;
+use crate::render::medium::Lookup;
 use crate::render::medium::{Finders, RenderTexel, Step};
-use crate::render::scene::Lookup;
-use crate::render::trace::{step_extinction, walk_as};
+use crate::render::medium::{step_extinction, walk_as};
 use glam::DVec3;
 use rayon::prelude::*;
 

@@ -27,8 +27,12 @@ use crate::math::{Rng, Sym3};
 use crate::patches::patch::{Crossing, Face, Patch, inside_intervals};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
-use crate::render::medium::{Finders, RenderTexel, Step, Taps};
-use crate::render::scene::{Footprint, LightKind, Lookup, Opaque, Scene, ShellItem, Triangle};
+use crate::render::image::Image;
+use crate::render::medium::{
+    Blend, Finders, Lookup, RenderTexel, Step, Taps, blend, blend_sggx, step_extinction, walk_as,
+};
+use crate::render::scene::{LightKind, Opaque, Scene, ShellItem, Triangle};
+use crate::render::settings::Footprint;
 use crate::render::shading::{PhongParams, phong, reflectance_fast};
 use crate::render::shadow_table::{self, DepthTable};
 use glam::{DMat3, DVec2, DVec3, Vec3};
@@ -65,10 +69,6 @@ const HOT_SPOT_END: f64 = 6.9;
 /// figure 4 bush this cuts 11% of the voxel steps and changes the image by RMSE 0.0002).
 const SHADOW_DEPTH_MAX: f64 = 5.0;
 
-/// The scene's `tail_lod` by default: where less than a tenth of the light is left along a view
-/// ray, the rest of it is read coarser (`tail_coarsening`).
-pub const DEFAULT_TAIL_LOD: f64 = 0.1;
-
 /// How many levels coarser a view ray walks where its transmittance `t` is under `tail`: one per
 /// decade below it (0 at `tail`, continuous, 2 at the cut-off `T_MIN` for the default 0.1).
 /// What is left there adds at most `t` times the brightest light to the pixel, so its error
@@ -76,11 +76,6 @@ pub const DEFAULT_TAIL_LOD: f64 = 0.1;
 fn tail_coarsening(t: f64, tail: f64) -> f64 {
     if t < tail { (tail / t).log10() } else { 0.0 }
 }
-
-/// The scene's `hot_spot` by default: the correlation length of the view and light paths, in
-/// leaf voxels (fitted on the four fitted `bench fidelity` views at 1 and 16 spp among 2, 3, 4,
-/// 6 and 16; formats/scene.md).
-pub const DEFAULT_HOT_SPOT: f64 = 3.0;
 
 /// The hot spot: the share of a shadow ray's extinction between world distances `s0` and `s1`
 /// from a texel point that the view ray, which reached the point through a gap, has not
@@ -161,14 +156,6 @@ pub struct RenderOptions {
     pub rows: Option<(u32, u32)>,
     /// A shift of every sample position, in pixels (a camera moved by a sub-pixel amount).
     pub offset: (f64, f64),
-}
-
-/// A linear RGB image, rows top to bottom.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Image {
-    pub width: u32,
-    pub height: u32,
-    pub pixels: Vec<[f32; 3]>,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -434,7 +421,7 @@ impl<'a> Tracer<'a> {
     /// first `MAX_TABLES` such pairs), levels within `shadow_table::max_level`'s budget.
     fn with_shadow_tables(mut self, samples: u64) -> Tracer<'a> {
         let s = self.scene;
-        if self.mode != Mode::Volume || !s.shadows || !s.shadow_tables {
+        if self.mode != Mode::Volume || !s.settings.shadows || !s.settings.shadow_tables {
             return self;
         }
         let lights = s.lights.len();
@@ -562,7 +549,7 @@ impl<'a> Tracer<'a> {
         let lod = if self.mode.is_reference() {
             0.0
         } else {
-            s.shell_lod
+            s.settings.shell_lod
         };
         let (of, inv) = (o.as_vec3(), Vec3::ONE / d.as_vec3());
         s.shell_bvh.walk(of, d.as_vec3(), tm, |item, limit| {
@@ -666,12 +653,13 @@ impl<'a> Tracer<'a> {
     /// The fractional octree level for a cone of world radius `r` in a shell whose texture
     /// space has scale `kappa` (texture length per world length).
     fn level(&self, r: f64, kappa: f64) -> f64 {
-        (-(2.0 * r * kappa).max(1e-300).log2() + self.scene.lod_bias).min(self.scene.max_level)
+        (-(2.0 * r * kappa).max(1e-300).log2() + self.scene.settings.lod_bias)
+            .min(self.scene.settings.max_level)
     }
 
     /// Transmittance from `q.x` toward a light at distance `q.dist` along `q.l`.
     fn shadow(&self, q: &ShadowRay, scratch: &mut ShadowScratch, stats: &mut RenderStats) -> f64 {
-        if !self.scene.shadows {
+        if !self.scene.settings.shadows {
             return 1.0;
         }
         let ShadowRay {
@@ -697,7 +685,7 @@ impl<'a> Tracer<'a> {
         // cost the bush views 40-90% for 1-2% of RMSE, formats/scene.md).
         let lookup = match view {
             Some(_) => Lookup::Nearest,
-            None => self.scene.shadow_lookup,
+            None => self.scene.settings.shadow_lookup,
         };
         // The world distance the ray leaves out: `shadow_skip` leaf voxels times the slab
         // factor, so that the surface the light leaves, smeared over a voxel or two by the
@@ -709,12 +697,12 @@ impl<'a> Tracer<'a> {
                 let shell = &self.scene.shells[sh as usize];
                 let leaf = 1.0 / (1u64 << self.scene.texels[shell.texel as usize].depth) as f64;
                 let scale = frame_at(self.frames[sh as usize].as_ref(), &shell.patch, uvw).scale();
-                let ell = self.scene.hot_spot * leaf / scale;
+                let ell = self.scene.settings.hot_spot * leaf / scale;
                 let hot = match view {
                     Some(v) if ell > 0.0 => l.cross(v).length() / ell,
                     _ => f64::INFINITY,
                 };
-                (self.scene.shadow_skip * slab * leaf / scale, hot)
+                (self.scene.settings.shadow_skip * slab * leaf / scale, hot)
             }
             _ => (0.0, f64::INFINITY),
         };
@@ -742,7 +730,7 @@ impl<'a> Tracer<'a> {
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
             let frame = frame_at(self.frames[iv.shell as usize].as_ref(), &shell.patch, mid);
             let kappa = footprint_scale(&frame, l);
-            let lambda = self.level(r, kappa) + self.scene.shadow_lod_bias;
+            let lambda = self.level(r, kappa) + self.scene.settings.shadow_lod_bias;
             // Leave out the first `skip_t` of the ray (the shading point's own surface).
             let start = if iv.t1 <= skip_t {
                 1.0
@@ -994,7 +982,7 @@ impl<'a> Tracer<'a> {
                     x,
                     l,
                     dist,
-                    r: match self.scene.shadow_footprint {
+                    r: match self.scene.settings.shadow_footprint {
                         // (`n . v` above 0.01: a footprint at most 100 times the cone's area)
                         Footprint::Surface => r * (n.dot(l) / n.dot(v).max(1e-2)).sqrt(),
                         Footprint::Cone => r,
@@ -1080,12 +1068,12 @@ impl<'a> Tracer<'a> {
             let dt = iv.t1 - iv.t0;
             let tau = s.tau;
             let shadow_scratch = &mut scratch.shadow;
-            let lookup = s.lookup;
+            let lookup = s.settings.lookup;
             let finders = &mut scratch.finders;
             finders.reset();
             // The ray's tail (under `tail_lod` of the light left) is walked coarser, by a level
             // set as the transmittance falls (read by `level`, below).
-            let tail = s.tail_lod;
+            let tail = s.settings.tail_lod;
             let coarser = Cell::new(tail_coarsening(transmittance, tail));
             let visit = |step: &Step| {
                 // The medium at the step's middle: the nearest cells, or trilinear (but in the
@@ -1251,45 +1239,6 @@ impl<'a> Tracer<'a> {
     }
 }
 
-/// `rho sigma(w)` of step `s` of the path `a -> b`, read once as `lookup` reads the medium:
-/// the step's nearest cells, or trilinear at the step's middle (clamped to the occupied cells
-/// for `trilinear`). `finders` serves the interpolated reads; `None` (kept for `nearest`, which
-/// needs none) reads the nearest cells.
-pub(crate) fn step_extinction(
-    texel: &RenderTexel,
-    lookup: Lookup,
-    s: &Step,
-    a: DVec3,
-    b: DVec3,
-    w: DVec3,
-    finders: Option<&mut Finders>,
-) -> f64 {
-    match (lookup, finders) {
-        (Lookup::Nearest, _) | (_, None) => blend_extinction(texel, s, w),
-        (Lookup::Trilinear | Lookup::Smooth, Some(finders)) => {
-            let p = a + (b - a) * (0.5 * (s.f0 + s.f1));
-            let clamped = lookup == Lookup::Trilinear;
-            taps_extinction(texel, &texel.trilinear(p, s, clamped, finders), w)
-        }
-    }
-}
-
-/// Walk `a -> b` as a `lookup` reads the medium: `smooth` reaches into empty cells
-/// (`walk_filtered`), the others stay inside the cells that are not empty (`walk`).
-pub(crate) fn walk_as(
-    texel: &RenderTexel,
-    lookup: Lookup,
-    a: DVec3,
-    b: DVec3,
-    level: impl Fn(f64) -> f64,
-    visit: impl FnMut(&Step) -> bool,
-) -> u64 {
-    match lookup {
-        Lookup::Smooth => texel.walk_filtered(a, b, level, visit),
-        Lookup::Nearest | Lookup::Trilinear => texel.walk(a, b, level, visit),
-    }
-}
-
 /// How many shading points a step of texture length `span` through cells of side `voxel` (the
 /// wanted one) gets: one per voxel diagonal of its length, the longest chord a voxel has, so
 /// that a step through one wanted voxel is shaded once however it crosses it, and one through
@@ -1325,84 +1274,6 @@ fn slab_factor(s: &Sym3, j_inv: &DMat3, l: DVec3) -> f64 {
     }
 }
 
-/// The SGGX matrix of a step, its levels weighted by density (for `slab_factor`).
-fn blend_sggx(texel: &RenderTexel, s: &Step) -> Sym3 {
-    let mut a = Sym3::ZERO;
-    for (n, weight) in [(s.coarse, 1.0 - s.w_fine), (s.fine, s.w_fine)] {
-        if let Some(i) = n {
-            let node = &texel.nodes[i as usize];
-            a.add_scaled(&Sym3(node.sggx.map(|x| x as f64)), weight * node.rho as f64);
-        }
-    }
-    a
-}
-
-/// `rho sigma(w)` of a step, blended between its coarse and fine nodes.
-#[inline]
-fn blend_extinction(texel: &RenderTexel, s: &Step, w: DVec3) -> f64 {
-    let e = |n: Option<u32>| n.map_or(0.0, |i| texel.nodes[i as usize].extinction(w));
-    match (s.coarse, s.fine) {
-        (c, f) if c == f || s.w_fine <= 0.0 => e(c),
-        (_, f) if s.w_fine >= 1.0 => e(f),
-        (c, f) => (1.0 - s.w_fine) * e(c) + s.w_fine * e(f),
-    }
-}
-
-/// `rho sigma(w)` of a sample's taps, before the scene's `tau`.
-#[inline]
-pub(crate) fn taps_extinction(texel: &RenderTexel, taps: &Taps, w: DVec3) -> f64 {
-    taps.iter()
-        .map(|(n, weight)| weight * texel.nodes[n as usize].extinction(w))
-        .sum()
-}
-
-/// What a sample of the medium reads from its taps, along unit texture direction `w`.
-struct Blend {
-    /// `rho sigma(w)`, before the scene's `tau`.
-    ext: f64,
-    /// The shape (`Q^-1` up to scale): the taps' shapes averaged as the texel's filter rule
-    /// averages children (`S` for the `sggx` rules, `Q^-1` for the paper's), each weighted by
-    /// its share of the extinction along `w`.
-    q_inv: Sym3,
-    /// Albedo, weighted likewise.
-    albedo: DVec3,
-}
-
-fn blend(texel: &RenderTexel, taps: &Taps, w: DVec3) -> Blend {
-    // In f32, as the nodes are stored: up to 16 taps a step, each read once.
-    let w = w.as_vec3();
-    let mut shape = [0f32; 6];
-    let mut albedo = [0f32; 3];
-    let mut total = 0f32;
-    for (i, weight) in taps.iter() {
-        let node = &texel.nodes[i as usize];
-        let k = weight as f32 * node.extinction_f32(w);
-        if k > 0.0 {
-            for (a, s) in shape.iter_mut().zip(node.shape) {
-                *a += k * s;
-            }
-            for (a, s) in albedo.iter_mut().zip(node.albedo) {
-                *a += k * s;
-            }
-            total += k;
-        }
-    }
-    if total > 0.0 {
-        let a = Sym3(shape.map(|x| (x / total) as f64));
-        Blend {
-            ext: total as f64,
-            q_inv: if texel.shape_is_sggx { a.adjugate() } else { a },
-            albedo: Vec3::from_array(albedo).as_dvec3() / total as f64,
-        }
-    } else {
-        Blend {
-            ext: 0.0,
-            q_inv: Sym3::IDENTITY,
-            albedo: DVec3::ZERO,
-        }
-    }
-}
-
 /// Render the scene.
 pub fn render(
     scene: &Scene,
@@ -1422,7 +1293,7 @@ pub fn render(
             "image size {width}x{height}: expected 1..16384 each"
         )));
     }
-    let spp = options.spp.unwrap_or(scene.spp);
+    let spp = options.spp.unwrap_or(scene.settings.spp);
     if spp == 0 || spp > 65536 {
         return Err(Error::usage(format!("spp {spp}: expected 1..65536")));
     }
@@ -1463,7 +1334,8 @@ pub fn render(
                 for x in 0..width {
                     let mut sum = DVec3::ZERO;
                     let pixel = y as u64 * width as u64 + x as u64;
-                    let mut rng = Rng::new(scene.seed ^ pixel.wrapping_mul(0xD134_2543_DE82_EF95));
+                    let mut rng =
+                        Rng::new(scene.settings.seed ^ pixel.wrapping_mul(0xD134_2543_DE82_EF95));
                     for k in 0..spp {
                         let (jx, jy) = if spp == 1 {
                             (0.5, 0.5)
@@ -1568,7 +1440,7 @@ mod tests {
                 d.join("square.obj").display()
             );
             std::fs::write(d.join("s.toml"), text).unwrap();
-            let scene = crate::render::scene::load(&d.join("s.toml")).expect("loads");
+            let scene = crate::load::load(&d.join("s.toml")).expect("loads");
             let tracer = Tracer::new(&scene, mode).expect("tracer");
             let (mut worst, mut hits) = (0f64, 0);
             let mut ivs = Vec::new();

@@ -1,0 +1,603 @@
+//! Loading a scene (`formats/scene.md`): camera, lights, background, optical-depth scale, opaque
+//! meshes, and texel surfaces — patch sets from `vtex map`, or a base mesh and a texel mapped on
+//! the fly, or a sample mesh baked on the fly. Relative paths resolve from the scene's folder.
+//! Loading reads every file the scene names, runs what the scene asks to bake or map, and hands
+//! `render` a `Scene`; tracing reads nothing.
+
+mod desc;
+
+use crate::error::{Error, Result};
+use crate::map::build_patches;
+use crate::patches::patch::Patch;
+use crate::patches::{FLAG_DEGENERATE, MapOptions, Patches};
+use crate::render::camera::Camera;
+use crate::render::scene::{Content, Light, LightKind, Material, Scene, Surfaces, Triangle};
+use crate::render::settings::RenderSettings;
+use crate::render::shading::PhongParams;
+use crate::texel::Texel;
+use desc::{CameraDesc, LightDesc, MeshDesc, SceneFile, TexelDesc, at_frame};
+use glam::{DVec2, DVec3, Vec3};
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+fn v3(a: [f64; 3]) -> DVec3 {
+    DVec3::from_array(a)
+}
+
+fn check_finite(path: &Path, what: &str, values: &[f64]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::input(
+            path,
+            None,
+            format!("{what}: expected finite numbers, got {values:?}"),
+        ))
+    }
+}
+
+/// Where a scene comes from: a scene file, or a scene table inside a build manifest. Relative
+/// paths resolve from `dir`; a path written `@NAME` is the output of build step `NAME`, looked up
+/// in `outputs` (empty outside `vtex build`).
+#[derive(Debug, Clone)]
+pub struct Source {
+    /// The file that holds the scene (named in messages).
+    pub origin: PathBuf,
+    /// The scene table when it is inline in a manifest; `None` reads `origin`.
+    pub inline: Option<toml::Table>,
+    pub dir: PathBuf,
+    pub outputs: std::collections::BTreeMap<String, PathBuf>,
+    /// The frame to render: keyframed camera and light values are taken at it, and it joins
+    /// the sampling seed. `None`: the values the scene gives outside its keys.
+    pub frame: Option<i64>,
+}
+
+impl Source {
+    /// A scene file, its paths relative to its own folder.
+    pub fn file(path: &Path) -> Source {
+        Source {
+            origin: path.to_path_buf(),
+            inline: None,
+            dir: crate::io::parent_dir(path).to_path_buf(),
+            outputs: Default::default(),
+            frame: None,
+        }
+    }
+
+    pub fn origin(&self) -> &Path {
+        &self.origin
+    }
+
+    /// A path the scene names, resolved.
+    fn resolve(&self, p: &str) -> Result<PathBuf> {
+        match p.strip_prefix('@') {
+            Some(name) => self.outputs.get(name).cloned().ok_or_else(|| {
+                Error::input(
+                    &self.origin,
+                    None,
+                    format!(
+                        "{:?} names the output of build step {:?}, which only `vtex build` knows",
+                        crate::text::shown_str(p),
+                        crate::text::shown_str(name)
+                    ),
+                )
+            }),
+            None => Ok(self.dir.join(p)),
+        }
+    }
+}
+
+/// A loaded scene and every file that loading it read (the scene file, meshes and their
+/// material libraries and buffers, patch sets, texels, samples): what `render --depfile`
+/// lists and what `vtex build` hashes.
+pub struct Loaded {
+    pub scene: Scene,
+    pub files: Vec<PathBuf>,
+}
+
+/// Load a scene file and everything it names.
+pub fn load(path: &Path) -> Result<Scene> {
+    Ok(load_source(&Source::file(path))?.scene)
+}
+
+/// The `@NAME` build-step references a scene table makes (its texels' and meshes' paths).
+pub fn step_references(table: &toml::Table) -> Vec<String> {
+    let mut out = Vec::new();
+    let strings = |v: &toml::Value, keys: &[&str], out: &mut Vec<String>| {
+        if let Some(t) = v.as_table() {
+            for k in keys {
+                if let Some(name) = t
+                    .get(*k)
+                    .and_then(|x| x.as_str())
+                    .and_then(|x| x.strip_prefix('@'))
+                {
+                    out.push(name.to_string());
+                }
+            }
+        }
+    };
+    for (list, keys) in [
+        ("texel", &["patches", "mesh", "texel", "sample"][..]),
+        ("mesh", &["path"][..]),
+    ] {
+        if let Some(items) = table.get(list).and_then(|v| v.as_array()) {
+            for item in items {
+                strings(item, keys, &mut out);
+            }
+        }
+    }
+    out
+}
+
+/// A scene's description, and its file's text (empty for an inline scene: errors then have no
+/// line); the file joins `files`.
+fn read_desc(source: &Source, files: &mut Vec<PathBuf>) -> Result<(SceneFile, String)> {
+    let path = source.origin();
+    match &source.inline {
+        Some(table) => Ok((
+            SceneFile::deserialize(toml::Value::Table(table.clone()))
+                .map_err(|e| Error::input(path, None, format!("scene: {}", e.message().trim())))?,
+            String::new(),
+        )),
+        None => {
+            let text = crate::io::read_input_text(path)?;
+            files.push(path.to_path_buf());
+            let parsed =
+                toml::from_str(&text).map_err(|e| crate::error::toml_error(path, &text, &e))?;
+            Ok((parsed, text))
+        }
+    }
+}
+
+/// Check an inline scene table's keys and their types as loading it would, without reading
+/// anything it names (`vtex build` refuses a bad one before any step runs).
+pub fn check_table(table: &toml::Table) -> std::result::Result<(), String> {
+    SceneFile::deserialize(toml::Value::Table(table.clone()))
+        .map(drop)
+        .map_err(|e| format!("scene: {}", e.message().trim()))
+}
+
+/// Every file that loading the scene reads (what `Loaded::files` lists once it has loaded),
+/// found without loading texels or baking samples: the scene file, the meshes it names with
+/// their material libraries, textures and buffers, its patch sets with the texel each names,
+/// and its texels. What `vtex build` may hash when a cache entry lists a scene's reads.
+pub fn named_files(source: &Source) -> Result<Vec<PathBuf>> {
+    let mut files = Vec::new();
+    let (desc, _) = read_desc(source, &mut files)?;
+    let rel = |p: &str| source.resolve(p);
+    let mesh = |p: &str, files: &mut Vec<PathBuf>| -> Result<()> {
+        files.extend(crate::mesh::load(&rel(p)?)?.files);
+        Ok(())
+    };
+    for m in &desc.mesh {
+        mesh(&m.path, &mut files)?;
+    }
+    for t in &desc.texel {
+        if let Some(p) = &t.patches {
+            let file = rel(p)?;
+            let set = crate::format::vpatch::decode(&file, &crate::io::read_input(&file)?)?;
+            files.push(crate::io::parent_dir(&file).join(&set.texel.path));
+            files.push(file);
+        }
+        if let Some(m) = &t.mesh {
+            mesh(m, &mut files)?;
+        }
+        if let Some(tx) = &t.texel {
+            files.push(rel(tx)?);
+        }
+        if let Some(s) = &t.sample {
+            mesh(s, &mut files)?;
+        }
+    }
+    Ok(files)
+}
+
+/// Load a scene from its source, with everything it names.
+pub fn load_source(source: &Source) -> Result<Loaded> {
+    let path = source.origin();
+    let mut files = Vec::new();
+    // The file's text, to give semantic errors a line (empty for an inline scene).
+    let (mut desc, text) = read_desc(source, &mut files)?;
+    let at = Place { path, text: &text };
+    if let Some(f) = source.frame {
+        at_frame(&mut desc, f as f64)
+            .map_err(|(table, index, why)| at.error(&table, index, why))?;
+    }
+    let camera = camera(&desc.camera, &at)?;
+    let lights = lights(&desc.light, &at)?;
+    let settings = settings(&desc, source.frame, path)?;
+    let (mut materials, triangles) = opaque_meshes(&desc.mesh, source, &mut files)?;
+    let mut surfaces = Surfaces::default();
+    for (i, t) in desc.texel.iter().enumerate() {
+        let base = t.base.unwrap_or(true).then(|| {
+            materials.push(Material {
+                color: v3(t.base_color.unwrap_or([0.25, 0.22, 0.18])),
+                phong: PhongParams {
+                    kd: 1.0,
+                    ks: 0.0,
+                    shininess: 20.0,
+                },
+            });
+            materials.len() as u32 - 1
+        });
+        let where_ = |why: String| at.error("texel", Some(i), format!("texel {i}: {why}"));
+        let (patches, texel) = texel_surface(t, source, &mut files, &where_)?;
+        surfaces.add(
+            patches,
+            &texel,
+            base,
+            desc.merge_shells.unwrap_or(true),
+            settings.shell_lod,
+        );
+    }
+    let background = v3(desc.background.unwrap_or([0.0; 3]));
+    let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
+    let tau = desc.tau.unwrap_or(1.0);
+    check_finite(
+        path,
+        "background, ambient, tau",
+        &[background.to_array(), ambient.to_array(), [tau; 3]].concat(),
+    )?;
+    if tau < 0.0 {
+        return Err(Error::input(
+            path,
+            None,
+            format!("tau {tau}: expected >= 0"),
+        ));
+    }
+    let content = Content {
+        camera,
+        lights,
+        background,
+        ambient,
+        tau,
+        materials,
+        triangles,
+        surfaces,
+    };
+    Ok(Loaded {
+        scene: Scene::assemble(content, settings),
+        files,
+    })
+}
+
+/// Where a semantic error of a scene points: the scene, and its table's line in the file.
+struct Place<'a> {
+    path: &'a Path,
+    /// The file's text (empty for an inline scene: errors then have no line).
+    text: &'a str,
+}
+
+impl Place<'_> {
+    /// An error about `table` (the `index`th of an array of tables, if given).
+    fn error(&self, table: &str, index: Option<usize>, why: String) -> Error {
+        let line = crate::error::toml_table_line(self.text, table, index).map(|l| l.to_string());
+        Error::input(self.path, line.as_deref(), why)
+    }
+}
+
+/// The camera a `[camera]` table describes, checked.
+fn camera(c: &CameraDesc, at: &Place) -> Result<Camera> {
+    let up = c.up.unwrap_or([0.0, 0.0, 1.0]);
+    check_finite(at.path, "camera", &[c.eye, c.target, up].concat())?;
+    let fov = c.fov.unwrap_or(40.0);
+    if !(fov > 0.0 && fov < 179.0) {
+        return Err(at.error(
+            "camera",
+            None,
+            format!("camera fov {fov}: expected degrees in (0, 179)"),
+        ));
+    }
+    let forward = (v3(c.target) - v3(c.eye)).normalize_or_zero();
+    let right = forward.cross(v3(up)).normalize_or_zero();
+    if forward == DVec3::ZERO || right == DVec3::ZERO {
+        return Err(at.error(
+            "camera",
+            None,
+            "camera: eye equals target, or up is parallel to the view".into(),
+        ));
+    }
+    let width = c.width.unwrap_or(444);
+    let height = c.height.unwrap_or(444);
+    if width == 0 || height == 0 || width > 16384 || height > 16384 {
+        return Err(at.error(
+            "camera",
+            None,
+            format!("camera size {width}x{height}: expected 1..16384 each"),
+        ));
+    }
+    Ok(Camera {
+        eye: v3(c.eye),
+        forward,
+        right,
+        up: right.cross(forward),
+        tan_half_fov: (fov.to_radians() / 2.0).tan(),
+        width,
+        height,
+    })
+}
+
+/// The lights of the `[[light]]` tables, checked; a directional light stored as the direction
+/// toward it.
+fn lights(descs: &[LightDesc], at: &Place) -> Result<Vec<Light>> {
+    let mut lights = Vec::new();
+    for (i, l) in descs.iter().enumerate() {
+        let color = v3(l.color.unwrap_or([1.0; 3]));
+        let intensity = l.intensity.unwrap_or(1.0);
+        check_finite(
+            at.path,
+            &format!("light {i}"),
+            &[color.x, color.y, color.z, intensity],
+        )?;
+        let refuse = |why: String| Err(at.error("light", Some(i), format!("light {i}: {why}")));
+        let kind = match (l.kind.as_str(), l.direction, l.position) {
+            ("directional", Some(d), _) => {
+                check_finite(at.path, &format!("light {i} direction"), &d)?;
+                let d = v3(d).normalize_or_zero();
+                if d == DVec3::ZERO {
+                    return refuse("direction is zero".into());
+                }
+                // The file gives the direction the light travels; store the way toward it.
+                LightKind::Directional(-d)
+            }
+            ("point", _, Some(p)) => {
+                check_finite(at.path, &format!("light {i} position"), &p)?;
+                LightKind::Point(v3(p))
+            }
+            ("directional", None, _) => {
+                return refuse("a directional light needs `direction`".into());
+            }
+            ("point", _, None) => return refuse("a point light needs `position`".into()),
+            (k, _, _) => {
+                return refuse(format!(
+                    "unknown kind {:?}: expected \"directional\" or \"point\"",
+                    crate::text::shown_str(k)
+                ));
+            }
+        };
+        lights.push(Light {
+            kind,
+            radiance: color * intensity,
+        });
+    }
+    Ok(lights)
+}
+
+/// The render settings the scene gives, defaults elsewhere, checked; a frame gets its own
+/// noise, the same wherever and in whatever order it is rendered.
+fn settings(desc: &SceneFile, frame: Option<i64>, path: &Path) -> Result<RenderSettings> {
+    let d = RenderSettings::default();
+    let seed = desc.seed.unwrap_or(d.seed);
+    let settings = RenderSettings {
+        spp: desc.camera.spp.or(desc.spp).unwrap_or(d.spp),
+        seed: match frame {
+            Some(f) => seed ^ (f as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            None => seed,
+        },
+        lod_bias: desc.lod_bias.unwrap_or(d.lod_bias),
+        max_level: desc.max_level.unwrap_or(d.max_level),
+        shadows: desc.shadows.unwrap_or(d.shadows),
+        shadow_tables: desc.shadow_tables.unwrap_or(d.shadow_tables),
+        shadow_lod_bias: desc.shadow_lod_bias.unwrap_or(d.shadow_lod_bias),
+        shadow_skip: desc.shadow_skip.unwrap_or(d.shadow_skip),
+        lookup: desc.lookup.unwrap_or(d.lookup),
+        shadow_lookup: desc.shadow_lookup.unwrap_or(d.shadow_lookup),
+        shadow_footprint: desc.shadow_footprint.unwrap_or(d.shadow_footprint),
+        shell_lod: desc.shell_lod.unwrap_or(d.shell_lod),
+        tail_lod: desc.tail_lod.unwrap_or(d.tail_lod),
+        hot_spot: desc.hot_spot.unwrap_or(d.hot_spot),
+    };
+    settings.check(path)?;
+    Ok(settings)
+}
+
+/// The opaque meshes' materials and triangles (faces fanned into triangles; vertex normals
+/// where the mesh has them, the face's elsewhere).
+fn opaque_meshes(
+    descs: &[MeshDesc],
+    source: &Source,
+    files: &mut Vec<PathBuf>,
+) -> Result<(Vec<Material>, Vec<Triangle>)> {
+    let mut materials = Vec::new();
+    let mut triangles = Vec::new();
+    for m in descs {
+        let mesh = crate::mesh::load(&source.resolve(&m.path)?)?;
+        files.extend(mesh.files.iter().cloned());
+        let phong = PhongParams {
+            kd: m.kd.unwrap_or(1.0),
+            ks: m.ks.unwrap_or(0.0),
+            shininess: m.shininess.unwrap_or(20.0),
+        };
+        let base = materials.len() as u32;
+        for mat in &mesh.materials {
+            let color = m
+                .color
+                .map(v3)
+                .unwrap_or(Vec3::from_array(mat.color).as_dvec3());
+            materials.push(Material { color, phong });
+        }
+        for f in &mesh.faces {
+            let cs = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+            for k in 1..cs.len().saturating_sub(1) {
+                let idx = [cs[0], cs[k], cs[k + 1]];
+                let v = idx.map(|c| mesh.positions[c.position as usize]);
+                let face_n = (v[1] - v[0]).cross(v[2] - v[0]).normalize_or_zero();
+                let n = idx.map(|c| {
+                    if c.normal != crate::mesh::NONE {
+                        mesh.normals[c.normal as usize].normalize_or(face_n)
+                    } else {
+                        face_n
+                    }
+                });
+                triangles.push(Triangle {
+                    v,
+                    n,
+                    material: base + f.material,
+                });
+            }
+        }
+    }
+    Ok((materials, triangles))
+}
+
+/// One `[[texel]]` table's live patches and texel: a patch set (its texel checked against the
+/// hash it was mapped with), or a base mesh mapped on the fly with a texel read or a sample
+/// baked on the fly. `where_` makes the table's errors.
+fn texel_surface(
+    t: &TexelDesc,
+    source: &Source,
+    files: &mut Vec<PathBuf>,
+    where_: &dyn Fn(String) -> Error,
+) -> Result<(Vec<Patch>, Texel)> {
+    let live = |patches: &Patches| -> Vec<Patch> {
+        patches
+            .patches
+            .iter()
+            .zip(&patches.flags)
+            .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
+            .map(|(p, _)| *p)
+            .collect()
+    };
+    if let Some(p) = &t.patches {
+        let file = source.resolve(p)?;
+        let bytes = crate::io::read_input(&file)?;
+        let set = crate::format::vpatch::decode(&file, &bytes)?;
+        files.push(file.clone());
+        let texel_path = crate::io::parent_dir(&file).join(&set.texel.path);
+        let tb = crate::io::read_input(&texel_path)
+            .map_err(|e| Error::input(&file, Some("section TEXL"), format!("its texel: {e}")))?;
+        files.push(texel_path.clone());
+        if *blake3::hash(&tb).as_bytes() != set.texel.hash {
+            return Err(Error::input(
+                &file,
+                Some("section TEXL"),
+                format!(
+                    "texel {} changed since it was mapped (content hash differs): map again",
+                    texel_path.display()
+                ),
+            ));
+        }
+        let texel = crate::format::vtex::decode(&texel_path, &tb)?;
+        return Ok((live(&set.patches), texel));
+    }
+    let Some(m) = &t.mesh else {
+        return Err(where_(
+            "needs `patches` (a .vpatch), or `mesh` with `texel` or `sample`".into(),
+        ));
+    };
+    let texel = if let Some(tx) = &t.texel {
+        let file = source.resolve(tx)?;
+        let bytes = crate::io::read_input(&file)?;
+        files.push(file.clone());
+        crate::format::vtex::decode(&file, &bytes)?
+    } else if let Some(s) = &t.sample {
+        crate::texel::leaves::check_resolution(t.resolution.unwrap_or(64))
+            .map_err(|e| where_(e.to_string()))?;
+        let (texel, sample_files) = bake_sample(&source.resolve(s)?, t)?;
+        files.extend(sample_files);
+        texel
+    } else {
+        return Err(where_(
+            "`mesh` needs `texel` (a .vtex) or `sample` (a mesh to bake)".into(),
+        ));
+    };
+    let options = MapOptions {
+        height: t
+            .height
+            .ok_or_else(|| where_("`mesh` needs `height`".into()))?,
+        tiles: DVec2::from_array(t.tiles.unwrap_or([1.0, 1.0])),
+        jitter: t.jitter.unwrap_or(0.0),
+        comb: t.comb.map(v3),
+        height_var: t.height_var.unwrap_or(0.0),
+        seed: t.seed.unwrap_or(0),
+        ..Default::default()
+    };
+    options.check().map_err(|e| where_(e.to_string()))?;
+    let mesh = crate::mesh::load(&source.resolve(m)?)?;
+    files.extend(mesh.files.iter().cloned());
+    let (set, _) = build_patches(&mesh, &options)?;
+    Ok((live(&set), texel))
+}
+
+/// Bake a sample mesh into a texel in memory (voxelize + filter with default rules).
+fn bake_sample(sample: &Path, t: &TexelDesc) -> Result<(Texel, Vec<PathBuf>)> {
+    let mesh = crate::mesh::load(sample)?;
+    let bounds = t
+        .bounds
+        .map(|b| (DVec3::new(b[0], b[1], b[2]), DVec3::new(b[3], b[4], b[5])));
+    if let Some((lo, hi)) = bounds {
+        crate::voxelize::check_bounds(lo, hi)?;
+    }
+    let density = match t.density.as_deref() {
+        None | Some("coverage") => crate::texel::leaves::DensityMode::Coverage,
+        Some("area") => crate::texel::leaves::DensityMode::Area,
+        Some(other) => {
+            return Err(Error::usage(format!(
+                "texel density {other:?}: expected \"coverage\" or \"area\""
+            )));
+        }
+    };
+    let options = crate::voxelize::VoxelizeOptions {
+        density,
+        resolution: t.resolution.unwrap_or(64),
+        bounds,
+        cyclic: t.cyclic.unwrap_or(false),
+        solid: t.solid.unwrap_or(false),
+        ..Default::default()
+    };
+    let (octree, _) = crate::filter::bake(&mesh, &options, &Default::default())?;
+    Ok((
+        Texel {
+            octree,
+            phong: Default::default(),
+        },
+        mesh.files,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn named_files_are_the_files_loading_reads() {
+        // A scene over every kind of reference: an opaque mesh, a patch set (and the texel it
+        // names), a texel mapped on the fly, a sample baked on the fly (with its library).
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures");
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        let silent = &crate::progress::Silent;
+        let voxel = crate::steps::VoxelParams {
+            resolution: 8,
+            ..Default::default()
+        };
+        let lawn = fixtures.join("samples/lawn.obj");
+        crate::steps::bake(
+            &lawn,
+            &d.join("t.vtex"),
+            &voxel,
+            &Default::default(),
+            silent,
+        )
+        .expect("bake");
+        let map: crate::steps::MapParams = toml::from_str("height = 0.1").expect("params");
+        let plane = fixtures.join("bases/plane.obj");
+        crate::steps::map(&plane, &d.join("t.vtex"), &d.join("p.vpatch"), &map).expect("map");
+        let text = format!(
+            "[camera]\neye = [0.5, -1.0, 1.0]\ntarget = [0.5, 0.5, 0.0]\nwidth = 4\nheight = 4\n\
+             [[mesh]]\npath = {hill:?}\n\
+             [[texel]]\npatches = \"p.vpatch\"\n\
+             [[texel]]\nmesh = {plane:?}\ntexel = \"t.vtex\"\nheight = 0.1\n\
+             [[texel]]\nmesh = {plane:?}\nsample = {lawn:?}\nresolution = 8\nheight = 0.1\n",
+            hill = fixtures.join("bases/hill.obj"),
+        );
+        std::fs::write(d.join("s.toml"), text).expect("write");
+        let source = Source::file(&d.join("s.toml"));
+        let set = |v: Vec<PathBuf>| v.into_iter().collect::<std::collections::BTreeSet<_>>();
+        let named = set(named_files(&source).expect("named"));
+        let read = set(load_source(&source).expect("loads").files);
+        assert_eq!(named, read);
+        assert!(named.iter().any(|p| p.ends_with("lawn.mtl")), "{named:?}");
+        assert_eq!(named.len(), 7, "{named:?}");
+    }
+}

@@ -29,7 +29,7 @@ FLOORS = [
     ["filter"],
     ["render"],
     ["export", "inspect", "samples"],
-    ["source"],
+    ["load"],
     ["steps"],
     ["build"],
     ["bench"],

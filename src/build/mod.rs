@@ -768,48 +768,211 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         Some(lock_state(&m, observer)?)
     };
     let (state, notice) = State::load(&m.out, &m.path);
-    let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
+    let n = m.steps.len();
+    let run = Run {
+        m: &m,
+        index: m.steps.iter().map(|s| (s.name.as_str(), s)).collect(),
+        deps: dependencies(&m),
+        options,
+        observer,
+        cache,
+        hashes: Hashes::default(),
+        sched: Mutex::new(Sched {
+            reports: vec![None; n],
+            taken: vec![false; n],
+            state,
+            save_error: None,
+        }),
+        wake: Condvar::new(),
+    };
+    let steps = if options.dry_run {
+        run.dry_run()
+    } else {
+        run.in_parallel()?
+    };
+    Ok(Report {
+        manifest: m.path.clone(),
+        out: m.out.clone(),
+        steps,
+        seconds: start.elapsed().as_secs_f64(),
+        notice,
+        cache: run.cache.as_ref().map(|c| {
+            use std::sync::atomic::Ordering::Relaxed;
+            (
+                c.url().to_string(),
+                c.hits.load(Relaxed),
+                c.uploads.load(Relaxed),
+                c.errors.load(Relaxed),
+            )
+        }),
+    })
+}
+
+/// Each step's dependencies, as indices into the manifest's steps.
+fn dependencies(m: &Manifest) -> Vec<Vec<usize>> {
     let pos: BTreeMap<&str, usize> = m
         .steps
         .iter()
         .enumerate()
         .map(|(i, s)| (s.name.as_str(), i))
         .collect();
-    let deps: Vec<Vec<usize>> = m
-        .steps
+    m.steps
         .iter()
         .map(|s| s.dependencies().iter().map(|d| pos[d.as_str()]).collect())
-        .collect();
-    let hashes = Hashes::default();
-    let n = m.steps.len();
-    let sched = Mutex::new(Sched {
-        reports: vec![None; n],
-        taken: vec![false; n],
-        state,
-        save_error: None,
-    });
-    let wake = Condvar::new();
+        .collect()
+}
 
-    // One step from claim to report (outside the lock but for the state's bookkeeping).
-    let process = |i: usize| -> StepReport {
-        let step = &m.steps[i];
+/// One build under way: the manifest, its steps by name and their dependencies, the cache,
+/// the input hashes, and the scheduler's shared state.
+struct Run<'a> {
+    m: &'a Manifest,
+    index: BTreeMap<&'a str, &'a Step>,
+    deps: Vec<Vec<usize>>,
+    options: &'a Options,
+    observer: &'a dyn Observer,
+    cache: Option<cache::Cache>,
+    hashes: Hashes,
+    sched: Mutex<Sched>,
+    wake: Condvar,
+}
+
+impl Run<'_> {
+    /// The same planner, in order, with nothing run: a step after one that would run would see
+    /// new inputs.
+    fn dry_run(&self) -> Vec<StepReport> {
+        let mut reports: Vec<StepReport> = Vec::with_capacity(self.m.steps.len());
+        for (i, needs) in self.deps.iter().enumerate() {
+            let upstream = needs
+                .iter()
+                .find(|&&d| reports[d].status == Status::WouldRun)
+                .map(|&d| self.m.steps[d].name.clone());
+            let r = match upstream {
+                Some(d) => StepReport::unrun(
+                    &self.m.steps[i],
+                    Status::WouldRun,
+                    format!("input @{d} would be rebuilt"),
+                ),
+                None => self.process(i),
+            };
+            reports.push(r);
+        }
+        reports
+    }
+
+    /// Every step on `--jobs` workers, each claiming the first step whose dependencies are done;
+    /// the reports in manifest order.
+    fn in_parallel(&self) -> Result<Vec<StepReport>> {
+        let n = self.m.steps.len();
+        let jobs = if self.options.jobs == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            self.options.jobs
+        }
+        .clamp(1, n.max(1));
+        std::thread::scope(|scope| {
+            for _ in 0..jobs {
+                scope.spawn(|| {
+                    while let Some(i) = self.claim() {
+                        let r = self.process(i);
+                        self.observer.finished(&r);
+                        if let Ok(mut s) = self.sched.lock() {
+                            s.reports[i] = Some(r);
+                        }
+                        self.wake.notify_all();
+                    }
+                    self.wake.notify_all();
+                });
+            }
+        });
+        let mut s = self
+            .sched
+            .lock()
+            .map_err(|_| Error::failure("build: a worker panicked"))?;
+        if let Some(e) = s.save_error.take() {
+            return Err(Error::failure(format!("build state not saved: {e}")));
+        }
+        Ok(std::mem::take(&mut s.reports)
+            .into_iter()
+            .flatten()
+            .collect())
+    }
+
+    /// The next step to run: the first not taken whose dependencies are done, waiting while
+    /// others run; steps below a failure are marked as not run. `None` once every step has its
+    /// report.
+    fn claim(&self) -> Option<usize> {
+        let mut s = self.sched.lock().ok()?;
+        loop {
+            if s.reports.iter().all(|r| r.is_some()) {
+                return None;
+            }
+            let mut found = None;
+            for (i, needs) in self.deps.iter().enumerate() {
+                if s.taken[i] {
+                    continue;
+                }
+                let states: Vec<Option<Status>> = needs
+                    .iter()
+                    .map(|&d| s.reports[d].as_ref().map(|r| r.status))
+                    .collect();
+                if let Some(pos) = states
+                    .iter()
+                    .position(|st| matches!(st, Some(Status::Failed | Status::NotRun)))
+                {
+                    let d = &self.m.steps[needs[pos]].name;
+                    s.taken[i] = true;
+                    let r = StepReport::unrun(
+                        &self.m.steps[i],
+                        Status::NotRun,
+                        format!("needs @{d}, which failed"),
+                    );
+                    self.observer.finished(&r);
+                    s.reports[i] = Some(r);
+                    self.wake.notify_all();
+                    continue;
+                }
+                if states.iter().all(|st| st.is_some()) {
+                    found = Some(i);
+                    break;
+                }
+            }
+            match found {
+                Some(i) => {
+                    s.taken[i] = true;
+                    return Some(i);
+                }
+                None => {
+                    if s.reports.iter().all(|r| r.is_some()) {
+                        return None;
+                    }
+                    s = self.wake.wait(s).ok()?;
+                }
+            }
+        }
+    }
+
+    /// One step from claim to report (outside the lock but for the state's bookkeeping): its
+    /// key, the dirty check, then the cache or the step itself.
+    fn process(&self, i: usize) -> StepReport {
+        let (m, step) = (self.m, &self.m.steps[i]);
         let t0 = Instant::now();
         let params = step.params.canonical();
         let inputs: BTreeMap<String, (String, String)> = step
             .inputs
             .iter()
             .map(|(role, inp)| {
-                let p = resolve(&m, &index, inp);
-                let h = hashes.get(&p).unwrap_or_default();
+                let p = resolve(m, &self.index, inp);
+                let h = self.hashes.get(&p).unwrap_or_default();
                 (role.clone(), (p.display().to_string(), h))
             })
             .collect();
-        let key = key_of(&m, step, &params, &inputs);
-        let rec = sched
+        let key = key_of(m, step, &params, &inputs);
+        let rec = self
+            .sched
             .lock()
             .ok()
             .and_then(|s| s.state.steps.get(&step.name).cloned());
-        let reason = decide(step, rec.as_ref(), &key, &params, &inputs, &hashes);
+        let reason = decide(step, rec.as_ref(), &key, &params, &inputs, &self.hashes);
         let base = |status: Status, reason: String| StepReport {
             name: step.name.clone(),
             kind: step.kind.name(),
@@ -824,53 +987,28 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
         let Some(reason) = reason else {
             return base(Status::UpToDate, "up to date".into());
         };
-        if options.dry_run {
+        if self.options.dry_run {
             return base(Status::WouldRun, reason);
         }
-        observer.started(&step.name, step.kind.name());
-        // Create the outputs' folders (recorded, so --clean can remove them when empty).
-        let mut made = Vec::new();
-        for o in &step.outputs {
-            let mut missing = Vec::new();
-            let mut d = crate::io::parent_dir(o).to_path_buf();
-            while !d.exists() && d.starts_with(&m.out) {
-                missing.push(d.clone());
-                if !d.pop() {
-                    break;
-                }
-            }
-            if let Err(e) = std::fs::create_dir_all(crate::io::parent_dir(o)) {
+        self.observer.started(&step.name, step.kind.name());
+        let made = match self.make_folders(step) {
+            Ok(made) => made,
+            Err(e) => {
                 let mut r = base(Status::Failed, reason);
-                r.error = Some(format!("{}: cannot create: {e}", crate::text::shown(o)));
+                r.error = Some(e);
                 return r;
             }
-            made.extend(missing);
-        }
-        for o in &step.outputs {
-            hashes.forget(o);
-        }
-        // Record a built step, and the folders made for it, and save the state.
-        let keep = |record: Record, made: Vec<PathBuf>| {
-            if let Ok(mut s) = sched.lock() {
-                s.state.steps.insert(step.name.clone(), record);
-                for d in made {
-                    let d = d.display().to_string();
-                    if !s.state.dirs.contains(&d) {
-                        s.state.dirs.push(d);
-                    }
-                }
-                if let Err(e) = s.state.save(&m.out, &m.path) {
-                    s.save_error = Some(e.to_string());
-                }
-            }
         };
+        for o in &step.outputs {
+            self.hashes.forget(o);
+        }
         let mut cache_warnings = Vec::new();
-        if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
-            match from_cache(c, &m, &index, step, &key, &hashes) {
+        if let Some(c) = self.cache.as_ref().filter(|c| !c.is_down()) {
+            match from_cache(c, m, &self.index, step, &key, &self.hashes) {
                 Ok(Some((stats, line, reads))) => {
                     let record = record_of(
                         step,
-                        &hashes,
+                        &self.hashes,
                         (key, params, inputs),
                         reads,
                         stats.clone(),
@@ -880,198 +1018,113 @@ pub fn build(manifest_path: &Path, options: &Options, observer: &dyn Observer) -
                     r.seconds = t0.elapsed().as_secs_f64();
                     r.line = line;
                     r.stats = stats;
-                    keep(record, made);
+                    self.keep(step, record, made);
                     return r;
                 }
                 Ok(None) => {}
                 Err(w) => cache_warnings.push(w),
             }
         }
-        // A panic in a step is a bug in vtex: that step fails (the hook has printed where),
-        // and the rest of the build goes on.
-        let result =
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| execute(&m, &index, step)))
-                .unwrap_or_else(|_| {
-                    Err(Error::failure("internal error (a bug: please report it)"))
-                });
-        let seconds = t0.elapsed().as_secs_f64();
         let mut report = base(Status::Ran, reason);
-        report.seconds = seconds;
-        match result {
-            Ok(outcome) => {
-                let reads: BTreeMap<String, String> = outcome
-                    .reads
-                    .iter()
-                    .map(|p| {
-                        let abs = std::path::absolute(p).unwrap_or_else(|_| p.clone());
-                        let h = hashes.get(&abs).unwrap_or_default();
-                        (abs.display().to_string(), h)
-                    })
-                    .collect();
-                let record = record_of(
-                    step,
-                    &hashes,
-                    (key, params, inputs),
-                    reads,
-                    outcome.json.clone(),
-                    outcome.line.clone(),
-                );
-                if let Some(c) = cache.as_ref().filter(|c| !c.is_down()) {
-                    let files: std::io::Result<Vec<(String, Vec<u8>)>> = step
-                        .outputs
-                        .iter()
-                        .map(|o| Ok((relative(&m.out, o), std::fs::read(o)?)))
-                        .collect();
-                    let stored = files
-                        .map_err(|e| format!("cache upload: {e}"))
-                        .and_then(|f| c.store(&record.key, &f, cache_meta(&m, &record)));
-                    if let Err(w) = stored {
-                        cache_warnings.push(w);
-                    }
-                }
+        match self.run_step(step, (key, params, inputs), &mut cache_warnings) {
+            Ok((record, outcome)) => {
                 report.line = outcome.line;
                 report.stats = outcome.json;
                 report.warnings = outcome.warnings;
-                keep(record, made);
+                self.keep(step, record, made);
             }
             Err(e) => {
                 report.status = Status::Failed;
                 report.error = Some(e.to_string());
             }
         }
+        report.seconds = t0.elapsed().as_secs_f64();
         report.warnings.extend(cache_warnings);
         report
-    };
-
-    if options.dry_run {
-        // The same planner, in order, with nothing run: a step after one that would run would
-        // see new inputs.
-        let mut reports: Vec<StepReport> = Vec::with_capacity(n);
-        for (i, needs) in deps.iter().enumerate() {
-            let upstream = needs
-                .iter()
-                .find(|&&d| reports[d].status == Status::WouldRun)
-                .map(|&d| m.steps[d].name.clone());
-            let r = match upstream {
-                Some(d) => StepReport::unrun(
-                    &m.steps[i],
-                    Status::WouldRun,
-                    format!("input @{d} would be rebuilt"),
-                ),
-                None => process(i),
-            };
-            reports.push(r);
-        }
-        return Ok(Report {
-            manifest: m.path.clone(),
-            out: m.out.clone(),
-            steps: reports,
-            seconds: start.elapsed().as_secs_f64(),
-            notice,
-            cache: None,
-        });
     }
 
-    let jobs = if options.jobs == 0 {
-        std::thread::available_parallelism().map_or(1, |n| n.get())
-    } else {
-        options.jobs
-    }
-    .clamp(1, n.max(1));
-    std::thread::scope(|scope| {
-        for _ in 0..jobs {
-            scope.spawn(|| {
-                loop {
-                    // Claim the first step whose dependencies are done; mark those below a
-                    // failure as not run.
-                    let claim = {
-                        let Ok(mut s) = sched.lock() else { return };
-                        loop {
-                            if s.reports.iter().all(|r| r.is_some()) {
-                                break None;
-                            }
-                            let mut found = None;
-                            for (i, needs) in deps.iter().enumerate() {
-                                if s.taken[i] {
-                                    continue;
-                                }
-                                let states: Vec<Option<Status>> = needs
-                                    .iter()
-                                    .map(|&d| s.reports[d].as_ref().map(|r| r.status))
-                                    .collect();
-                                if let Some(pos) = states.iter().position(|st| {
-                                    matches!(st, Some(Status::Failed | Status::NotRun))
-                                }) {
-                                    let d = &m.steps[needs[pos]].name;
-                                    s.taken[i] = true;
-                                    let r = StepReport::unrun(
-                                        &m.steps[i],
-                                        Status::NotRun,
-                                        format!("needs @{d}, which failed"),
-                                    );
-                                    observer.finished(&r);
-                                    s.reports[i] = Some(r);
-                                    wake.notify_all();
-                                    continue;
-                                }
-                                if states.iter().all(|st| st.is_some()) {
-                                    found = Some(i);
-                                    break;
-                                }
-                            }
-                            match found {
-                                Some(i) => {
-                                    s.taken[i] = true;
-                                    break Some(i);
-                                }
-                                None => {
-                                    if s.reports.iter().all(|r| r.is_some()) {
-                                        break None;
-                                    }
-                                    s = match wake.wait(s) {
-                                        Ok(g) => g,
-                                        Err(_) => return,
-                                    };
-                                }
-                            }
-                        }
-                    };
-                    let Some(i) = claim else {
-                        wake.notify_all();
-                        return;
-                    };
-                    let r = process(i);
-                    observer.finished(&r);
-                    if let Ok(mut s) = sched.lock() {
-                        s.reports[i] = Some(r);
-                    }
-                    wake.notify_all();
+    /// Create the folders of a step's outputs; the ones made, for the state (so --clean can
+    /// remove them when empty).
+    fn make_folders(&self, step: &Step) -> std::result::Result<Vec<PathBuf>, String> {
+        let mut made = Vec::new();
+        for o in &step.outputs {
+            let mut missing = Vec::new();
+            let mut d = crate::io::parent_dir(o).to_path_buf();
+            while !d.exists() && d.starts_with(&self.m.out) {
+                missing.push(d.clone());
+                if !d.pop() {
+                    break;
                 }
-            });
+            }
+            std::fs::create_dir_all(crate::io::parent_dir(o))
+                .map_err(|e| format!("{}: cannot create: {e}", crate::text::shown(o)))?;
+            made.extend(missing);
         }
-    });
-    let s = sched
-        .into_inner()
-        .map_err(|_| Error::failure("build: a worker panicked"))?;
-    if let Some(e) = s.save_error {
-        return Err(Error::failure(format!("build state not saved: {e}")));
+        Ok(made)
     }
-    Ok(Report {
-        manifest: m.path.clone(),
-        out: m.out.clone(),
-        steps: s.reports.into_iter().flatten().collect(),
-        seconds: start.elapsed().as_secs_f64(),
-        notice,
-        cache: cache.as_ref().map(|c| {
-            use std::sync::atomic::Ordering::Relaxed;
-            (
-                c.url().to_string(),
-                c.hits.load(Relaxed),
-                c.uploads.load(Relaxed),
-                c.errors.load(Relaxed),
-            )
-        }),
-    })
+
+    /// Run a step here, and its record (its reads hashed as they are now), uploaded to the
+    /// cache if there is one. A panic in a step is a bug in vtex: that step fails (the hook has
+    /// printed where), and the rest of the build goes on.
+    fn run_step(
+        &self,
+        step: &Step,
+        keyed: (String, Value, BTreeMap<String, (String, String)>),
+        cache_warnings: &mut Vec<String>,
+    ) -> Result<(Record, Outcome)> {
+        let m = self.m;
+        let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            execute(m, &self.index, step)
+        }))
+        .unwrap_or_else(|_| Err(Error::failure("internal error (a bug: please report it)")))?;
+        let reads: BTreeMap<String, String> = outcome
+            .reads
+            .iter()
+            .map(|p| {
+                let abs = std::path::absolute(p).unwrap_or_else(|_| p.clone());
+                let h = self.hashes.get(&abs).unwrap_or_default();
+                (abs.display().to_string(), h)
+            })
+            .collect();
+        let record = record_of(
+            step,
+            &self.hashes,
+            keyed,
+            reads,
+            outcome.json.clone(),
+            outcome.line.clone(),
+        );
+        if let Some(c) = self.cache.as_ref().filter(|c| !c.is_down()) {
+            let files: std::io::Result<Vec<(String, Vec<u8>)>> = step
+                .outputs
+                .iter()
+                .map(|o| Ok((relative(&m.out, o), std::fs::read(o)?)))
+                .collect();
+            let stored = files
+                .map_err(|e| format!("cache upload: {e}"))
+                .and_then(|f| c.store(&record.key, &f, cache_meta(m, &record)));
+            if let Err(w) = stored {
+                cache_warnings.push(w);
+            }
+        }
+        Ok((record, outcome))
+    }
+
+    /// Record a built step, and the folders made for it, and save the state.
+    fn keep(&self, step: &Step, record: Record, made: Vec<PathBuf>) {
+        if let Ok(mut s) = self.sched.lock() {
+            s.state.steps.insert(step.name.clone(), record);
+            for d in made {
+                let d = d.display().to_string();
+                if !s.state.dirs.contains(&d) {
+                    s.state.dirs.push(d);
+                }
+            }
+            if let Err(e) = s.state.save(&self.m.out, &self.m.path) {
+                s.save_error = Some(e.to_string());
+            }
+        }
+    }
 }
 
 /// What `--clean` removed, and what it kept with the reason.
@@ -1343,5 +1396,140 @@ fn shell_quote(s: &str) -> String {
         s.to_string()
     } else {
         format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A manifest of one bake step of `d/in.obj`, and that step's key parts as `build` computes
+    /// them from the files as they are now.
+    fn one_step(
+        d: &Path,
+        resolution: u32,
+    ) -> (
+        Manifest,
+        Step,
+        (String, Value, BTreeMap<String, (String, String)>),
+    ) {
+        std::fs::write(
+            d.join("m.toml"),
+            format!(
+                "[bake.b]\ninput = \"in.obj\"\noutput = \"out/b.vtex\"\nresolution = {resolution}\n"
+            ),
+        )
+        .expect("manifest");
+        let m = manifest::load(&d.join("m.toml"), None).expect("loads");
+        let step = m.steps[0].clone();
+        let index: BTreeMap<&str, &Step> = m.steps.iter().map(|s| (s.name.as_str(), s)).collect();
+        let params = step.params.canonical();
+        let inputs: BTreeMap<String, (String, String)> = step
+            .inputs
+            .iter()
+            .map(|(role, inp)| {
+                let p = resolve(&m, &index, inp);
+                (
+                    role.clone(),
+                    (p.display().to_string(), hash_file(&p).unwrap_or_default()),
+                )
+            })
+            .collect();
+        let key = key_of(&m, &step, &params, &inputs);
+        (m, step, (key, params, inputs))
+    }
+
+    #[test]
+    fn the_dirty_check_names_what_changed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let d = dir.path();
+        std::fs::write(d.join("in.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").expect("obj");
+        let (_, step, (key, params, inputs)) = one_step(d, 8);
+        let decide_now = |rec: Option<&Record>| {
+            let (_, step, (key, params, inputs)) = one_step(d, 8);
+            decide(&step, rec, &key, &params, &inputs, &Hashes::default())
+        };
+        assert_eq!(decide_now(None).as_deref(), Some("never built"));
+        // Built: the output exists with the hash recorded, and a file it read.
+        std::fs::create_dir_all(d.join("out")).expect("out");
+        std::fs::write(&step.outputs[0], b"texel").expect("output");
+        std::fs::write(d.join("lib.mtl"), b"newmtl a\n").expect("mtl");
+        let reads = BTreeMap::from([(
+            d.join("lib.mtl").display().to_string(),
+            hash_file(&d.join("lib.mtl")).expect("hash"),
+        )]);
+        let rec = record_of(
+            &step,
+            &Hashes::default(),
+            (key, params, inputs),
+            reads,
+            Value::Null,
+            String::new(),
+        );
+        assert_eq!(decide_now(Some(&rec)), None, "just built is up to date");
+        // Each change is named.
+        let (_, step16, (key16, params16, inputs16)) = one_step(d, 16);
+        assert_eq!(
+            decide(
+                &step16,
+                Some(&rec),
+                &key16,
+                &params16,
+                &inputs16,
+                &Hashes::default()
+            )
+            .as_deref(),
+            Some("changed parameter resolution")
+        );
+        std::fs::write(d.join("in.obj"), "v 0 0 0\nv 2 0 0\nv 0 1 0\nf 1 2 3\n").expect("obj");
+        let (_, step2, (key2, params2, inputs2)) = one_step(d, 8);
+        let why = decide(
+            &step2,
+            Some(&rec),
+            &key2,
+            &params2,
+            &inputs2,
+            &Hashes::default(),
+        )
+        .expect("stale");
+        assert!(why.starts_with("changed input input ("), "{why}");
+        let mut old = rec.clone();
+        old.version = "vtex 0.0.0 old".into();
+        assert!(
+            decide_now(Some(&old))
+                .expect("stale")
+                .starts_with("new vtex version (vtex 0.0.0 old -> ")
+        );
+        let mut other = rec.clone();
+        other.kind = "render".into();
+        assert_eq!(
+            decide_now(Some(&other)).as_deref(),
+            Some("was a render step")
+        );
+        // The input back as it was: the key matches again; then outputs and reads.
+        std::fs::write(d.join("in.obj"), "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").expect("obj");
+        assert_eq!(decide_now(Some(&rec)), None);
+        std::fs::write(d.join("lib.mtl"), b"newmtl b\n").expect("mtl");
+        assert_eq!(
+            decide_now(Some(&rec)),
+            Some(format!(
+                "changed file {} (read last time)",
+                d.join("lib.mtl").display()
+            ))
+        );
+        std::fs::write(d.join("lib.mtl"), b"newmtl a\n").expect("mtl");
+        std::fs::write(&step.outputs[0], b"edited").expect("output");
+        assert_eq!(
+            decide_now(Some(&rec)),
+            Some(format!(
+                "output {} altered since it was built",
+                step.outputs[0].display()
+            ))
+        );
+        std::fs::remove_file(&step.outputs[0]).expect("rm");
+        assert_eq!(
+            decide_now(Some(&rec)),
+            Some(format!("missing output {}", step.outputs[0].display()))
+        );
     }
 }

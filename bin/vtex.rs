@@ -621,7 +621,7 @@ fn render(args: &RenderArgs, common: &Common) -> Result<()> {
     if let Some(d) = &args.depfile {
         vtex::io::check_output(d, "--depfile", &["d", "dep"], &[&args.scene, &args.output])?;
     }
-    let source = vtex::render::scene::Source::file(&args.scene);
+    let source = vtex::load::Source::file(&args.scene);
     let o = steps::render(&source, &args.output, &args.render, &Bar::new(common))?;
     if let Some(d) = &args.depfile {
         vtex::io::write_atomic(d, steps::depfile(&args.output, &o.reads).as_bytes())?;

@@ -381,12 +381,16 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
     })
 }
 
-/// One step's table into a `Step`.
 /// The longest file name and relative output path accepted (Linux's `NAME_MAX`, and well
 /// under its `PATH_MAX` of 4096 once the output folder is joined).
 const MAX_NAME_BYTES: usize = 255;
 const MAX_PATH_BYTES: usize = 3072;
 
+/// Where an error of one step's table points: its key (its line), or the table.
+type At<'a> = &'a dyn Fn(Option<&str>, String) -> Error;
+
+/// One step's table into a `Step`: its structural keys (inputs and outputs), then its
+/// parameters, refused when unknown and checked as the step would check them.
 fn parse_step(
     dir: &Path,
     out: &Path,
@@ -394,7 +398,7 @@ fn parse_step(
     name: &str,
     mut t: toml::Table,
     line: usize,
-    at: &dyn Fn(Option<&str>, String) -> Error,
+    at: At,
 ) -> Result<Step> {
     let mut structural = BTreeMap::new();
     for key in kind.structural_keys() {
@@ -402,6 +406,59 @@ fn parse_step(
             structural.insert(*key, v);
         }
     }
+    let required = |key: &str| required(&structural, kind, key, at);
+    let (inputs, scene_table) = step_inputs(dir, kind, &structural, at)?;
+    let mut outputs = vec![output_path(
+        out,
+        "output",
+        required("output")?,
+        kind.extensions(),
+        at,
+    )?];
+    if let Some(d) = structural.get("diff") {
+        outputs.push(output_path(out, "diff", d, crate::steps::IMAGE_EXT, at)?);
+    }
+    let params = step_params(kind, t, scene_table, at)?;
+    // The parameters' own checks, as the step makes them before its work: a bad value is
+    // refused now, not when its step runs.
+    let checked = match &params {
+        Params::Voxelize(v) => v.options().map(drop),
+        Params::Filter(f) => f.options().map(drop),
+        Params::Bake(v, f) => v.options().and_then(|_| f.options()).map(drop),
+        Params::Map(p) => p.options().map(drop),
+        Params::Render(..) | Params::Compare(_) | Params::Montage | Params::Merge => Ok(()),
+    };
+    checked.map_err(|e| at(None, e.to_string()))?;
+    Ok(Step {
+        name: name.to_string(),
+        kind,
+        inputs,
+        outputs,
+        params,
+        line,
+    })
+}
+
+/// A structural key a step of `kind` must have.
+fn required<'v>(
+    structural: &'v BTreeMap<&str, toml::Value>,
+    kind: Kind,
+    key: &str,
+    at: At,
+) -> Result<&'v toml::Value> {
+    structural
+        .get(key)
+        .ok_or_else(|| at(None, format!("a {} step needs `{key}`", kind.name())))
+}
+
+/// A step's inputs in their fixed order, and a render's inline scene table.
+fn step_inputs(
+    dir: &Path,
+    kind: Kind,
+    structural: &BTreeMap<&str, toml::Value>,
+    at: At,
+) -> Result<(Vec<(String, Input)>, Option<toml::Table>)> {
+    let required = |key: &str| required(structural, kind, key, at);
     let input = |key: &str, v: &toml::Value| -> Result<Input> {
         let s = v
             .as_str()
@@ -413,11 +470,6 @@ fn parse_step(
     };
     let mut inputs = Vec::new();
     let mut scene_table = None;
-    let required = |key: &str| -> Result<&toml::Value> {
-        structural
-            .get(key)
-            .ok_or_else(|| at(None, format!("a {} step needs `{key}`", kind.name())))
-    };
     match kind {
         Kind::Voxelize | Kind::Filter | Kind::Bake => {
             inputs.push(("input".to_string(), input("input", required("input")?)?));
@@ -466,68 +518,79 @@ fn parse_step(
             }
         }
     }
-    let output_path = |key: &str, v: &toml::Value, extensions: &[&str]| -> Result<PathBuf> {
-        let s = v
-            .as_str()
-            .ok_or_else(|| at(Some(key), format!("`{key}` must be a path string")))?;
-        // What the file system cannot name is refused here, not when the step writes.
-        if s.contains('\0') {
-            return Err(at(Some(key), format!("`{key}` holds a NUL byte")));
-        }
-        if s.len() > MAX_PATH_BYTES
-            || Path::new(s)
-                .components()
-                .any(|c| c.as_os_str().len() > MAX_NAME_BYTES)
-        {
-            return Err(at(
-                Some(key),
-                format!(
-                    "`{key}` is longer than a file system takes ({MAX_NAME_BYTES} bytes a name, {MAX_PATH_BYTES} in all)"
-                ),
-            ));
-        }
-        let rel = Path::new(s);
-        let inside = !s.is_empty()
-            && rel.components().all(|c| {
-                matches!(
-                    c,
-                    std::path::Component::Normal(_) | std::path::Component::CurDir
-                )
-            });
-        if !inside {
-            return Err(at(
-                Some(key),
-                format!(
-                    "{key} {:?} must be a relative path inside the output folder (no `..`, not absolute)",
-                    crate::text::shown_str(s)
-                ),
-            ));
-        }
-        let ext = rel
-            .extension()
-            .map(|e| e.to_string_lossy().to_ascii_lowercase())
-            .unwrap_or_default();
-        if !extensions.contains(&ext.as_str()) {
-            return Err(at(
-                Some(key),
-                format!(
-                    "{key} {:?} must end in .{}",
-                    crate::text::shown_str(s),
-                    extensions.join(" or .")
-                ),
-            ));
-        }
-        Ok(out.join(rel))
-    };
-    let mut outputs = vec![output_path(
-        "output",
-        required("output")?,
-        kind.extensions(),
-    )?];
-    if let Some(d) = structural.get("diff") {
-        outputs.push(output_path("diff", d, crate::steps::IMAGE_EXT)?);
-    }
+    Ok((inputs, scene_table))
+}
 
+/// An output path of a step, inside the output folder `out`: relative, without `..`, within
+/// the file system's lengths, with one of `extensions`.
+fn output_path(
+    out: &Path,
+    key: &str,
+    v: &toml::Value,
+    extensions: &[&str],
+    at: At,
+) -> Result<PathBuf> {
+    let s = v
+        .as_str()
+        .ok_or_else(|| at(Some(key), format!("`{key}` must be a path string")))?;
+    // What the file system cannot name is refused here, not when the step writes.
+    if s.contains('\0') {
+        return Err(at(Some(key), format!("`{key}` holds a NUL byte")));
+    }
+    if s.len() > MAX_PATH_BYTES
+        || Path::new(s)
+            .components()
+            .any(|c| c.as_os_str().len() > MAX_NAME_BYTES)
+    {
+        return Err(at(
+            Some(key),
+            format!(
+                "`{key}` is longer than a file system takes ({MAX_NAME_BYTES} bytes a name, {MAX_PATH_BYTES} in all)"
+            ),
+        ));
+    }
+    let rel = Path::new(s);
+    let inside = !s.is_empty()
+        && rel.components().all(|c| {
+            matches!(
+                c,
+                std::path::Component::Normal(_) | std::path::Component::CurDir
+            )
+        });
+    if !inside {
+        return Err(at(
+            Some(key),
+            format!(
+                "{key} {:?} must be a relative path inside the output folder (no `..`, not absolute)",
+                crate::text::shown_str(s)
+            ),
+        ));
+    }
+    let ext = rel
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    if !extensions.contains(&ext.as_str()) {
+        return Err(at(
+            Some(key),
+            format!(
+                "{key} {:?} must end in .{}",
+                crate::text::shown_str(s),
+                extensions.join(" or .")
+            ),
+        ));
+    }
+    Ok(out.join(rel))
+}
+
+/// A step's parameters (what is left of its table once the structural keys are taken), refused
+/// when unknown with the line of the key at fault.
+fn step_params(
+    kind: Kind,
+    mut t: toml::Table,
+    scene_table: Option<toml::Table>,
+    at: At,
+) -> Result<Params> {
     // The rest are parameters, refused when unknown.
     let params_of = |table: toml::Table| -> Result<toml::Value> { Ok(toml::Value::Table(table)) };
     // The key a parameter error is about: named by serde for an unknown field, else the first
@@ -579,7 +642,7 @@ fn parse_step(
         };
         bad(msg, &probe)
     };
-    let params = match kind {
+    Ok(match kind {
         Kind::Voxelize => {
             Params::Voxelize(VoxelParams::deserialize(params_of(t)?).map_err(bad_key)?)
         }
@@ -622,24 +685,6 @@ fn parse_step(
                 Params::Montage
             }
         }
-    };
-    // The parameters' own checks, as the step makes them before its work: a bad value is
-    // refused now, not when its step runs.
-    let checked = match &params {
-        Params::Voxelize(v) => v.options().map(drop),
-        Params::Filter(f) => f.options().map(drop),
-        Params::Bake(v, f) => v.options().and_then(|_| f.options()).map(drop),
-        Params::Map(p) => p.options().map(drop),
-        Params::Render(..) | Params::Compare(_) | Params::Montage | Params::Merge => Ok(()),
-    };
-    checked.map_err(|e| at(None, e.to_string()))?;
-    Ok(Step {
-        name: name.to_string(),
-        kind,
-        inputs,
-        outputs,
-        params,
-        line,
     })
 }
 

@@ -640,8 +640,29 @@ const FIDELITY_SIZE: u32 = 222;
 /// truth's (RMS and correlation).
 /// `only`: the views to measure by name (all when empty).
 pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<BenchResult>> {
+    let views = fidelity_views();
+    let names: Vec<&str> = views.iter().map(|v| v.0).collect();
+    if let Some(bad) = only.iter().find(|n| !names.contains(&n.as_str())) {
+        return Err(crate::Error::usage(format!(
+            "--views: no view {bad:?}; the views are {}",
+            names.join(", ")
+        )));
+    }
+    prepare(inputs, dir)?;
+    let mut out = Vec::new();
+    for (name, cam, texel) in views {
+        if !only.is_empty() && !only.iter().any(|n| n == name) {
+            continue;
+        }
+        out.push(fidelity_view(dir, name, &cam, &texel)?);
+    }
+    Ok(out)
+}
+
+/// The views of `bench fidelity`: name, camera and texel surface (four fitted, four held out).
+fn fidelity_views() -> [(&'static str, String, String); 8] {
     let soil = [0.2, 0.15, 0.08];
-    let views = [
+    [
         (
             "lawn-middle",
             camera([2.6, -0.6, 0.9], [2.6, 1.4, 0.0], 40.0, FIDELITY_SIZE),
@@ -686,194 +707,198 @@ pub fn fidelity(inputs: &Inputs, dir: &Path, only: &[String]) -> Result<Vec<Benc
             camera([1.5, -0.5, 0.3], [3.5, 6.0, 0.05], 35.0, FIDELITY_SIZE),
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
-    ];
-    let names: Vec<&str> = views.iter().map(|v| v.0).collect();
-    if let Some(bad) = only.iter().find(|n| !names.contains(&n.as_str())) {
-        return Err(crate::Error::usage(format!(
-            "--views: no view {bad:?}; the views are {}",
-            names.join(", ")
-        )));
-    }
-    prepare(inputs, dir)?;
-    let mut out = Vec::new();
-    for (name, cam, texel) in views {
-        if !only.is_empty() && !only.iter().any(|n| n == name) {
-            continue;
-        }
-        let text = format!("{SKY}{cam}{SUN}{texel}");
-        let scene = dir.join(format!("{name}.toml"));
-        crate::io::write_atomic(&scene, text.as_bytes())?;
-        // The second half of the truth: the same scene with its own sampling seed.
-        let reseeded = dir.join(format!("{name}-seed1.toml"));
-        crate::io::write_atomic(&reseeded, format!("seed = 1\n{text}").as_bytes())?;
-        let img = |tag: &str| dir.join(format!("{name}-{tag}.exr"));
-        let read = |tag: &str| crate::render::image::read(&img(tag));
-        let vol1 = render_step(&scene, &img("vtex1"), Some(1), false)?;
-        render_step(&scene, &img("vtex16"), Some(16), false)?;
-        let (truth, noise, fine) = converged_truth(&scene, &reseeded, &img, "truth", false)?;
-        // The shift variance of the box prefilter itself (the truth's pixel, moved as the
-        // shifted cameras below move): what a perfect one-sample-per-pixel prefilter scores.
-        let shift_box = {
-            let shift = |k: u32| (2 * k + 1) as i64 - SHIFTS as i64;
-            let boxes = (0..SHIFTS * SHIFTS)
-                .map(|k| {
-                    crate::render::image::box_average(
-                        &fine,
-                        TRUTH_SCALE,
-                        (shift(k % SHIFTS), shift(k / SHIFTS)),
-                    )
-                })
-                .collect::<Result<Vec<_>>>()?;
-            crate::render::image::shift_variance(&boxes)?
-        };
-        // What a perfect one-sample prefilter that is smooth, not a box, scores against the
-        // box: the fine truth filtered by Gaussians (the best of a range of widths, and the one
-        // of the box's own variance, 1/12 px^2) and by the quadratic B-spline of a trilinear
-        // read at the derived level (voxels 1/sqrt 3 px, the same variance).
-        let smooth = {
-            let score = |kernel| -> Result<crate::render::image::Comparison> {
-                let img = crate::render::image::kernel_average(&fine, TRUTH_SCALE, kernel)?;
-                crate::render::image::compare(&img, &truth)
-            };
-            use crate::render::image::Kernel;
-            let mut best: Option<(f64, crate::render::image::Comparison)> = None;
-            let mut best_flip = f64::INFINITY;
-            for sigma in SMOOTH_SIGMAS {
-                let c = score(Kernel::Gaussian { sigma })?;
-                best_flip = best_flip.min(c.flip);
-                if best.as_ref().is_none_or(|b| c.rmse < b.1.rmse) {
-                    best = Some((sigma, c));
-                }
-            }
-            let (sigma, best) = best.expect("SMOOTH_SIGMAS is not empty");
-            let matched = score(Kernel::Gaussian {
-                sigma: (1.0f64 / 12.0).sqrt(),
-            })?;
-            let quadratic = score(Kernel::Quadratic {
-                v: 1.0 / 3.0f64.sqrt(),
-            })?;
-            json!({
-                "rmse_smooth_prefilter_best": best.rmse,
-                "flip_smooth_prefilter_best_rmse": best.flip,
-                "sigma_smooth_prefilter_best": sigma,
-                "flip_smooth_prefilter_best": best_flip,
-                "rmse_smooth_prefilter_box_variance": matched.rmse,
-                "flip_smooth_prefilter_box_variance": matched.flip,
-                "rmse_quadratic_prefilter": quadratic.rmse,
-                "flip_quadratic_prefilter": quadratic.flip,
-            })
-        };
-        drop(fine);
-        // The world-space truth, where a shell is curved (on affine ones it is the same).
-        let curved = crate::load::load_source(&crate::load::Source::file(&scene))?
-            .scene
-            .shells
-            .iter()
-            .filter(|s| s.inverse.is_none())
-            .count();
-        let world = if curved > 0 {
-            let (truth, noise, _) = converged_truth(&scene, &reseeded, &img, "truth-world", true)?;
-            Some((truth, noise))
-        } else {
-            None
-        };
-        // Shift variance: 1 spp with the camera moved over a grid of sub-pixel offsets.
-        let mut shifted = (Vec::new(), Vec::new());
-        for k in 0..SHIFTS * SHIFTS {
-            let offset = crate::steps::PixelOffset {
-                dx: ((k % SHIFTS) as f64 + 0.5) / SHIFTS as f64 - 0.5,
-                dy: ((k / SHIFTS) as f64 + 0.5) / SHIFTS as f64 - 0.5,
-            };
-            for (reference, images) in [(false, &mut shifted.0), (true, &mut shifted.1)] {
-                let path = dir.join(format!("{name}-shift.exr"));
-                let params = crate::steps::RenderParams {
-                    spp: Some(1),
-                    reference,
-                    pixel_offset: Some(offset),
-                    ..Default::default()
-                };
-                render_with(&scene, &path, &params)?;
-                images.push(crate::render::image::read(&path)?);
-            }
-        }
-        let shift_vtex = crate::render::image::shift_variance(&shifted.0)?;
-        let shift_ref = crate::render::image::shift_variance(&shifted.1)?;
-        let (vtex1, vtex16) = (read("vtex1")?, read("vtex16")?);
-        // vtex's own converged image: 1 spp at `TRUTH_SCALE` times the size (cones an eighth
-        // of a pixel, levels three finer) box-averaged down, as the truth is. Against the truth
-        // it is the volume's error at its fine levels; against vtex's 1-spp image, what the one
-        // read of the pixel's level changes.
-        let vtex_fine = fine_box(&scene, &img("vtex-fine"))?;
-        // The level a 1-spp ray reads, read by 64 rays a pixel: the same 8 x size with
-        // `lod_bias` lowered by `log2 TRUTH_SCALE`, box-averaged. Against the truth it is that
-        // level's error however well it is read over the pixel.
-        let pixel_level = {
-            let lowered = dir.join(format!("{name}-pixel-level.toml"));
-            let bias = crate::render::settings::LOD_BIAS - (TRUTH_SCALE as f64).log2();
-            crate::io::write_atomic(&lowered, format!("lod_bias = {bias}\n{text}").as_bytes())?;
-            fine_box(&lowered, &img("pixel-level"))?
-        };
-        let pixel_level_vs_truth = crate::render::image::compare(&pixel_level, &truth)?;
-        let detail = |img: &crate::render::image::Image| -> Result<Value> {
-            let (rms, rms_truth, corr) = crate::render::image::detail_correlation(img, &truth)?;
-            Ok(json!({ "rms": rms, "rms_reference": rms_truth, "correlation": corr }))
-        };
-        let details = json!({
-            "vtex_1spp": detail(&vtex1)?,
-            "vtex_fine_box": detail(&vtex_fine)?,
-            "pixel_level_64_rays": detail(&pixel_level)?,
-        });
-        let fine_vs_truth = crate::render::image::compare(&vtex_fine, &truth)?;
-        let one_vs_fine = crate::render::image::compare(&vtex1, &vtex_fine)?;
-        let one = crate::render::image::compare(&vtex1, &truth)?;
-        let bias = crate::render::image::compare(&vtex16, &truth)?;
-        let world_truth = world.as_ref().map_or(&truth, |w| &w.0);
-        let one_world = crate::render::image::compare(&vtex1, world_truth)?;
-        // The error left once both are blurred by a Gaussian of 1 pixel: vtex's bias at
-        // scales larger than a pixel, without the detail as large as one.
-        let blur = |img: &crate::render::image::Image| {
-            crate::render::image::kernel_average(
-                img,
-                1,
-                crate::render::image::Kernel::Gaussian { sigma: 1.0 },
+    ]
+}
+
+/// One view of `fidelity`, rendered and scored (the measures are listed there).
+fn fidelity_view(dir: &Path, name: &str, cam: &str, texel: &str) -> Result<BenchResult> {
+    let text = format!("{SKY}{cam}{SUN}{texel}");
+    let scene = dir.join(format!("{name}.toml"));
+    crate::io::write_atomic(&scene, text.as_bytes())?;
+    // The second half of the truth: the same scene with its own sampling seed.
+    let reseeded = dir.join(format!("{name}-seed1.toml"));
+    crate::io::write_atomic(&reseeded, format!("seed = 1\n{text}").as_bytes())?;
+    let img = |tag: &str| dir.join(format!("{name}-{tag}.exr"));
+    let read = |tag: &str| crate::render::image::read(&img(tag));
+    let vol1 = render_step(&scene, &img("vtex1"), Some(1), false)?;
+    render_step(&scene, &img("vtex16"), Some(16), false)?;
+    let (truth, noise, fine) = converged_truth(&scene, &reseeded, &img, "truth", false)?;
+    let shift_box = box_shift_variance(&fine)?;
+    let smooth = smooth_prefilters(&fine, &truth)?;
+    drop(fine);
+    // The world-space truth, where a shell is curved (on affine ones it is the same).
+    let curved = crate::load::load_source(&crate::load::Source::file(&scene))?
+        .scene
+        .shells
+        .iter()
+        .filter(|s| s.inverse.is_none())
+        .count();
+    let world = if curved > 0 {
+        let (truth, noise, _) = converged_truth(&scene, &reseeded, &img, "truth-world", true)?;
+        Some((truth, noise))
+    } else {
+        None
+    };
+    let (shift_vtex, shift_ref) = shift_variances(&scene, dir, name)?;
+    let (vtex1, vtex16) = (read("vtex1")?, read("vtex16")?);
+    // vtex's own converged image: 1 spp at `TRUTH_SCALE` times the size (cones an eighth
+    // of a pixel, levels three finer) box-averaged down, as the truth is. Against the truth
+    // it is the volume's error at its fine levels; against vtex's 1-spp image, what the one
+    // read of the pixel's level changes.
+    let vtex_fine = fine_box(&scene, &img("vtex-fine"))?;
+    // The level a 1-spp ray reads, read by 64 rays a pixel: the same 8 x size with
+    // `lod_bias` lowered by `log2 TRUTH_SCALE`, box-averaged. Against the truth it is that
+    // level's error however well it is read over the pixel.
+    let pixel_level = {
+        let lowered = dir.join(format!("{name}-pixel-level.toml"));
+        let bias = crate::render::settings::LOD_BIAS - (TRUTH_SCALE as f64).log2();
+        crate::io::write_atomic(&lowered, format!("lod_bias = {bias}\n{text}").as_bytes())?;
+        fine_box(&lowered, &img("pixel-level"))?
+    };
+    let pixel_level_vs_truth = crate::render::image::compare(&pixel_level, &truth)?;
+    let detail = |img: &crate::render::image::Image| -> Result<Value> {
+        let (rms, rms_truth, corr) = crate::render::image::detail_correlation(img, &truth)?;
+        Ok(json!({ "rms": rms, "rms_reference": rms_truth, "correlation": corr }))
+    };
+    let details = json!({
+        "vtex_1spp": detail(&vtex1)?,
+        "vtex_fine_box": detail(&vtex_fine)?,
+        "pixel_level_64_rays": detail(&pixel_level)?,
+    });
+    let fine_vs_truth = crate::render::image::compare(&vtex_fine, &truth)?;
+    let one_vs_fine = crate::render::image::compare(&vtex1, &vtex_fine)?;
+    let one = crate::render::image::compare(&vtex1, &truth)?;
+    let bias = crate::render::image::compare(&vtex16, &truth)?;
+    let world_truth = world.as_ref().map_or(&truth, |w| &w.0);
+    let one_world = crate::render::image::compare(&vtex1, world_truth)?;
+    // The error left once both are blurred by a Gaussian of 1 pixel: vtex's bias at
+    // scales larger than a pixel, without the detail as large as one.
+    let blur = |img: &crate::render::image::Image| {
+        crate::render::image::kernel_average(
+            img,
+            1,
+            crate::render::image::Kernel::Gaussian { sigma: 1.0 },
+        )
+    };
+    let one_blurred = crate::render::image::compare(&blur(&vtex1)?, &blur(&truth)?)?;
+    let bias_world = crate::render::image::compare(&vtex16, world_truth)?;
+    let chord_vs_world = crate::render::image::compare(&truth, world_truth)?;
+    Ok(BenchResult::new(
+        format!("fidelity {name}"),
+        json!({
+            "rmse_vs_reference": one.rmse,
+            "flip_vs_reference": one.flip,
+            "mae_vs_reference": one.mae,
+            "rmse_vs_reference_both_blurred_1px": one_blurred.rmse,
+            "mean_rgb_vtex": one.mean_a,
+            "mean_rgb_reference": one.mean_b,
+            "rmse_vtex_16spp_vs_reference": bias.rmse,
+            "rmse_vtex_fine_box_vs_reference": fine_vs_truth.rmse,
+            "flip_vtex_fine_box_vs_reference": fine_vs_truth.flip,
+            "rmse_vtex_1spp_vs_vtex_fine_box": one_vs_fine.rmse,
+            "rmse_pixel_level_64_rays_vs_reference": pixel_level_vs_truth.rmse,
+            "detail_1px_vs_reference": details,
+            "shift_variance_vtex": shift_vtex,
+            "shift_variance_reference": shift_ref,
+            "shift_variance_ratio": shift_vtex / shift_ref.max(1e-12),
+            "shift_variance_box": shift_box,
+            "shift_variance_box_ratio": shift_box / shift_ref.max(1e-12),
+            "reference_noise_rmse": noise,
+            "curved_shells": curved,
+            "rmse_vs_world_reference": one_world.rmse,
+            "flip_vs_world_reference": one_world.flip,
+            "rmse_vtex_16spp_vs_world_reference": bias_world.rmse,
+            "world_reference_vs_reference_rmse": chord_vs_world.rmse,
+            "world_reference_noise_rmse": world.map_or(noise, |w| w.1),
+            "vtex_1spp_seconds": vol1["render_seconds"],
+            "smooth_prefilter_of_the_truth": smooth,
+        }),
+    ))
+}
+
+/// The shift variance of the box prefilter itself (the truth's pixel, moved as the shifted
+/// cameras of `fidelity` move), from the truth `TRUTH_SCALE` times finer: what a perfect
+/// one-sample-per-pixel prefilter scores.
+fn box_shift_variance(fine: &crate::render::image::Image) -> Result<f64> {
+    let shift = |k: u32| (2 * k + 1) as i64 - SHIFTS as i64;
+    let boxes = (0..SHIFTS * SHIFTS)
+        .map(|k| {
+            crate::render::image::box_average(
+                fine,
+                TRUTH_SCALE,
+                (shift(k % SHIFTS), shift(k / SHIFTS)),
             )
-        };
-        let one_blurred = crate::render::image::compare(&blur(&vtex1)?, &blur(&truth)?)?;
-        let bias_world = crate::render::image::compare(&vtex16, world_truth)?;
-        let chord_vs_world = crate::render::image::compare(&truth, world_truth)?;
-        out.push(BenchResult::new(
-            format!("fidelity {name}"),
-            json!({
-                "rmse_vs_reference": one.rmse,
-                "flip_vs_reference": one.flip,
-                "mae_vs_reference": one.mae,
-                "rmse_vs_reference_both_blurred_1px": one_blurred.rmse,
-                "mean_rgb_vtex": one.mean_a,
-                "mean_rgb_reference": one.mean_b,
-                "rmse_vtex_16spp_vs_reference": bias.rmse,
-                "rmse_vtex_fine_box_vs_reference": fine_vs_truth.rmse,
-                "flip_vtex_fine_box_vs_reference": fine_vs_truth.flip,
-                "rmse_vtex_1spp_vs_vtex_fine_box": one_vs_fine.rmse,
-                "rmse_pixel_level_64_rays_vs_reference": pixel_level_vs_truth.rmse,
-                "detail_1px_vs_reference": details,
-                "shift_variance_vtex": shift_vtex,
-                "shift_variance_reference": shift_ref,
-                "shift_variance_ratio": shift_vtex / shift_ref.max(1e-12),
-                "shift_variance_box": shift_box,
-                "shift_variance_box_ratio": shift_box / shift_ref.max(1e-12),
-                "reference_noise_rmse": noise,
-                "curved_shells": curved,
-                "rmse_vs_world_reference": one_world.rmse,
-                "flip_vs_world_reference": one_world.flip,
-                "rmse_vtex_16spp_vs_world_reference": bias_world.rmse,
-                "world_reference_vs_reference_rmse": chord_vs_world.rmse,
-                "world_reference_noise_rmse": world.map_or(noise, |w| w.1),
-                "vtex_1spp_seconds": vol1["render_seconds"],
-                "smooth_prefilter_of_the_truth": smooth,
-            }),
-        ));
+        })
+        .collect::<Result<Vec<_>>>()?;
+    crate::render::image::shift_variance(&boxes)
+}
+
+/// What a perfect one-sample prefilter that is smooth, not a box, scores against the box: the
+/// fine truth filtered by Gaussians (the best of a range of widths, and the one of the box's own
+/// variance, 1/12 px^2) and by the quadratic B-spline of a trilinear read at the derived level
+/// (voxels 1/sqrt 3 px, the same variance).
+fn smooth_prefilters(
+    fine: &crate::render::image::Image,
+    truth: &crate::render::image::Image,
+) -> Result<Value> {
+    let score = |kernel| -> Result<crate::render::image::Comparison> {
+        let img = crate::render::image::kernel_average(fine, TRUTH_SCALE, kernel)?;
+        crate::render::image::compare(&img, truth)
+    };
+    use crate::render::image::Kernel;
+    let mut best: Option<(f64, crate::render::image::Comparison)> = None;
+    let mut best_flip = f64::INFINITY;
+    for sigma in SMOOTH_SIGMAS {
+        let c = score(Kernel::Gaussian { sigma })?;
+        best_flip = best_flip.min(c.flip);
+        if best.as_ref().is_none_or(|b| c.rmse < b.1.rmse) {
+            best = Some((sigma, c));
+        }
     }
-    Ok(out)
+    let (sigma, best) = best.expect("SMOOTH_SIGMAS is not empty");
+    let matched = score(Kernel::Gaussian {
+        sigma: (1.0f64 / 12.0).sqrt(),
+    })?;
+    let quadratic = score(Kernel::Quadratic {
+        v: 1.0 / 3.0f64.sqrt(),
+    })?;
+    Ok(json!({
+        "rmse_smooth_prefilter_best": best.rmse,
+        "flip_smooth_prefilter_best_rmse": best.flip,
+        "sigma_smooth_prefilter_best": sigma,
+        "flip_smooth_prefilter_best": best_flip,
+        "rmse_smooth_prefilter_box_variance": matched.rmse,
+        "flip_smooth_prefilter_box_variance": matched.flip,
+        "rmse_quadratic_prefilter": quadratic.rmse,
+        "flip_quadratic_prefilter": quadratic.flip,
+    }))
+}
+
+/// Shift variance, vtex's and the reference's: 1 spp with the camera moved over a grid of
+/// `SHIFTS x SHIFTS` sub-pixel offsets.
+fn shift_variances(scene: &Path, dir: &Path, name: &str) -> Result<(f64, f64)> {
+    let mut shifted = (Vec::new(), Vec::new());
+    for k in 0..SHIFTS * SHIFTS {
+        let offset = crate::steps::PixelOffset {
+            dx: ((k % SHIFTS) as f64 + 0.5) / SHIFTS as f64 - 0.5,
+            dy: ((k / SHIFTS) as f64 + 0.5) / SHIFTS as f64 - 0.5,
+        };
+        for (reference, images) in [(false, &mut shifted.0), (true, &mut shifted.1)] {
+            let path = dir.join(format!("{name}-shift.exr"));
+            let params = crate::steps::RenderParams {
+                spp: Some(1),
+                reference,
+                pixel_offset: Some(offset),
+                ..Default::default()
+            };
+            render_with(scene, &path, &params)?;
+            images.push(crate::render::image::read(&path)?);
+        }
+    }
+    Ok((
+        crate::render::image::shift_variance(&shifted.0)?,
+        crate::render::image::shift_variance(&shifted.1)?,
+    ))
 }
 
 /// The figure pipelines (`fixtures/pipelines/*.toml`): each built once into a fresh folder under

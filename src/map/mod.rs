@@ -66,54 +66,7 @@ fn patch_of(c: [CornerData; 4]) -> Patch {
 /// Build the patches of a base mesh.
 pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapStats)> {
     options.check()?;
-    // Weld positions by their bits.
-    let mut weld: HashMap<[u32; 3], u32> = HashMap::with_capacity(mesh.positions.len());
-    let mut welded: Vec<DVec3> = Vec::new();
-    let ids: Vec<u32> = mesh
-        .positions
-        .iter()
-        .map(|p| {
-            *weld
-                .entry(p.to_array().map(f32::to_bits))
-                .or_insert_with(|| {
-                    welded.push(p.as_dvec3());
-                    welded.len() as u32 - 1
-                })
-        })
-        .collect();
-    let corner_vertex = |c: &crate::mesh::Corner| ids[c.position as usize];
-
-    // Face area vectors (Newell), and the faces around each welded vertex.
-    let face_normal: Vec<DVec3> = mesh
-        .faces
-        .par_iter()
-        .map(|f| {
-            let c = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
-            let mut a = DVec3::ZERO;
-            for i in 0..c.len() {
-                let p = welded[corner_vertex(&c[i]) as usize];
-                let q = welded[corner_vertex(&c[(i + 1) % c.len()]) as usize];
-                a += p.cross(q);
-            }
-            a * 0.5
-        })
-        .collect();
-    let mut start = vec![0u32; welded.len() + 1];
-    for c in &mesh.corners {
-        start[corner_vertex(c) as usize + 1] += 1;
-    }
-    for i in 0..welded.len() {
-        start[i + 1] += start[i];
-    }
-    let mut fill = start.clone();
-    let mut around = vec![0u32; mesh.corners.len()];
-    for (fi, f) in mesh.faces.iter().enumerate() {
-        for c in &mesh.corners[f.first as usize..(f.first + f.count) as usize] {
-            let v = corner_vertex(c) as usize;
-            around[fill[v] as usize] = fi as u32;
-            fill[v] += 1;
-        }
-    }
+    let topo = Topology::of(mesh);
     let cos_crease = options.crease_degrees.to_radians().cos();
     let has_uvs = !mesh.corners.is_empty() && mesh.corners.iter().all(|c| c.uv != NONE);
 
@@ -131,27 +84,18 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
         .enumerate()
         .map(|(fi, f)| {
             let c = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
-            let own = face_normal[fi].normalize_or_zero();
+            let own = topo.face_normal[fi].normalize_or_zero();
             let data: Vec<CornerData> = c
                 .iter()
                 .enumerate()
                 .map(|(k, corner)| {
-                    let v = corner_vertex(corner);
+                    let v = topo.ids[corner.position as usize];
                     let file_n = (corner.normal != NONE)
                         .then(|| mesh.normals[corner.normal as usize].as_dvec3())
                         .filter(|n| n.length() > 0.0);
-                    let n = file_n.map(|n| n.normalize()).unwrap_or_else(|| {
-                        let mut sum = DVec3::ZERO;
-                        for &g in
-                            &around[start[v as usize] as usize..start[v as usize + 1] as usize]
-                        {
-                            let fa = face_normal[g as usize];
-                            if fa.normalize_or_zero().dot(own) >= cos_crease - 1e-12 {
-                                sum += fa;
-                            }
-                        }
-                        sum.normalize_or(own)
-                    });
+                    let n = file_n
+                        .map(|n| n.normalize())
+                        .unwrap_or_else(|| topo.smooth_normal(v, own, cos_crease));
                     let (j, h) = perturb(v);
                     let mut n = (n + j).normalize_or(n);
                     if let Some(comb) = options.comb {
@@ -160,63 +104,22 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
                     let st = if has_uvs {
                         mesh.uvs[corner.uv as usize].as_dvec2() * options.tiles
                     } else {
-                        // Whole tiles per patch; set per patch below.
+                        // Whole tiles per patch; set per patch in `face_patches`.
                         DVec2::new(k as f64, 0.0)
                     };
                     CornerData {
-                        p: welded[v as usize],
+                        p: topo.welded[v as usize],
                         n,
                         h,
                         st,
                     }
                 })
                 .collect();
-            let whole = [
-                DVec2::ZERO,
-                DVec2::new(options.tiles.x, 0.0),
-                options.tiles,
-                DVec2::new(0.0, options.tiles.y),
-            ];
-            let mut out = Vec::new();
-            if data.len() == 4 {
-                let mut q = [data[0], data[1], data[2], data[3]];
-                if !has_uvs {
-                    for (k, s) in whole.iter().enumerate() {
-                        q[k].st = *s;
-                    }
-                }
-                out.push((patch_of(q), fi as u32));
-            } else if data.len() >= 3 {
-                let n = data.len();
-                let mut centre = CornerData {
-                    p: DVec3::ZERO,
-                    n: DVec3::ZERO,
-                    h: 0.0,
-                    st: DVec2::ZERO,
-                };
-                for d in &data {
-                    centre.p += d.p;
-                    centre.n += d.n;
-                    centre.h += d.h;
-                    centre.st += d.st;
-                }
-                centre.p /= n as f64;
-                centre.n = centre.n.normalize_or(own);
-                centre.h /= n as f64;
-                centre.st /= n as f64;
-                for i in 0..n {
-                    let next = mid(&data[i], &data[(i + 1) % n]);
-                    let prev = mid(&data[(i + n - 1) % n], &data[i]);
-                    let mut q = [data[i], next, centre, prev];
-                    if !has_uvs {
-                        for (k, s) in whole.iter().enumerate() {
-                            q[k].st = *s;
-                        }
-                    }
-                    out.push((patch_of(q), fi as u32));
-                }
-            }
-            out
+            let whole = (!has_uvs).then_some(options.tiles);
+            face_patches(&data, own, whole)
+                .into_iter()
+                .map(|p| (p, fi as u32))
+                .collect()
         })
         .collect();
 
@@ -231,42 +134,16 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
     let flags: Vec<u8> = patches
         .par_iter()
         .map(|p| {
-            let mut f = 0;
             if p.degenerate() {
-                f |= FLAG_DEGENERATE;
+                FLAG_DEGENERATE
             } else if p.folds() {
-                f |= FLAG_FOLDED;
+                FLAG_FOLDED
+            } else {
+                0
             }
-            f
         })
         .collect();
-    let folded = flags.iter().filter(|&&f| f & FLAG_FOLDED != 0).count();
-    let degenerate = flags.iter().filter(|&&f| f & FLAG_DEGENERATE != 0).count();
-    let quads = mesh.faces.iter().filter(|f| f.count == 4).count();
-    let mut warnings = Vec::new();
-    if folded > 0 {
-        warnings.push(format!(
-            "{folded} of {} shells fold over themselves (height {} too large for the curvature, or crossing normals)",
-            patches.len(),
-            options.height
-        ));
-    }
-    if degenerate > 0 {
-        warnings.push(format!(
-            "{degenerate} of {} patches are degenerate (no area); they render as nothing",
-            patches.len()
-        ));
-    }
-    let stats = MapStats {
-        patches: patches.len(),
-        input_faces: mesh.faces.len(),
-        quads,
-        split_faces: mesh.faces.len() - quads,
-        folded,
-        degenerate,
-        welded_vertices: welded.len(),
-        warnings,
-    };
+    let stats = map_stats(mesh, &flags, topo.welded.len(), options.height);
     Ok((
         Patches {
             patches,
@@ -277,6 +154,167 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
         },
         stats,
     ))
+}
+
+/// A base mesh's vertices welded by exact position, its faces' area vectors, and the faces
+/// around each welded vertex.
+struct Topology {
+    welded: Vec<DVec3>,
+    /// Welded vertex of each position.
+    ids: Vec<u32>,
+    /// Area vector of each face (Newell).
+    face_normal: Vec<DVec3>,
+    /// The faces around welded vertex `v`: `around[start[v]..start[v + 1]]`.
+    start: Vec<u32>,
+    around: Vec<u32>,
+}
+
+impl Topology {
+    fn of(mesh: &Mesh) -> Topology {
+        // Weld positions by their bits.
+        let mut weld: HashMap<[u32; 3], u32> = HashMap::with_capacity(mesh.positions.len());
+        let mut welded: Vec<DVec3> = Vec::new();
+        let ids: Vec<u32> = mesh
+            .positions
+            .iter()
+            .map(|p| {
+                *weld
+                    .entry(p.to_array().map(f32::to_bits))
+                    .or_insert_with(|| {
+                        welded.push(p.as_dvec3());
+                        welded.len() as u32 - 1
+                    })
+            })
+            .collect();
+        let corner_vertex = |c: &crate::mesh::Corner| ids[c.position as usize];
+        let face_normal: Vec<DVec3> = mesh
+            .faces
+            .par_iter()
+            .map(|f| {
+                let c = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+                let mut a = DVec3::ZERO;
+                for i in 0..c.len() {
+                    let p = welded[corner_vertex(&c[i]) as usize];
+                    let q = welded[corner_vertex(&c[(i + 1) % c.len()]) as usize];
+                    a += p.cross(q);
+                }
+                a * 0.5
+            })
+            .collect();
+        let mut start = vec![0u32; welded.len() + 1];
+        for c in &mesh.corners {
+            start[corner_vertex(c) as usize + 1] += 1;
+        }
+        for i in 0..welded.len() {
+            start[i + 1] += start[i];
+        }
+        let mut fill = start.clone();
+        let mut around = vec![0u32; mesh.corners.len()];
+        for (fi, f) in mesh.faces.iter().enumerate() {
+            for c in &mesh.corners[f.first as usize..(f.first + f.count) as usize] {
+                let v = corner_vertex(c) as usize;
+                around[fill[v] as usize] = fi as u32;
+                fill[v] += 1;
+            }
+        }
+        Topology {
+            welded,
+            ids,
+            face_normal,
+            start,
+            around,
+        }
+    }
+
+    /// The computed normal of welded vertex `v` seen from a face of unit normal `own`: the
+    /// area-weighted sum of the faces around it within the crease angle of `own`.
+    fn smooth_normal(&self, v: u32, own: DVec3, cos_crease: f64) -> DVec3 {
+        let mut sum = DVec3::ZERO;
+        for &g in &self.around[self.start[v as usize] as usize..self.start[v as usize + 1] as usize]
+        {
+            let fa = self.face_normal[g as usize];
+            if fa.normalize_or_zero().dot(own) >= cos_crease - 1e-12 {
+                sum += fa;
+            }
+        }
+        sum.normalize_or(own)
+    }
+}
+
+/// The patches of one face of corners `data` (unit normal `own`): a quad stays one patch, a
+/// triangle or n-gon becomes `n` (corner, next edge midpoint, centroid, previous edge
+/// midpoint). Without UVs (`whole` the tiles per patch) each patch gets the whole tile range.
+fn face_patches(data: &[CornerData], own: DVec3, whole: Option<DVec2>) -> Vec<Patch> {
+    let whole_st = |q: &mut [CornerData; 4]| {
+        if let Some(t) = whole {
+            let corners = [DVec2::ZERO, DVec2::new(t.x, 0.0), t, DVec2::new(0.0, t.y)];
+            for (k, s) in corners.iter().enumerate() {
+                q[k].st = *s;
+            }
+        }
+    };
+    let mut out = Vec::new();
+    if data.len() == 4 {
+        let mut q = [data[0], data[1], data[2], data[3]];
+        whole_st(&mut q);
+        out.push(patch_of(q));
+    } else if data.len() >= 3 {
+        let n = data.len();
+        let mut centre = CornerData {
+            p: DVec3::ZERO,
+            n: DVec3::ZERO,
+            h: 0.0,
+            st: DVec2::ZERO,
+        };
+        for d in data {
+            centre.p += d.p;
+            centre.n += d.n;
+            centre.h += d.h;
+            centre.st += d.st;
+        }
+        centre.p /= n as f64;
+        centre.n = centre.n.normalize_or(own);
+        centre.h /= n as f64;
+        centre.st /= n as f64;
+        for i in 0..n {
+            let next = mid(&data[i], &data[(i + 1) % n]);
+            let prev = mid(&data[(i + n - 1) % n], &data[i]);
+            let mut q = [data[i], next, centre, prev];
+            whole_st(&mut q);
+            out.push(patch_of(q));
+        }
+    }
+    out
+}
+
+/// The statistics and warnings of a patch set of `flags` from `mesh`.
+fn map_stats(mesh: &Mesh, flags: &[u8], welded_vertices: usize, height: f64) -> MapStats {
+    let folded = flags.iter().filter(|&&f| f & FLAG_FOLDED != 0).count();
+    let degenerate = flags.iter().filter(|&&f| f & FLAG_DEGENERATE != 0).count();
+    let quads = mesh.faces.iter().filter(|f| f.count == 4).count();
+    let mut warnings = Vec::new();
+    if folded > 0 {
+        warnings.push(format!(
+            "{folded} of {} shells fold over themselves (height {height} too large for the curvature, or crossing normals)",
+            flags.len(),
+        ));
+    }
+    if degenerate > 0 {
+        warnings.push(format!(
+            "{degenerate} of {} patches are degenerate (no area); they render as nothing",
+            flags.len()
+        ));
+    }
+    MapStats {
+        patches: flags.len(),
+        input_faces: mesh.faces.len(),
+        quads,
+        split_faces: mesh.faces.len() - quads,
+        folded,
+        degenerate,
+        welded_vertices,
+        warnings,
+    }
 }
 
 /// The `(nx + 1) * (ny + 1)` vertices of a grid over `[0, sx] x [0, sy]` at heights `z(x, y)`,

@@ -129,80 +129,93 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
             .push(material(lib, m, &mut mesh.images, files)?);
     }
     for model in &models {
-        let m = &model.mesh;
-        let pos_base = mesh.positions.len() as u32;
-        let nrm_base = mesh.normals.len() as u32;
-        let uv_base = mesh.uvs.len() as u32;
-        mesh.positions.extend(
-            m.positions
-                .chunks_exact(3)
-                .map(|p| Vec3::new(p[0], p[1], p[2])),
-        );
-        mesh.normals.extend(
-            m.normals
-                .chunks_exact(3)
-                .map(|n| Vec3::new(n[0], n[1], n[2])),
-        );
-        mesh.uvs
-            .extend(m.texcoords.chunks_exact(2).map(|t| Vec2::new(t[0], t[1])));
-        let material = match m.material_id {
-            Some(id) if id < materials.len() => material_base + id as u32,
-            _ => 0,
-        };
-        let n_pos = (m.positions.len() / 3) as u32;
-        let arities: Vec<u32> = if m.face_arities.is_empty() {
-            vec![3; m.indices.len() / 3]
-        } else {
-            m.face_arities.clone()
-        };
-        let has_n = m.normal_indices.len() == m.indices.len();
-        let has_t = m.texcoord_indices.len() == m.indices.len();
-        let mut start = 0usize;
-        let mut corners = Vec::new();
-        for &arity in &arities {
-            let end = start + arity as usize;
-            if end > m.indices.len() {
+        add_model(&mut mesh, model, material_base, materials.len(), path)?;
+    }
+    Ok(mesh)
+}
+
+/// One OBJ object's vertices and faces into `mesh` (its material index offset by
+/// `material_base`, of `materials` read; 0 where it names none).
+fn add_model(
+    mesh: &mut Mesh,
+    model: &tobj::Model,
+    material_base: u32,
+    materials: usize,
+    path: &Path,
+) -> Result<()> {
+    let m = &model.mesh;
+    let pos_base = mesh.positions.len() as u32;
+    let nrm_base = mesh.normals.len() as u32;
+    let uv_base = mesh.uvs.len() as u32;
+    mesh.positions.extend(
+        m.positions
+            .chunks_exact(3)
+            .map(|p| Vec3::new(p[0], p[1], p[2])),
+    );
+    mesh.normals.extend(
+        m.normals
+            .chunks_exact(3)
+            .map(|n| Vec3::new(n[0], n[1], n[2])),
+    );
+    mesh.uvs
+        .extend(m.texcoords.chunks_exact(2).map(|t| Vec2::new(t[0], t[1])));
+    let material = match m.material_id {
+        Some(id) if id < materials => material_base + id as u32,
+        _ => 0,
+    };
+    let n_pos = (m.positions.len() / 3) as u32;
+    let arities: Vec<u32> = if m.face_arities.is_empty() {
+        vec![3; m.indices.len() / 3]
+    } else {
+        m.face_arities.clone()
+    };
+    let has_n = m.normal_indices.len() == m.indices.len();
+    let has_t = m.texcoord_indices.len() == m.indices.len();
+    let mut start = 0usize;
+    let mut corners = Vec::new();
+    for &arity in &arities {
+        let end = start + arity as usize;
+        if end > m.indices.len() {
+            return Err(Error::input(
+                path,
+                None,
+                format!("object {:?}: face list is truncated", model.name),
+            ));
+        }
+        corners.clear();
+        for k in start..end {
+            let p = m.indices[k];
+            if p >= n_pos {
                 return Err(Error::input(
                     path,
                     None,
-                    format!("object {:?}: face list is truncated", model.name),
+                    format!(
+                        "object {:?}: face vertex index {} out of range (the object has {} vertices)",
+                        model.name,
+                        p + 1,
+                        n_pos
+                    ),
                 ));
             }
-            corners.clear();
-            for k in start..end {
-                let p = m.indices[k];
-                if p >= n_pos {
-                    return Err(Error::input(
-                        path,
-                        None,
-                        format!(
-                            "object {:?}: face vertex index {} out of range (the object has {} vertices)",
-                            model.name,
-                            p + 1,
-                            n_pos
-                        ),
-                    ));
-                }
-                corners.push(Corner {
-                    position: pos_base + p,
-                    normal: if has_n {
-                        nrm_base + m.normal_indices[k]
-                    } else {
-                        NONE
-                    },
-                    uv: if has_t {
-                        uv_base + m.texcoord_indices[k]
-                    } else {
-                        NONE
-                    },
-                    color: NONE,
-                });
-            }
-            mesh.push_face(&corners, material);
-            start = end;
+            corners.push(Corner {
+                position: pos_base + p,
+                normal: if has_n {
+                    nrm_base + m.normal_indices[k]
+                } else {
+                    NONE
+                },
+                uv: if has_t {
+                    uv_base + m.texcoord_indices[k]
+                } else {
+                    NONE
+                },
+                color: NONE,
+            });
         }
+        mesh.push_face(&corners, material);
+        start = end;
     }
-    Ok(mesh)
+    Ok(())
 }
 
 /// One MTL material: `Kd` and `map_Kd` (sRGB), `d` (or `Tr`) and `map_d` (linear) as coverage

@@ -323,6 +323,85 @@ fn add_primitive(
         return Ok(1);
     }
     let bad = |why: &str| Error::input(path, Some(place), why);
+    let Attributes {
+        positions,
+        normals,
+        uvs,
+        colors,
+        indices,
+    } = read_attributes(path, place, prim, buffers)?;
+    // Place the vertices; normals go through the inverse transpose.
+    let linear = DMat3::from_mat4(*world);
+    let normal_m = linear.inverse().transpose();
+    let flip = linear.determinant() < 0.0;
+    let pos_base = mesh.positions.len() as u32;
+    let nrm_base = mesh.normals.len() as u32;
+    let uv_base = mesh.uvs.len() as u32;
+    let color_base = mesh.colors.len() as u32;
+    if let Some(cs) = &colors {
+        if let Some(i) = cs.iter().position(|c| !c.iter().all(|x| x.is_finite())) {
+            return Err(bad(&format!("COLOR_0 {i} is not finite")));
+        }
+        mesh.colors.extend_from_slice(cs);
+    }
+    for p in &positions {
+        let p = world.transform_point3(glam::DVec3::from_array(p.map(f64::from)));
+        mesh.positions.push(p.as_vec3());
+    }
+    if let Some(ns) = &normals {
+        for nv in ns {
+            let v = normal_m * glam::DVec3::from_array(nv.map(f64::from));
+            mesh.normals.push(v.normalize_or_zero().as_vec3());
+        }
+    }
+    if let Some(ts) = &uvs {
+        mesh.uvs.extend(ts.iter().map(|t| Vec2::new(t[0], t[1])));
+    }
+    let corner = |i: u32| Corner {
+        position: pos_base + i,
+        normal: if normals.is_some() {
+            nrm_base + i
+        } else {
+            NONE
+        },
+        uv: if uvs.is_some() { uv_base + i } else { NONE },
+        color: if colors.is_some() {
+            color_base + i
+        } else {
+            NONE
+        },
+    };
+    let material = prim.material().index().map(|i| i as u32 + 1).unwrap_or(0);
+    let push = |a: u32, b: u32, c: u32| {
+        let tri = if flip {
+            [corner(a), corner(c), corner(b)]
+        } else {
+            [corner(a), corner(b), corner(c)]
+        };
+        mesh.push_face(&tri, material);
+    };
+    for_each_triangle(mode, &indices, push);
+    Ok(0)
+}
+
+/// A primitive's vertex attributes, checked, and its indices (`0..n` where it has none).
+struct Attributes {
+    positions: Vec<[f32; 3]>,
+    normals: Option<Vec<[f32; 3]>>,
+    uvs: Option<Vec<[f32; 2]>>,
+    colors: Option<Vec<[f32; 4]>>,
+    indices: Vec<u32>,
+}
+
+/// Read a primitive's attributes through the accessors' checks; every index in range and
+/// every attribute as long as `POSITION`.
+fn read_attributes(
+    path: &Path,
+    place: &str,
+    prim: &gltf::Primitive,
+    buffers: &[Vec<u8>],
+) -> Result<Attributes> {
+    let bad = |why: &str| Error::input(path, Some(place), why);
     let get = |b: gltf::Buffer| buffers.get(b.index()).map(|d| &d[..]);
     let reader = prim.reader(get);
 
@@ -387,56 +466,17 @@ fn add_primitive(
         return Err(bad("attribute counts differ from the POSITION count"));
     }
 
-    // Place the vertices; normals go through the inverse transpose.
-    let linear = DMat3::from_mat4(*world);
-    let normal_m = linear.inverse().transpose();
-    let flip = linear.determinant() < 0.0;
-    let pos_base = mesh.positions.len() as u32;
-    let nrm_base = mesh.normals.len() as u32;
-    let uv_base = mesh.uvs.len() as u32;
-    let color_base = mesh.colors.len() as u32;
-    if let Some(cs) = &colors {
-        if let Some(i) = cs.iter().position(|c| !c.iter().all(|x| x.is_finite())) {
-            return Err(bad(&format!("COLOR_0 {i} is not finite")));
-        }
-        mesh.colors.extend_from_slice(cs);
-    }
-    for p in &positions {
-        let p = world.transform_point3(glam::DVec3::from_array(p.map(f64::from)));
-        mesh.positions.push(p.as_vec3());
-    }
-    if let Some(ns) = &normals {
-        for nv in ns {
-            let v = normal_m * glam::DVec3::from_array(nv.map(f64::from));
-            mesh.normals.push(v.normalize_or_zero().as_vec3());
-        }
-    }
-    if let Some(ts) = &uvs {
-        mesh.uvs.extend(ts.iter().map(|t| Vec2::new(t[0], t[1])));
-    }
-    let corner = |i: u32| Corner {
-        position: pos_base + i,
-        normal: if normals.is_some() {
-            nrm_base + i
-        } else {
-            NONE
-        },
-        uv: if uvs.is_some() { uv_base + i } else { NONE },
-        color: if colors.is_some() {
-            color_base + i
-        } else {
-            NONE
-        },
-    };
-    let material = prim.material().index().map(|i| i as u32 + 1).unwrap_or(0);
-    let mut push = |a: u32, b: u32, c: u32| {
-        let tri = if flip {
-            [corner(a), corner(c), corner(b)]
-        } else {
-            [corner(a), corner(b), corner(c)]
-        };
-        mesh.push_face(&tri, material);
-    };
+    Ok(Attributes {
+        positions,
+        normals,
+        uvs,
+        colors,
+        indices,
+    })
+}
+
+/// The triangles of a triangle list, strip or fan, as index triples in winding order.
+fn for_each_triangle(mode: Mode, indices: &[u32], mut push: impl FnMut(u32, u32, u32)) {
     let k = indices.len();
     match mode {
         Mode::Triangles => {
@@ -460,7 +500,6 @@ fn add_primitive(
         }
         _ => {}
     }
-    Ok(0)
 }
 
 /// Indices the gltf crate's own validation reads unchecked: every primitive attribute's accessor.

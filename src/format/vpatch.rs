@@ -180,70 +180,16 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
     }
     let texel_path = std::str::from_utf8(&texel[32..])
         .map_err(|_| r.section_error(&TEXEL, "texel path is not UTF-8"))?;
-    let mut patches = Vec::with_capacity(n);
-    for i in 0..n {
-        let v3 = |c: &[f32], k: usize| {
-            DVec3::new(c[3 * k] as f64, c[3 * k + 1] as f64, c[3 * k + 2] as f64)
-        };
-        let pc = &pos[12 * i..12 * i + 12];
-        let nc = &nrm[12 * i..12 * i + 12];
-        let normals = [0, 1, 2, 3].map(|k| v3(nc, k));
-        if normals.iter().any(|n| (n.length() - 1.0).abs() > 1e-3) {
-            return Err(r.section_error(
-                &NORMALS,
-                format!("patch {i}: a corner normal is not unit length"),
-            ));
-        }
-        let h = [0, 1, 2, 3].map(|k| hgt[4 * i + k] as f64);
-        if h.iter().any(|&x| !(0.0..=MAX_COORDINATE).contains(&x)) {
-            return Err(r.section_error(
-                &HEIGHTS,
-                format!("patch {i}: a height is negative or above {MAX_COORDINATE:e}"),
-            ));
-        }
-        let p = [0, 1, 2, 3].map(|k| v3(pc, k));
-        if p.iter().any(|v| v.abs().max_element() > MAX_COORDINATE) {
-            return Err(r.section_error(
-                &POSITIONS,
-                format!("patch {i}: a coordinate is above {MAX_COORDINATE:e}"),
-            ));
-        }
-        let st = [0, 1, 2, 3]
-            .map(|k| DVec2::new(tex[8 * i + 2 * k] as f64, tex[8 * i + 2 * k + 1] as f64));
-        let (lo, hi) = st
-            .iter()
-            .fold((st[0], st[0]), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
-        if lo.abs().max_element().max(hi.abs().max_element()) > MAX_COORDINATE
-            || (hi - lo).max_element() > MAX_TILE_SPAN
-        {
-            return Err(r.section_error(
-                &TEXCOORDS,
-                format!(
-                    "patch {i}: texture coordinates {lo} .. {hi} span more than {MAX_TILE_SPAN} tiles"
-                ),
-            ));
-        }
-        patches.push(Patch {
-            p,
-            n: normals,
-            h,
-            st,
-        });
-    }
-    // Coincident shells multiply the work of every ray through them (8100 copies of one patch
-    // made a 24 x 24 render take 24 s): more than a few copies is not a surface.
-    let mut copies: std::collections::HashMap<[u32; 12], u32> = std::collections::HashMap::new();
-    for (i, p) in patches.iter().enumerate() {
-        let key: [u32; 12] = std::array::from_fn(|k| (p.p[k / 3][k % 3] as f32).to_bits());
-        let c = copies.entry(key).or_insert(0);
-        *c += 1;
-        if *c > MAX_COINCIDENT {
-            return Err(r.section_error(
-                &POSITIONS,
-                format!("patch {i}: more than {MAX_COINCIDENT} patches have the same corners"),
-            ));
-        }
-    }
+    let columns = Columns {
+        pos: &pos,
+        nrm: &nrm,
+        hgt: &hgt,
+        tex: &tex,
+    };
+    let patches = (0..n)
+        .map(|i| read_patch(&r, &columns, i))
+        .collect::<Result<Vec<_>>>()?;
+    check_coincident(&r, &patches)?;
     let mut hash = [0u8; 32];
     hash.copy_from_slice(&texel[..32]);
     Ok(PatchSet {
@@ -260,6 +206,85 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
             hash,
         },
     })
+}
+
+/// The decoded columns of a patch set: per patch 12 position, 12 normal, 4 height and 8
+/// texture-coordinate values.
+struct Columns<'a> {
+    pos: &'a [f32],
+    nrm: &'a [f32],
+    hgt: &'a [f32],
+    tex: &'a [f32],
+}
+
+/// Patch `i` of the columns, every value checked (unit normals, heights and coordinates in
+/// range, at most `MAX_TILE_SPAN` tiles across).
+fn read_patch(r: &Reader, c: &Columns, i: usize) -> Result<Patch> {
+    let (pos, nrm, hgt, tex) = (c.pos, c.nrm, c.hgt, c.tex);
+    let v3 =
+        |c: &[f32], k: usize| DVec3::new(c[3 * k] as f64, c[3 * k + 1] as f64, c[3 * k + 2] as f64);
+    let pc = &pos[12 * i..12 * i + 12];
+    let nc = &nrm[12 * i..12 * i + 12];
+    let normals = [0, 1, 2, 3].map(|k| v3(nc, k));
+    if normals.iter().any(|n| (n.length() - 1.0).abs() > 1e-3) {
+        return Err(r.section_error(
+            &NORMALS,
+            format!("patch {i}: a corner normal is not unit length"),
+        ));
+    }
+    let h = [0, 1, 2, 3].map(|k| hgt[4 * i + k] as f64);
+    if h.iter().any(|&x| !(0.0..=MAX_COORDINATE).contains(&x)) {
+        return Err(r.section_error(
+            &HEIGHTS,
+            format!("patch {i}: a height is negative or above {MAX_COORDINATE:e}"),
+        ));
+    }
+    let p = [0, 1, 2, 3].map(|k| v3(pc, k));
+    if p.iter().any(|v| v.abs().max_element() > MAX_COORDINATE) {
+        return Err(r.section_error(
+            &POSITIONS,
+            format!("patch {i}: a coordinate is above {MAX_COORDINATE:e}"),
+        ));
+    }
+    let st =
+        [0, 1, 2, 3].map(|k| DVec2::new(tex[8 * i + 2 * k] as f64, tex[8 * i + 2 * k + 1] as f64));
+    let (lo, hi) = st
+        .iter()
+        .fold((st[0], st[0]), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+    if lo.abs().max_element().max(hi.abs().max_element()) > MAX_COORDINATE
+        || (hi - lo).max_element() > MAX_TILE_SPAN
+    {
+        return Err(r.section_error(
+            &TEXCOORDS,
+            format!(
+                "patch {i}: texture coordinates {lo} .. {hi} span more than {MAX_TILE_SPAN} tiles"
+            ),
+        ));
+    }
+    Ok(Patch {
+        p,
+        n: normals,
+        h,
+        st,
+    })
+}
+
+/// Coincident shells multiply the work of every ray through them (8100 copies of one patch
+/// made a 24 x 24 render take 24 s): more than a few copies is not a surface.
+fn check_coincident(r: &Reader, patches: &[Patch]) -> Result<()> {
+    let mut copies: std::collections::HashMap<[u32; 12], u32> = std::collections::HashMap::new();
+    for (i, p) in patches.iter().enumerate() {
+        let key: [u32; 12] = std::array::from_fn(|k| (p.p[k / 3][k % 3] as f32).to_bits());
+        let c = copies.entry(key).or_insert(0);
+        *c += 1;
+        if *c > MAX_COINCIDENT {
+            return Err(r.section_error(
+                &POSITIONS,
+                format!("patch {i}: more than {MAX_COINCIDENT} patches have the same corners"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// The path of `target` as seen from the folder `from_dir`, when both resolve; else `target`

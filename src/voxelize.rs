@@ -513,44 +513,8 @@ pub fn voxelize(
         .map(|(c, m)| (c.map(|c| c.position), *m))
         .collect();
 
-    // Cut every triangle into pieces, in parallel, keeping the chunks in order. Each triangle
-    // also gets the albedo of its covered part, for the source triangles.
-    const CHUNK: usize = 256;
-    progress.start("clipping", triangles.len() as u64);
-    let held = AtomicU64::new(0);
-    type Chunk = (Vec<Piece>, Vec<[f32; 3]>, f64);
-    let chunks: Vec<Result<Chunk>> = corners
-        .par_chunks(CHUNK)
-        .enumerate()
-        .map(|(c, tris)| {
-            let mut out = Vec::new();
-            let mut albedo = Vec::with_capacity(tris.len());
-            let mut geometric = 0.0;
-            for (k, (t, material)) in tris.iter().enumerate() {
-                let p = t.map(|c| grid.to_grid(mesh.positions[c.position as usize].as_dvec3()));
-                let shader = Shader::new(mesh, &materials, t, *material, p);
-                let first = out.len();
-                geometric += grid.clip(&shader, (c * CHUNK + k) as u32, &mut out);
-                albedo.push(mean_albedo(&out[first..], shader.material.color));
-            }
-            let total = held.fetch_add(out.len() as u64, Ordering::Relaxed) + out.len() as u64;
-            progress.advance(tris.len() as u64);
-            if total > options.max_voxels {
-                return Err(too_many(total, options.max_voxels));
-            }
-            Ok((out, albedo, geometric))
-        })
-        .collect();
-    progress.finish();
-    let mut pieces = Vec::with_capacity(held.load(Ordering::Relaxed) as usize);
-    let mut source_albedo = Vec::with_capacity(triangles.len());
-    let mut geometric_area = 0.0;
-    for c in chunks {
-        let (p, a, g) = c?;
-        pieces.extend(p);
-        source_albedo.extend(a);
-        geometric_area += g;
-    }
+    let (mut pieces, source_albedo, geometric_area) =
+        clip_all(mesh, &materials, &corners, &grid, options, progress)?;
     let piece_count = pieces.len();
 
     // Sum the pieces of each voxel in (voxel, triangle) order: deterministic at any thread count.
@@ -613,6 +577,56 @@ pub fn voxelize(
         },
         stats,
     ))
+}
+
+/// Cut every triangle into pieces (their voxel, area, shape and colour), in parallel, keeping
+/// the chunks in order; with each triangle's albedo over its covered part (for the source
+/// triangles) and the triangles' total clipped area. Refused past `max_voxels` pieces held.
+fn clip_all(
+    mesh: &Mesh,
+    materials: &[Material],
+    corners: &[([Corner; 3], u32)],
+    grid: &Grid,
+    options: &VoxelizeOptions,
+    progress: &dyn Progress,
+) -> Result<(Vec<Piece>, Vec<[f32; 3]>, f64)> {
+    const CHUNK: usize = 256;
+    progress.start("clipping", corners.len() as u64);
+    let held = AtomicU64::new(0);
+    type Chunk = (Vec<Piece>, Vec<[f32; 3]>, f64);
+    let chunks: Vec<Result<Chunk>> = corners
+        .par_chunks(CHUNK)
+        .enumerate()
+        .map(|(c, tris)| {
+            let mut out = Vec::new();
+            let mut albedo = Vec::with_capacity(tris.len());
+            let mut geometric = 0.0;
+            for (k, (t, material)) in tris.iter().enumerate() {
+                let p = t.map(|c| grid.to_grid(mesh.positions[c.position as usize].as_dvec3()));
+                let shader = Shader::new(mesh, materials, t, *material, p);
+                let first = out.len();
+                geometric += grid.clip(&shader, (c * CHUNK + k) as u32, &mut out);
+                albedo.push(mean_albedo(&out[first..], shader.material.color));
+            }
+            let total = held.fetch_add(out.len() as u64, Ordering::Relaxed) + out.len() as u64;
+            progress.advance(tris.len() as u64);
+            if total > options.max_voxels {
+                return Err(too_many(total, options.max_voxels));
+            }
+            Ok((out, albedo, geometric))
+        })
+        .collect();
+    progress.finish();
+    let mut pieces = Vec::with_capacity(held.load(Ordering::Relaxed) as usize);
+    let mut source_albedo = Vec::with_capacity(corners.len());
+    let mut geometric_area = 0.0;
+    for c in chunks {
+        let (p, a, g) = c?;
+        pieces.extend(p);
+        source_albedo.extend(a);
+        geometric_area += g;
+    }
+    Ok((pieces, source_albedo, geometric_area))
 }
 
 fn too_many(count: u64, cap: u64) -> Error {

@@ -315,9 +315,22 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
         }
     }
 
-    // Every reference names a step; every output has one step; file inputs exist.
+    check_references(path, &steps, &names)?;
+    let steps = topological(path, steps)?;
+    Ok(Manifest {
+        path: path.to_path_buf(),
+        dir,
+        out,
+        steps,
+        cache: raw.cache,
+    })
+}
+
+/// Every reference names a step (not its own); every output has one step; file inputs exist and
+/// are no step's output (those are written `@NAME`).
+fn check_references(path: &Path, steps: &[Step], names: &BTreeMap<String, Kind>) -> Result<()> {
     let mut owners: BTreeMap<PathBuf, String> = BTreeMap::new();
-    for s in &steps {
+    for s in steps {
         let at = |why: String| {
             Error::input(
                 path,
@@ -355,7 +368,7 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
             }
         }
     }
-    for s in &steps {
+    for s in steps {
         for (role, i) in &s.inputs {
             if let Input::File(f) = i
                 && let Some(owner) = owners.get(f)
@@ -371,14 +384,7 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
             }
         }
     }
-    let steps = topological(path, steps)?;
-    Ok(Manifest {
-        path: path.to_path_buf(),
-        dir,
-        out,
-        steps,
-        cache: raw.cache,
-    })
+    Ok(())
 }
 
 /// The longest file name and relative output path accepted (Linux's `NAME_MAX`, and well

@@ -171,7 +171,16 @@ pub fn filter(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
             }),
         ));
     }
-    // Rule accuracy: relative L1 error of the parents' extinction over 64 directions.
+    out.extend(calibration_and_rules(inputs)?);
+    Ok(out)
+}
+
+/// Calibration (its fit per level, and the mean transmittance of 4,000 random lines across the
+/// texel, the triangles' against each level's, calibrated or not) and rule accuracy (relative
+/// L1 error of the parents' extinction over 64 directions) on four samples at 64^3.
+fn calibration_and_rules(inputs: &Inputs) -> Result<Vec<BenchResult>> {
+    let unit = Some((glam::DVec3::ZERO, glam::DVec3::ONE));
+    let mut out = Vec::new();
     let dirs = hemisphere_directions(64);
     for (name, n, cyclic, bounds) in [
         ("lawn.obj", 64u32, true, unit),

@@ -728,17 +728,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
-        Command::Samples { output } => {
-            let written = vtex::samples::write_all(&output)?;
-            if common.json {
-                emit(&json!({ "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>() }).to_string());
-            } else if !common.quiet {
-                for p in written {
-                    emit(&p.display().to_string());
-                }
-            }
-            Ok(())
-        }
+        Command::Samples { output } => samples(&output, &common),
         Command::Bench {
             what,
             assets,
@@ -753,38 +743,60 @@ fn run(cli: Cli) -> Result<()> {
                 fixtures,
                 calibrate_chains,
             };
-            if !views.is_empty() && what != BenchWhat::Fidelity {
-                return Err(vtex::Error::usage(
-                    "--views: only `bench fidelity` has views",
-                ));
-            }
-            if calibrate_chains && !matches!(what, BenchWhat::Render | BenchWhat::Fidelity) {
-                return Err(vtex::Error::usage(
-                    "--calibrate-chains: only `bench render` and `bench fidelity` bake texels",
-                ));
-            }
-            let repeat = repeat.max(1);
-            let report = match what {
-                BenchWhat::Voxelize => vtex::bench::voxelize(&inputs, repeat)?,
-                BenchWhat::Filter => vtex::bench::filter(&inputs, repeat)?,
-                BenchWhat::Map => vtex::bench::map(&inputs, repeat)?,
-                BenchWhat::Render => vtex::bench::render(&inputs, &work, repeat)?,
-                BenchWhat::Fidelity => vtex::bench::fidelity(&inputs, &work, &views)?,
-                BenchWhat::Build => vtex::bench::build(&inputs, &work, repeat)?,
-            };
-            if common.json {
-                emit(
-                    &serde_json::Value::Array(report.iter().map(|r| r.to_json()).collect())
-                        .to_string(),
-                );
-            } else if !common.quiet {
-                for r in &report {
-                    emit(&r.line());
-                }
-            }
-            Ok(())
+            bench(what, &inputs, repeat, &work, &views, &common)
         }
     }
+}
+
+/// `vtex samples OUTPUT`: write the sample geometry and list what was written.
+fn samples(output: &std::path::Path, common: &Common) -> Result<()> {
+    let written = vtex::samples::write_all(output)?;
+    if common.json {
+        emit(&json!({ "files": written.iter().map(|p| p.display().to_string()).collect::<Vec<_>>() }).to_string());
+    } else if !common.quiet {
+        for p in written {
+            emit(&p.display().to_string());
+        }
+    }
+    Ok(())
+}
+
+/// `vtex bench WHAT`: run the measure and print its results.
+fn bench(
+    what: BenchWhat,
+    inputs: &vtex::bench::Inputs,
+    repeat: u32,
+    work: &std::path::Path,
+    views: &[String],
+    common: &Common,
+) -> Result<()> {
+    if !views.is_empty() && what != BenchWhat::Fidelity {
+        return Err(vtex::Error::usage(
+            "--views: only `bench fidelity` has views",
+        ));
+    }
+    if inputs.calibrate_chains && !matches!(what, BenchWhat::Render | BenchWhat::Fidelity) {
+        return Err(vtex::Error::usage(
+            "--calibrate-chains: only `bench render` and `bench fidelity` bake texels",
+        ));
+    }
+    let repeat = repeat.max(1);
+    let report = match what {
+        BenchWhat::Voxelize => vtex::bench::voxelize(inputs, repeat)?,
+        BenchWhat::Filter => vtex::bench::filter(inputs, repeat)?,
+        BenchWhat::Map => vtex::bench::map(inputs, repeat)?,
+        BenchWhat::Render => vtex::bench::render(inputs, work, repeat)?,
+        BenchWhat::Fidelity => vtex::bench::fidelity(inputs, work, views)?,
+        BenchWhat::Build => vtex::bench::build(inputs, work, repeat)?,
+    };
+    if common.json {
+        emit(&serde_json::Value::Array(report.iter().map(|r| r.to_json()).collect()).to_string());
+    } else if !common.quiet {
+        for r in &report {
+            emit(&r.line());
+        }
+    }
+    Ok(())
 }
 
 /// Parse the command line; a usage error is one line `vtex: error: ...`, exit code 2 (help and

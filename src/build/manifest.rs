@@ -457,13 +457,16 @@ fn required<'v>(
         .ok_or_else(|| at(None, format!("a {} step needs `{key}`", kind.name())))
 }
 
+/// A step's named inputs, and a render's inline scene table.
+type StepInputs = (Vec<(String, Input)>, Option<toml::Table>);
+
 /// A step's inputs in their fixed order, and a render's inline scene table.
 fn step_inputs(
     dir: &Path,
     kind: Kind,
     structural: &BTreeMap<&str, toml::Value>,
     at: At,
-) -> Result<(Vec<(String, Input)>, Option<toml::Table>)> {
+) -> Result<StepInputs> {
     let required = |key: &str| required(structural, kind, key, at);
     let input = |key: &str, v: &toml::Value| -> Result<Input> {
         let s = v

@@ -287,12 +287,15 @@ fn decide(
     None
 }
 
+/// A step's key, canonical parameters, and inputs (role -> (path, hash)).
+type Keyed = (String, Value, BTreeMap<String, (String, String)>);
+
 /// The state's record of a step just built (here or from the cache): its key, parameters and
 /// inputs, the files it read, its outputs as they are now, its statistics and line.
 fn record_of(
     step: &Step,
     hashes: &Hashes,
-    (key, params, inputs): (String, Value, BTreeMap<String, (String, String)>),
+    (key, params, inputs): Keyed,
     reads: BTreeMap<String, String>,
     stats: Value,
     line: String,
@@ -1069,7 +1072,7 @@ impl Run<'_> {
     fn run_step(
         &self,
         step: &Step,
-        keyed: (String, Value, BTreeMap<String, (String, String)>),
+        keyed: Keyed,
         cache_warnings: &mut Vec<String>,
     ) -> Result<(Record, Outcome)> {
         let m = self.m;
@@ -1405,14 +1408,7 @@ mod tests {
 
     /// A manifest of one bake step of `d/in.obj`, and that step's key parts as `build` computes
     /// them from the files as they are now.
-    fn one_step(
-        d: &Path,
-        resolution: u32,
-    ) -> (
-        Manifest,
-        Step,
-        (String, Value, BTreeMap<String, (String, String)>),
-    ) {
+    fn one_step(d: &Path, resolution: u32) -> (Manifest, Step, Keyed) {
         std::fs::write(
             d.join("m.toml"),
             format!(

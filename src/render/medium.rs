@@ -518,6 +518,9 @@ impl RenderTexel {
         self.walk_impl::<true>(a, b, level, visit)
     }
 
+    /// One piece on purpose (190 lines): the 3D-DDA over the octree's cells keeps its position,
+    /// level, cell and exit distances in locals across iterations of one loop, the walk every ray
+    /// and shadow ray of a render makes; `BLEED` selects the filtered variant at compile time.
     fn walk_impl<const BLEED: bool>(
         &self,
         a: DVec3,

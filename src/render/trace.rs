@@ -658,6 +658,10 @@ impl<'a> Tracer<'a> {
     }
 
     /// Transmittance from `q.x` toward a light at distance `q.dist` along `q.l`.
+    ///
+    /// One piece on purpose (138 lines), as `trace`: its walk's visitor accumulates optical
+    /// depth, the hot-spot weight and the early exit in locals, per step of every shadow ray
+    /// (29-41% of a render's time on the near bush field).
     fn shadow(&self, q: &ShadowRay, scratch: &mut ShadowScratch, stats: &mut RenderStats) -> f64 {
         if !self.scene.settings.shadows {
             return 1.0;
@@ -1004,6 +1008,12 @@ impl<'a> Tracer<'a> {
     }
 
     /// Radiance along a ray whose cone has radius `r0 + slope t`.
+    ///
+    /// One piece on purpose (233 lines): the medium walk's visitor closes over the ray's running
+    /// transmittance, radiance, reflectance reuse and shading-point state, which it updates per
+    /// step in the hottest loop of the renderer. Split, that state would travel through `&mut`
+    /// structs between functions; not tried, because this restructuring had to keep the render
+    /// benchmark within 5% (issue 28), and the integrator's own redesign is issue 34's.
     fn trace(
         &self,
         o: DVec3,

@@ -18,7 +18,7 @@
 //! at its own value (`LevelGrid`); formats/vtex.md has the method and its measurements.
 //!
 //! Source triangles are opaque here (alpha is not stored with them), so texels that alpha cut
-//! (`Leaves::alpha_cut`) are not calibrated at all (`octree::build` skips them). Solid texels (their inside has no triangles) and nodes that too few rays hit are left
+//! (`Leaves::alpha_cut`) are not calibrated at all (`filter::build` skips them). Solid texels (their inside has no triangles) and nodes that too few rays hit are left
 //! uncalibrated (the renderer falls back to `k rho sigma(w)`).
 //!
 //! Deterministic: ray offsets come from a hash of (direction, ray), nodes are independent,

@@ -3,12 +3,12 @@
 pub mod bvh;
 pub mod camera;
 pub mod image;
-pub mod lod;
 pub mod medium;
 pub mod scene;
 pub mod settings;
 pub mod shading;
 pub mod shadow_table;
+pub mod shell_tree;
 pub mod trace;
 
 #[cfg(test)]

@@ -7,10 +7,10 @@ use crate::patches::merge::{is_affine, merge_affine};
 use crate::patches::patch::Patch;
 use crate::render::bvh::Bvh;
 use crate::render::camera::Camera;
-use crate::render::lod::{self, LodNode};
 use crate::render::medium::RenderTexel;
 use crate::render::settings::RenderSettings;
 use crate::render::shading::PhongParams;
+use crate::render::shell_tree::{self, LodNode};
 use crate::texel::Texel;
 use glam::{DVec3, Vec3};
 
@@ -67,7 +67,7 @@ pub struct Shell {
     pub texel: u32,
     /// The material of the opaque base surface, if rendered.
     pub base: Option<u32>,
-    /// For an affine shell (`map::merge::is_affine`, not degenerate), its inverse map
+    /// For an affine shell (`patches::merge::is_affine`, not degenerate), its inverse map
     /// `uvw = m (x - origin)`: `(m, origin)`. Its Jacobian is the same everywhere, and a ray's
     /// interval is a slab test in shell coordinates, not six ray/patch crossings.
     pub inverse: Option<(glam::DMat3, DVec3)>,
@@ -114,7 +114,7 @@ impl Shell {
 }
 
 /// What the shell BVH holds: a shell, or the root of a level-of-detail tree over a grid of
-/// shells (`render::lod`).
+/// shells (`render::shell_tree`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ShellItem {
     Shell(u32),
@@ -205,9 +205,9 @@ impl Surfaces {
         // The trees' inner nodes' shells follow this texel's own.
         let first = self.shells.len() as u32;
         let trees = if shell_lod > 0.0 {
-            lod::build_trees(&merged, first, &mut self.lod)
+            shell_tree::build_trees(&merged, first, &mut self.lod)
         } else {
-            lod::Trees::none(merged.len())
+            shell_tree::Trees::none(merged.len())
         };
         self.shell_items
             .extend(trees.roots.iter().map(|&r| ShellItem::Tree(r)));

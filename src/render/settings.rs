@@ -52,7 +52,7 @@ pub struct RenderSettings {
     /// The footprint a shadow ray from an opaque point stands for (default the surface's).
     pub shadow_footprint: Footprint,
     /// A tree node stands for its shells where its error is at most this fraction of the cone's
-    /// radius (0: never; default `render::lod::DEFAULT_LOD`).
+    /// radius (0: never; default `render::shell_tree::DEFAULT_LOD`).
     pub shell_lod: f64,
     /// Where a view ray's transmittance is under this, it reads the nearest cells and walks
     /// one level coarser per decade below it (0: never; `trace::tail_coarsening`).
@@ -76,7 +76,7 @@ impl Default for RenderSettings {
             lookup: Lookup::Trilinear,
             shadow_lookup: Lookup::Trilinear,
             shadow_footprint: Footprint::Surface,
-            shell_lod: crate::render::lod::DEFAULT_LOD,
+            shell_lod: crate::render::shell_tree::DEFAULT_LOD,
             tail_lod: DEFAULT_TAIL_LOD,
             hot_spot: DEFAULT_HOT_SPOT,
         }

@@ -555,7 +555,7 @@ impl<'a> Tracer<'a> {
         s.shell_bvh.walk(of, d.as_vec3(), tm, |item, limit| {
             match s.shell_items[item as usize] {
                 ShellItem::Shell(i) => self.push_shell(i, o, d, 0.0, t_max, origin, out),
-                ShellItem::Tree(root) => crate::render::lod::cross(
+                ShellItem::Tree(root) => crate::render::shell_tree::cross(
                     &s.lod,
                     root,
                     of,

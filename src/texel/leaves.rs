@@ -41,7 +41,7 @@ pub struct Leaves {
     /// Whether `--solid` filled the inside.
     pub solid: bool,
     /// Whether alpha cut the surface (covered area below the triangles' area): the source
-    /// triangles are then not the geometry, and `octree::build` does not calibrate against them.
+    /// triangles are then not the geometry, and `filter::build` does not calibrate against them.
     pub alpha_cut: bool,
     pub density: DensityMode,
     pub leaves: Vec<Leaf>,

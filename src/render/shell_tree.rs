@@ -1,6 +1,6 @@
 //! A level-of-detail hierarchy over grids of shells, so that a ray's cost follows its footprint,
 //! not the number of patches it passes (issue 14). A grid of neighbour patches (a rectangle of
-//! `map::merge::rectangles` whose texel coordinates continue across it up to whole tiles) gets
+//! `patches::merge::rectangles` whose texel coordinates continue across it up to whole tiles) gets
 //! a quadtree: each inner node is one bilinear shell through the corners of the patches below
 //! it, with texel coordinates spanning their tiles, and the bound `error` (world units) of how
 //! far its shell map is from theirs at the same shell coordinates. A ray whose cone has radius

@@ -44,14 +44,19 @@ struct Common {
     /// Outputs are byte-identical at any count. (`vtex build -j` is the steps run at once.)
     #[arg(long, global = true)]
     threads: Option<usize>,
-    /// The most samples (width x height x spp) one render may take.
-    #[arg(long, global = true, default_value_t = vtex::limits::DEFAULT_MAX_SAMPLES)]
-    max_samples: u64,
     /// Read files that an asset names (material libraries, textures, glTF buffers and images)
     /// even where they lie outside the asset's folder or links lead out of it: for your own
     /// tree only, never for assets from elsewhere (see the README's trust section).
     #[arg(long, global = true)]
     allow_outside: bool,
+}
+
+/// The limit of the subcommands that render (render, build, step, inspect's preview, bench).
+#[derive(Args, Clone, Copy)]
+struct SampleLimit {
+    /// The most samples (width x height x spp) one render may take.
+    #[arg(long, default_value_t = vtex::limits::DEFAULT_MAX_SAMPLES)]
+    max_samples: u64,
 }
 
 #[derive(Subcommand)]
@@ -111,6 +116,8 @@ enum Command {
         /// Also write, in Makefile syntax, every file the step read.
         #[arg(long)]
         depfile: Option<PathBuf>,
+        #[command(flatten)]
+        limit: SampleLimit,
     },
     /// Statistics of a .vleaf, .vtex or .vpatch file: one summary line, and for texels a
     /// per-level table with -l.
@@ -119,6 +126,8 @@ enum Command {
     Inspect {
         /// A .vleaf, .vtex or .vpatch file.
         file: PathBuf,
+        #[command(flatten)]
+        limit: SampleLimit,
         /// Add the per-level table.
         #[arg(short = 'l', long = "levels")]
         levels: bool,
@@ -183,6 +192,8 @@ enum Command {
         /// The folder of shared test assets.
         #[arg(long, default_value = "../shared/assets")]
         assets: PathBuf,
+        #[command(flatten)]
+        limit: SampleLimit,
         /// The folder of the committed fixtures (samples/, bases/).
         #[arg(long, default_value = "fixtures")]
         fixtures: PathBuf,
@@ -280,6 +291,8 @@ struct BuildArgs {
     /// The manifest (TOML).
     #[arg(default_value = "vtex.toml")]
     manifest: PathBuf,
+    #[command(flatten)]
+    limit: SampleLimit,
     /// Steps run at once (default: the number of cores).
     #[arg(short = 'j', long = "jobs", default_value_t = 0)]
     jobs: usize,
@@ -326,6 +339,8 @@ enum EmitTool {
 struct RenderArgs {
     /// The scene file (TOML, see formats/scene.md).
     scene: PathBuf,
+    #[command(flatten)]
+    limit: SampleLimit,
     /// Output image: .png (8-bit sRGB) or .exr (linear float).
     #[arg(short, long)]
     output: PathBuf,
@@ -645,10 +660,24 @@ fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> 
     Ok(())
 }
 
+impl Command {
+    /// `--max-samples` of a subcommand that renders; the default elsewhere (nothing renders).
+    fn sample_limit(&self) -> u64 {
+        match self {
+            Command::Render(RenderArgs { limit, .. })
+            | Command::Build(BuildArgs { limit, .. })
+            | Command::Step { limit, .. }
+            | Command::Inspect { limit, .. }
+            | Command::Bench { limit, .. } => limit.max_samples,
+            _ => vtex::limits::DEFAULT_MAX_SAMPLES,
+        }
+    }
+}
+
 fn run(cli: Cli) -> Result<()> {
     let common = cli.common.clone();
     vtex::limits::set_max_memory(common.max_memory.saturating_mul(1 << 20));
-    vtex::limits::set_max_samples(common.max_samples);
+    vtex::limits::set_max_samples(cli.command.sample_limit());
     vtex::limits::set_allow_outside(common.allow_outside);
     if let Some(n) = common.threads {
         if n == 0 {
@@ -693,6 +722,7 @@ fn run(cli: Cli) -> Result<()> {
             name,
             out,
             depfile,
+            ..
         } => {
             let o = vtex::build::run_step(&manifest, out.as_deref(), &name, depfile.as_deref())?;
             report(&common, &o);
@@ -715,6 +745,7 @@ fn run(cli: Cli) -> Result<()> {
             levels,
             preview,
             preview_size,
+            ..
         } => {
             if let Some(p) = &preview {
                 steps::check_preview(&file, p, preview_size)?;
@@ -737,6 +768,7 @@ fn run(cli: Cli) -> Result<()> {
             work,
             views,
             calibrate_chains,
+            ..
         } => {
             let inputs = vtex::bench::Inputs {
                 assets,

@@ -299,13 +299,8 @@ fn camera(c: &CameraDesc, at: &Place) -> Result<Camera> {
     }
     let width = c.width.unwrap_or(444);
     let height = c.height.unwrap_or(444);
-    if width == 0 || height == 0 || width > 16384 || height > 16384 {
-        return Err(at.error(
-            "camera",
-            None,
-            format!("camera size {width}x{height}: expected 1..16384 each"),
-        ));
-    }
+    crate::render::camera::check_size(width, height)
+        .map_err(|why| at.error("camera", None, format!("camera size {why}")))?;
     Ok(Camera {
         eye: v3(c.eye),
         forward,

@@ -29,3 +29,14 @@ impl Camera {
         self.tan_half_fov / self.height as f64
     }
 }
+
+/// The largest image side a camera renders.
+pub const MAX_SIDE: u32 = 16384;
+
+/// An image size a camera may render: 1 to `MAX_SIDE` pixels each way (the error's text).
+pub fn check_size(width: u32, height: u32) -> std::result::Result<(), String> {
+    if width == 0 || height == 0 || width > MAX_SIDE || height > MAX_SIDE {
+        return Err(format!("{width}x{height}: expected 1..{MAX_SIDE} each"));
+    }
+    Ok(())
+}

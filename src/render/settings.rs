@@ -23,6 +23,17 @@ pub const DEFAULT_TAIL_LOD: f64 = 0.1;
 /// 6 and 16; formats/scene.md).
 pub const DEFAULT_HOT_SPOT: f64 = 3.0;
 
+/// The most samples per pixel.
+pub const MAX_SPP: u32 = 65536;
+
+/// A sample count a render may take: 1 to `MAX_SPP` (the error's text).
+pub fn check_spp(spp: u32) -> std::result::Result<(), String> {
+    if spp == 0 || spp > MAX_SPP {
+        return Err(format!("spp {spp}: expected 1..{MAX_SPP}"));
+    }
+    Ok(())
+}
+
 /// The integrator's settings of one render.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderSettings {
@@ -87,9 +98,7 @@ impl RenderSettings {
     /// Check every setting's range; errors name `path` (the scene).
     pub fn check(&self, path: &Path) -> Result<()> {
         let bad = |why: String| Err(Error::input(path, None, why));
-        if self.spp == 0 || self.spp > 65536 {
-            return bad(format!("spp {}: expected 1..65536", self.spp));
-        }
+        check_spp(self.spp).or_else(bad)?;
         if !(self.shell_lod.is_finite() && self.shell_lod >= 0.0) {
             return bad(format!(
                 "shell_lod {}: expected a finite number >= 0",

@@ -27,6 +27,7 @@ use crate::math::{Rng, Sym3};
 use crate::patches::patch::{Crossing, Face, Patch, inside_intervals};
 use crate::progress::Progress;
 use crate::render::bvh::Bvh;
+use crate::render::camera::Camera;
 use crate::render::image::Image;
 use crate::render::medium::{
     Blend, Finders, Lookup, RenderTexel, Step, Taps, blend, blend_sggx, step_extinction, walk_as,
@@ -1284,12 +1285,9 @@ fn slab_factor(s: &Sym3, j_inv: &DMat3, l: DVec3) -> f64 {
     }
 }
 
-/// Render the scene.
-pub fn render(
-    scene: &Scene,
-    options: &RenderOptions,
-    progress: &dyn Progress,
-) -> Result<(Image, RenderStats)> {
+/// The camera and samples per pixel of a render: the scene's, or the options' overrides,
+/// checked as the scene's own are.
+pub fn resolve(scene: &Scene, options: &RenderOptions) -> Result<(Camera, u32)> {
     let mut camera = scene.camera;
     if let Some(w) = options.width {
         camera.width = w;
@@ -1297,16 +1295,21 @@ pub fn render(
     if let Some(h) = options.height {
         camera.height = h;
     }
-    let (width, height) = (camera.width, camera.height);
-    if width == 0 || height == 0 || width > 16384 || height > 16384 {
-        return Err(Error::usage(format!(
-            "image size {width}x{height}: expected 1..16384 each"
-        )));
-    }
+    crate::render::camera::check_size(camera.width, camera.height)
+        .map_err(|why| Error::usage(format!("image size {why}")))?;
     let spp = options.spp.unwrap_or(scene.settings.spp);
-    if spp == 0 || spp > 65536 {
-        return Err(Error::usage(format!("spp {spp}: expected 1..65536")));
-    }
+    crate::render::settings::check_spp(spp).map_err(Error::usage)?;
+    Ok((camera, spp))
+}
+
+/// Render the scene.
+pub fn render(
+    scene: &Scene,
+    options: &RenderOptions,
+    progress: &dyn Progress,
+) -> Result<(Image, RenderStats)> {
+    let (camera, spp) = resolve(scene, options)?;
+    let (width, height) = (camera.width, camera.height);
     let (y0, y1) = options.rows.unwrap_or((0, height));
     if y0 >= y1 || y1 > height {
         return Err(Error::usage(format!(

@@ -910,7 +910,7 @@ fn render_one(
         None => crate::render::image::write(output, &image)?,
     };
     let seconds = start.elapsed().as_secs_f64();
-    let (_, spp) = crate::render::trace::resolve(&scene, &options)?;
+    let (_, spp) = crate::render::trace::resolve(scene, &options)?;
     let json = json!({
         "scene": source.origin().display().to_string(),
         "output": output.display().to_string(),

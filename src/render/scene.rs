@@ -291,6 +291,9 @@ impl Scene {
         } else {
             1.0
         };
+        // The opaque BVH first, then the shells': the order (and so the allocations) of before
+        // the loader moved out of render/.
+        let opaque_bvh = Bvh::build(&opaque_boxes);
         let shell_bvh = Bvh::build(
             &shell_items
                 .iter()
@@ -309,7 +312,7 @@ impl Scene {
             tau,
             materials,
             opaque,
-            opaque_bvh: Bvh::build(&opaque_boxes),
+            opaque_bvh,
             shell_bvh,
             shell_items,
             lod,

@@ -164,12 +164,12 @@ def paths_in(text):
     return found
 
 
-def resolve(path, here, is_dir_module, modules, reexports):
+def resolve(path, here, modules, reexports):
     parts = path.split("::")
     if parts[0] == "crate":
         base, rest = (), parts[1:]
     else:
-        # `self` is the module itself; `super` its parent. A mod.rs module's `self` is its folder.
+        # `self` is the module itself (a mod.rs module's is its folder); `super` its parent.
         base = here
         while parts and parts[0] in ("super", "self"):
             if parts[0] == "super":
@@ -198,16 +198,15 @@ def main():
     modules = {module_of(f): f for f in files}
     texts = {module_of(f): drop_tests(strip(open(f, encoding="utf-8").read())) for f in files}
     reexports = {}
+    # What lib.rs re-exports (`pub use error::{Error, Result}`): `crate::Error` is `error`'s.
     for p, _ in paths_in(texts[()]):
-        if p.startswith("self::") or p.count("::") >= 1:
-            target = resolve(p, (), True, modules, {})
-            name = p.split("::")[-1]
-            if target != ():
-                reexports[name] = target
+        target = resolve(p, (), modules, {})
+        if target != ():
+            reexports[p.split("::")[-1]] = target
     edges = {}
     for mod, text in texts.items():
         for p, line in paths_in(text):
-            target = resolve(p, mod, modules[mod].endswith("mod.rs"), modules, reexports)
+            target = resolve(p, mod, modules, reexports)
             if target != mod and target != () and mod[: len(target)] != target:
                 edges.setdefault((mod, target), []).append(line)
             elif target != mod and target != () and mod[: len(target)] == target:

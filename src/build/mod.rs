@@ -1029,7 +1029,10 @@ impl Run<'_> {
             }
         }
         let mut report = base(Status::Ran, reason);
-        match self.run_step(step, (key, params, inputs), &mut cache_warnings) {
+        let ran = self.run_step(step, (key, params, inputs), &mut cache_warnings);
+        // The step's own time, as before: not the state's save below.
+        report.seconds = t0.elapsed().as_secs_f64();
+        match ran {
             Ok((record, outcome)) => {
                 report.line = outcome.line;
                 report.stats = outcome.json;
@@ -1041,7 +1044,6 @@ impl Run<'_> {
                 report.error = Some(e.to_string());
             }
         }
-        report.seconds = t0.elapsed().as_secs_f64();
         report.warnings.extend(cache_warnings);
         report
     }

@@ -117,21 +117,16 @@ impl RenderSettings {
                 self.tail_lod
             ));
         }
-        for (name, value) in [
-            ("lod_bias", self.lod_bias),
-            ("shadow_lod_bias", self.shadow_lod_bias),
-            ("shadow_skip", self.shadow_skip),
-            ("hot_spot", self.hot_spot),
+        for (name, value, min) in [
+            ("lod_bias", self.lod_bias, f64::NEG_INFINITY),
+            ("shadow_lod_bias", self.shadow_lod_bias, f64::NEG_INFINITY),
+            ("shadow_skip", self.shadow_skip, 0.0),
+            ("hot_spot", self.hot_spot, 0.0),
         ] {
             if !value.is_finite() {
                 return bad(format!("{name} {value}: expected a finite number"));
             }
-        }
-        for (name, value) in [
-            ("shadow_skip", self.shadow_skip),
-            ("hot_spot", self.hot_spot),
-        ] {
-            if value < 0.0 {
+            if value < min {
                 return bad(format!("{name} {value}: expected >= 0"));
             }
         }

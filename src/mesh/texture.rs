@@ -1,7 +1,8 @@
-//! Textures as the voxelizer samples them: a decoded RGBA8 image (by the `image` crate, from
-//! bytes the importer read itself), its wrap modes and its UV transform, looked up bilinearly in
+//! Textures as the voxelizer samples them: a decoded RGBA8 image (`decode`, from bytes the
+//! importer read itself), its wrap modes and its UV transform, looked up bilinearly in
 //! linear space (colour channels through the sRGB curve when the image is sRGB, alpha linear).
 
+use super::decode;
 use crate::error::{Error, Result};
 use glam::Vec2;
 use std::path::Path;
@@ -148,23 +149,14 @@ impl Image {
     /// pixels than its bytes could hold (`MAX_PIXELS_PER_BYTE`) is refused as a lie.
     pub fn decode(file: &Path, place: Option<&str>, bytes: &[u8], spent: u64) -> Result<Image> {
         let bad = |why: String| Error::input(file, place, why);
-        let reader = || {
-            let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes))
-                .with_guessed_format()
-                .map_err(|e| bad(format!("cannot read the image: {e}")))?;
-            let mut limits = image::Limits::default();
-            limits.max_image_width = Some(MAX_IMAGE_SIDE);
-            limits.max_image_height = Some(MAX_IMAGE_SIDE);
-            limits.max_alloc = Some(MAX_IMAGE_BYTES);
-            reader.limits(limits);
-            if reader.format().is_none() {
-                return Err(bad("not a PNG or JPEG image".into()));
-            }
-            Ok(reader)
-        };
-        let (w, h) = reader()?
-            .into_dimensions()
+        let kind = decode::kind(bytes).ok_or_else(|| bad("not a PNG or JPEG image".into()))?;
+        let (w, h) = decode::dimensions(kind, bytes, MAX_IMAGE_BYTES)
             .map_err(|e| bad(format!("cannot decode the image: {e}")))?;
+        if w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE {
+            return Err(bad(format!(
+                "the image is {w} x {h}, more than {MAX_IMAGE_SIDE} a side"
+            )));
+        }
         let pixels = w as u64 * h as u64;
         if pixels > MIN_PIXELS_CHECKED && pixels > bytes.len() as u64 * MAX_PIXELS_PER_BYTE {
             return Err(bad(format!(
@@ -189,20 +181,16 @@ impl Image {
                 limit >> 20
             )));
         }
-        let img = reader()?
-            .decode()
-            .map_err(|e| bad(format!("cannot decode the image: {e}")))?
-            .into_rgba8();
-        let (width, height) = img.dimensions();
+        let (width, height, texels) = decode::rgba8(kind, bytes, MAX_IMAGE_BYTES)
+            .map_err(|e| bad(format!("cannot decode the image: {e}")))?;
         if width == 0 || height == 0 {
             return Err(bad("the image is empty".into()));
         }
-        let texels: Vec<[u8; 4]> = img
-            .as_raw()
-            .chunks_exact(4)
-            .map(|p| [p[0], p[1], p[2], p[3]])
-            .collect();
-        drop(img);
+        if (width, height) != (w, h) {
+            return Err(bad(format!(
+                "its header says {w} x {h} but its frame is {width} x {height}"
+            )));
+        }
         let opaque = texels.iter().all(|p| p[3] == 255);
         Ok(Image {
             width,

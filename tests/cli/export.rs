@@ -89,6 +89,20 @@ fn vdb_and_mitsuba_exports_read_back_and_agree() {
     let (_, ch, _, sggx) = read_vol(&d.join("m/sggx.vol"));
     assert_eq!(ch, 6);
     assert!(albedo.iter().all(|a| (0.0..=1.0).contains(a)));
+    // The occupied voxels are the ones the exporter counted, and each holds an SGGX matrix
+    // (Mitsuba's order: xx, yy, zz, xy, xz, yz) that is positive semi-definite (its diagonal
+    // and its 2 x 2 minors not negative, to f32 rounding).
+    let occupied: Vec<usize> = (0..density.len()).filter(|&i| density[i] > 0.0).collect();
+    assert!(density.iter().all(|x| x.is_finite() && *x >= 0.0));
+    assert_eq!(occupied.len() as u64, mit["voxels"].as_u64().unwrap());
+    for &i in &occupied {
+        let [xx, yy, zz, xy, xz, yz]: [f32; 6] = sggx[6 * i..6 * i + 6].try_into().unwrap();
+        let eps = 1e-5 * (xx + yy + zz).max(1e-30);
+        assert!(xx >= -eps && yy >= -eps && zz >= -eps, "voxel {i}: {xx} {yy} {zz}");
+        for (a, b, c) in [(xx, yy, xy), (xx, zz, xz), (yy, zz, yz)] {
+            assert!(a * b - c * c >= -eps * (a + b), "voxel {i}: minor {a} {b} {c}");
+        }
+    }
     let scene = std::fs::read_to_string(d.join("m/scene.xml")).expect("scene");
     for needle in [
         "type=\"heterogeneous\"",
@@ -101,56 +115,14 @@ fn vdb_and_mitsuba_exports_read_back_and_agree() {
         assert!(scene.contains(needle), "scene.xml lacks {needle}");
     }
 
-    // The VDB through vdb-rs: every float grid, its voxels where the dense grids say.
-    let file = std::fs::File::open(d.join("bush.vdb")).expect("open");
-    let mut reader =
-        vdb_rs::VdbReader::new(std::io::BufReader::new(file)).expect("vdb-rs reads the file");
-    let mut names = reader.available_grids();
-    names.sort();
+    // The VDB's grids and values are read back by OpenVDB itself in .ci/run
+    // (scripts/openvdb-check.sh compares every value with the Mitsuba grids checked above).
+    let vdb_bytes = std::fs::read(d.join("bush.vdb")).expect("bush.vdb");
     assert_eq!(
-        names,
-        [
-            "albedo", "density", "sggx_xx", "sggx_xy", "sggx_xz", "sggx_yy", "sggx_yz", "sggx_zz"
-        ]
+        &vdb_bytes[..8],
+        &0x5644_4220u64.to_le_bytes(),
+        "OpenVDB's magic number, an int64 first in the file"
     );
-    let index = |c: [f32; 3]| ((c[2] as usize * 16) + c[1] as usize) * 16 + c[0] as usize;
-    let grid = reader.read_grid::<f32>("density").expect("density grid");
-    let mut count = 0;
-    for (c, v, _) in grid.iter() {
-        assert_eq!(v, density[index(c.to_array())], "density at {c}");
-        count += 1;
-    }
-    assert_eq!(count, vdb["voxels"].as_u64().unwrap() as usize);
-    assert_eq!(count, density.iter().filter(|&&x| x > 0.0).count());
-    match grid.transform {
-        vdb_rs::Map::ScaleTranslateMap {
-            translation,
-            voxel_size,
-            ..
-        } => {
-            for k in 0..3 {
-                let vs = (bounds[3 + k] - bounds[k]) / 16.0;
-                assert!((voxel_size[k] - vs).abs() < 1e-9);
-                assert!((translation[k] - (bounds[k] + 0.5 * vs)).abs() < 1e-9);
-            }
-        }
-        other => panic!("unexpected transform {other:?}"),
-    }
-    for (k, name) in [
-        "sggx_xx", "sggx_yy", "sggx_zz", "sggx_xy", "sggx_xz", "sggx_yz",
-    ]
-    .iter()
-    .enumerate()
-    {
-        let g = reader.read_grid::<f32>(name).expect("sggx grid");
-        for (c, v, _) in g.iter() {
-            assert_eq!(v, sggx[6 * index(c.to_array()) + k], "{name} at {c}");
-        }
-    }
-
-    // vdb-rs 0.6 reads a root's background as 4 bytes whatever the value type, so it
-    // cannot read vec3 grids; `albedo` is read back by OpenVDB itself in .ci/run
-    // (scripts/openvdb-check.sh).
 
     // The same bytes for the same texel at any thread count; bad requests refused.
     let again = vtex_in(

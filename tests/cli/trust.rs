@@ -365,18 +365,25 @@ fn black_png(w: u32, h: u32) -> Vec<u8> {
     out
 }
 
-/// A JPEG whose SOF header claims `w` x `h`: an 8 x 8 one with its size fields rewritten.
+/// A JPEG whose SOF header claims `w` x `h`: a baseline JPEG written by hand (one 8 x 8 grey
+/// block: quantisers 1, one 1-bit DC and AC code each, the scan two bits padded with ones)
+/// with its size fields set to the lie.
 fn lying_jpeg(w: u16, h: u16) -> Vec<u8> {
-    let mut out = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new(&mut out)
-        .encode(&[128u8; 64], 8, 8, image::ExtendedColorType::L8)
-        .expect("jpeg");
-    let sof = out
-        .windows(2)
-        .position(|m| m == [0xff, 0xc0])
-        .expect("SOF0");
-    out[sof + 5..sof + 7].copy_from_slice(&h.to_be_bytes());
-    out[sof + 7..sof + 9].copy_from_slice(&w.to_be_bytes());
+    let mut out = vec![0xff, 0xd8];
+    let mut segment = |marker: u8, body: &[u8]| {
+        out.extend([0xff, marker]);
+        out.extend(((body.len() + 2) as u16).to_be_bytes());
+        out.extend(body);
+    };
+    segment(0xdb, &[[0u8].as_slice(), &[1; 64]].concat());
+    let [h1, h0] = h.to_be_bytes();
+    let [w1, w0] = w.to_be_bytes();
+    segment(0xc0, &[8, h1, h0, w1, w0, 1, 1, 0x11, 0]);
+    for class in [0x00, 0x10] {
+        segment(0xc4, &[[class, 1].as_slice(), &[0; 15], &[0]].concat());
+    }
+    segment(0xda, &[1, 1, 0x00, 0, 63, 0]);
+    out.extend([0x3f, 0xff, 0xd9]);
     out
 }
 

@@ -953,7 +953,13 @@ fn render_one(
         stats.voxel_steps,
         seconds
     );
-    Ok(outcome(json, line, Vec::new(), loaded.files, &[output]))
+    Ok(outcome(
+        json,
+        line,
+        loaded.warnings,
+        loaded.files,
+        &[output],
+    ))
 }
 
 /// Join the bands of `vtex render --tile` into one image (any order; they must cover it

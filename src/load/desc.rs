@@ -38,8 +38,13 @@ pub struct SceneFile {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraDesc {
-    pub eye: [f64; 3],
-    pub target: [f64; 3],
+    /// A camera of a glTF file (`name` or `index` picks it; the first placed one otherwise)
+    /// instead of `eye`, `target`, `up` and `fov`.
+    pub gltf: Option<String>,
+    pub name: Option<String>,
+    pub index: Option<usize>,
+    pub eye: Option<[f64; 3]>,
+    pub target: Option<[f64; 3]>,
     pub up: Option<[f64; 3]>,
     pub fov: Option<f64>,
     pub width: Option<u32>,
@@ -64,7 +69,10 @@ pub struct CameraKey {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LightDesc {
-    pub kind: String,
+    /// Every KHR_lights_punctual light a glTF file's scene places, instead of `kind`,
+    /// `direction`, `position` and `color` (`intensity` then scales them).
+    pub gltf: Option<String>,
+    pub kind: Option<String>,
     pub direction: Option<[f64; 3]>,
     pub position: Option<[f64; 3]>,
     pub color: Option<[f64; 3]>,
@@ -140,8 +148,8 @@ pub fn at_frame(
     let k3 = |get: &dyn Fn(&CameraKey) -> Option<[f64; 3]>| -> Vec<(f64, Option<[f64; 3]>)> {
         c.key.iter().map(|k| (k.frame, get(k))).collect()
     };
-    let eye = keyed(Some(c.eye), &k3(&|k| k.eye), frame);
-    let target = keyed(Some(c.target), &k3(&|k| k.target), frame);
+    let eye = keyed(c.eye, &k3(&|k| k.eye), frame);
+    let target = keyed(c.target, &k3(&|k| k.target), frame);
     let up = keyed(c.up, &k3(&|k| k.up), frame);
     let fovs: Vec<(f64, Option<[f64; 1]>)> = c
         .key
@@ -149,8 +157,8 @@ pub fn at_frame(
         .map(|k| (k.frame, k.fov.map(|f| [f])))
         .collect();
     let fov = keyed(c.fov.map(|f| [f]), &fovs, frame);
-    c.eye = eye.unwrap_or(c.eye);
-    c.target = target.unwrap_or(c.target);
+    c.eye = eye;
+    c.target = target;
     c.up = up;
     c.fov = fov.map(|f| f[0]);
     for (i, l) in desc.light.iter_mut().enumerate() {

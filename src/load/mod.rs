@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::map::build_patches;
 use crate::patches::patch::Patch;
 use crate::patches::{FLAG_DEGENERATE, MapOptions, Patches};
-use crate::render::camera::Camera;
+use crate::render::camera::{Camera, Projection};
 use crate::render::scene::{Content, Light, LightKind, Material, Scene, Surfaces, Triangle};
 use crate::render::settings::RenderSettings;
 use crate::render::shading::PhongParams;
@@ -93,6 +93,8 @@ impl Source {
 pub struct Loaded {
     pub scene: Scene,
     pub files: Vec<PathBuf>,
+    /// What loading noticed and went on with (a glTF camera's aspect ratio overridden).
+    pub warnings: Vec<String>,
 }
 
 /// Load a scene file and everything it names.
@@ -100,7 +102,8 @@ pub fn load(path: &Path) -> Result<Scene> {
     Ok(load_source(&Source::file(path))?.scene)
 }
 
-/// The `@NAME` build-step references a scene table makes (its texels' and meshes' paths).
+/// The `@NAME` build-step references a scene table makes (its texels', meshes', and glTF
+/// cameras' and lights' paths).
 pub fn step_references(table: &toml::Table) -> Vec<String> {
     let mut out = Vec::new();
     let strings = |v: &toml::Value, keys: &[&str], out: &mut Vec<String>| {
@@ -119,12 +122,16 @@ pub fn step_references(table: &toml::Table) -> Vec<String> {
     for (list, keys) in [
         ("texel", &["patches", "mesh", "texel", "sample"][..]),
         ("mesh", &["path"][..]),
+        ("light", &["gltf"][..]),
     ] {
         if let Some(items) = table.get(list).and_then(|v| v.as_array()) {
             for item in items {
                 strings(item, keys, &mut out);
             }
         }
+    }
+    if let Some(camera) = table.get("camera") {
+        strings(camera, &["gltf"], &mut out);
     }
     out
 }
@@ -172,6 +179,14 @@ pub fn named_files(source: &Source) -> Result<Vec<PathBuf>> {
     for m in &desc.mesh {
         mesh(&m.path, &mut files)?;
     }
+    let gltf_files = desc
+        .camera
+        .gltf
+        .iter()
+        .chain(desc.light.iter().filter_map(|l| l.gltf.as_ref()));
+    for g in gltf_files {
+        files.push(rel(g)?);
+    }
     for t in &desc.texel {
         if let Some(p) = &t.patches {
             let file = rel(p)?;
@@ -203,8 +218,8 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         at_frame(&mut desc, f as f64)
             .map_err(|(table, index, why)| at.error(&table, index, why))?;
     }
-    let camera = camera(&desc.camera, &at)?;
-    let lights = lights(&desc.light, &at)?;
+    let (camera, warnings) = camera(&desc.camera, source, &at, &mut files)?;
+    let lights = lights(&desc.light, source, &at, &mut files)?;
     let settings = settings(&desc, source.frame, path)?;
     let (mut materials, triangles) = opaque_meshes(&desc.mesh, source, &mut files)?;
     let mut surfaces = Surfaces::default();
@@ -258,6 +273,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     Ok(Loaded {
         scene: Scene::assemble(content, settings),
         files,
+        warnings,
     })
 }
 
@@ -276,10 +292,48 @@ impl Place<'_> {
     }
 }
 
-/// The camera a `[camera]` table describes, checked.
-fn camera(c: &CameraDesc, at: &Place) -> Result<Camera> {
+/// The camera a `[camera]` table describes, checked: written out (`eye`, `target`, `up`,
+/// `fov`), or a glTF file's (`gltf`, with `name` or `index`); with any warnings (a glTF
+/// camera's aspect ratio that the image's size overrides).
+fn camera(
+    c: &CameraDesc,
+    source: &Source,
+    at: &Place,
+    files: &mut Vec<PathBuf>,
+) -> Result<(Camera, Vec<String>)> {
+    let width = c.width.unwrap_or(444);
+    let height = c.height.unwrap_or(444);
+    crate::render::camera::check_size(width, height)
+        .map_err(|why| at.error("camera", None, format!("camera size {why}")))?;
+    let refuse = |why: String| Err(at.error("camera", None, format!("camera: {why}")));
+    if let Some(file) = &c.gltf {
+        let written = [
+            ("eye", c.eye.is_some()),
+            ("target", c.target.is_some()),
+            ("up", c.up.is_some()),
+            ("fov", c.fov.is_some()),
+            ("[[camera.key]]", !c.key.is_empty()),
+        ];
+        if let Some((key, _)) = written.iter().find(|(_, given)| *given) {
+            return refuse(format!(
+                "`{key}` with `gltf`: a glTF camera takes its place and lens from the file"
+            ));
+        }
+        let path = source.resolve(file)?;
+        let found = crate::mesh::gltf_scene::load(&path)?;
+        files.push(path.clone());
+        return gltf_camera(&found.cameras, c, &path, width, height, at);
+    }
+    if c.name.is_some() || c.index.is_some() {
+        return refuse(
+            "`name` and `index` pick a camera of a `gltf` file, and none is given".into(),
+        );
+    }
+    let (Some(eye), Some(target)) = (c.eye, c.target) else {
+        return refuse("expected `eye` and `target` (or `gltf`)".into());
+    };
     let up = c.up.unwrap_or([0.0, 0.0, 1.0]);
-    check_finite(at.path, "camera", &[c.eye, c.target, up].concat())?;
+    check_finite(at.path, "camera", &[eye, target, up].concat())?;
     let fov = c.fov.unwrap_or(40.0);
     if !(fov > 0.0 && fov < 179.0) {
         return Err(at.error(
@@ -288,44 +342,157 @@ fn camera(c: &CameraDesc, at: &Place) -> Result<Camera> {
             format!("camera fov {fov}: expected degrees in (0, 179)"),
         ));
     }
-    let forward = (v3(c.target) - v3(c.eye)).normalize_or_zero();
-    let right = forward.cross(v3(up)).normalize_or_zero();
-    if forward == DVec3::ZERO || right == DVec3::ZERO {
-        return Err(at.error(
+    let projection = Projection::Perspective {
+        tan_half_fov: (fov.to_radians() / 2.0).tan(),
+    };
+    let frame = view_frame(v3(eye), v3(target) - v3(eye), v3(up)).ok_or_else(|| {
+        at.error(
             "camera",
             None,
             "camera: eye equals target, or up is parallel to the view".into(),
-        ));
+        )
+    })?;
+    Ok((frame(projection, width, height), Vec::new()))
+}
+
+/// A camera at `eye` looking along `view` with `up` toward the image's top, orthonormalised
+/// (`None` when the view is zero or along `up`); its projection and size come after.
+fn view_frame(
+    eye: DVec3,
+    view: DVec3,
+    up: DVec3,
+) -> Option<impl Fn(Projection, u32, u32) -> Camera> {
+    let forward = view.normalize_or_zero();
+    let right = forward.cross(up).normalize_or_zero();
+    if forward == DVec3::ZERO || right == DVec3::ZERO {
+        return None;
     }
-    let width = c.width.unwrap_or(444);
-    let height = c.height.unwrap_or(444);
-    crate::render::camera::check_size(width, height)
-        .map_err(|why| at.error("camera", None, format!("camera size {why}")))?;
-    Ok(Camera {
-        eye: v3(c.eye),
+    Some(move |projection, width, height| Camera {
+        eye,
         forward,
         right,
         up: right.cross(forward),
-        tan_half_fov: (fov.to_radians() / 2.0).tan(),
+        projection,
         width,
         height,
     })
 }
 
+/// The camera `c` picks among a glTF file's: by camera (or node) name, by camera index, or
+/// the first the scene places. The image's size wins over the file's aspect ratio (a warning
+/// says so when they differ by more than 0.1%).
+fn gltf_camera(
+    cameras: &[crate::mesh::gltf_scene::GltfCamera],
+    c: &CameraDesc,
+    path: &Path,
+    width: u32,
+    height: u32,
+    at: &Place,
+) -> Result<(Camera, Vec<String>)> {
+    use crate::mesh::gltf_scene::GltfProjection;
+    let refuse = |why: String| Err(at.error("camera", None, format!("camera: {why}")));
+    let shown = |s: &str| crate::text::shown_str(s).to_string();
+    let picked = match (&c.name, c.index) {
+        (Some(_), Some(_)) => return refuse("`name` or `index`, not both".into()),
+        (Some(n), None) => cameras
+            .iter()
+            .find(|g| &g.name == n)
+            .or_else(|| cameras.iter().find(|g| &g.node_name == n)),
+        (None, Some(i)) => cameras.iter().find(|g| g.index == i),
+        (None, None) => cameras.first(),
+    };
+    let Some(g) = picked else {
+        let names: Vec<String> = cameras
+            .iter()
+            .map(|g| format!("{} {:?}", g.index, shown(&g.name)))
+            .collect();
+        return refuse(format!(
+            "{} places no camera {}(its scene places: {})",
+            crate::text::shown(path),
+            match (&c.name, c.index) {
+                (Some(n), _) => format!("named {:?} ", shown(n)),
+                (_, Some(i)) => format!("{i} "),
+                _ => String::new(),
+            },
+            if names.is_empty() {
+                "none".to_string()
+            } else {
+                names.join(", ")
+            }
+        ));
+    };
+    let aspect = width as f64 / height as f64;
+    let (projection, file_aspect) = match g.projection {
+        GltfProjection::Perspective { yfov, aspect_ratio } => (
+            Projection::Perspective {
+                tan_half_fov: (yfov / 2.0).tan(),
+            },
+            aspect_ratio,
+        ),
+        GltfProjection::Orthographic { xmag, ymag } => (
+            Projection::Orthographic { half_height: ymag },
+            Some(xmag / ymag),
+        ),
+    };
+    let mut warnings = Vec::new();
+    if let Some(a) = file_aspect
+        && (a - aspect).abs() > 1e-3 * aspect
+    {
+        warnings.push(format!(
+            "{}: camera {}: its aspect ratio {a:.4} differs from the image's {width} x {height} ({aspect:.4}); the image's size wins",
+            crate::text::shown(path),
+            g.index
+        ));
+    }
+    let frame = view_frame(g.eye, g.forward, g.up).ok_or_else(|| {
+        at.error(
+            "camera",
+            None,
+            format!("camera: glTF camera {} has no view frame", g.index),
+        )
+    })?;
+    Ok((frame(projection, width, height), warnings))
+}
+
 /// The lights of the `[[light]]` tables, checked; a directional light stored as the direction
-/// toward it.
-fn lights(descs: &[LightDesc], at: &Place) -> Result<Vec<Light>> {
+/// toward it. A table with `gltf` brings every light the file's scene places.
+fn lights(
+    descs: &[LightDesc],
+    source: &Source,
+    at: &Place,
+    files: &mut Vec<PathBuf>,
+) -> Result<Vec<Light>> {
     let mut lights = Vec::new();
     for (i, l) in descs.iter().enumerate() {
-        let color = v3(l.color.unwrap_or([1.0; 3]));
         let intensity = l.intensity.unwrap_or(1.0);
+        let refuse = |why: String| Err(at.error("light", Some(i), format!("light {i}: {why}")));
+        if let Some(file) = &l.gltf {
+            let written = [
+                ("kind", l.kind.is_some()),
+                ("direction", l.direction.is_some()),
+                ("position", l.position.is_some()),
+                ("color", l.color.is_some()),
+                ("[[light.key]]", !l.key.is_empty()),
+            ];
+            if let Some((key, _)) = written.iter().find(|(_, given)| *given) {
+                return refuse(format!(
+                    "`{key}` with `gltf`: glTF lights come as the file gives them (`intensity` scales them)"
+                ));
+            }
+            check_finite(at.path, &format!("light {i}"), &[intensity])?;
+            let path = source.resolve(file)?;
+            let found = crate::mesh::gltf_scene::load(&path)?;
+            files.push(path);
+            lights.extend(found.lights.iter().map(|g| gltf_light(g, intensity)));
+            continue;
+        }
+        let color = v3(l.color.unwrap_or([1.0; 3]));
         check_finite(
             at.path,
             &format!("light {i}"),
             &[color.x, color.y, color.z, intensity],
         )?;
-        let refuse = |why: String| Err(at.error("light", Some(i), format!("light {i}: {why}")));
-        let kind = match (l.kind.as_str(), l.direction, l.position) {
+        let kind = match (l.kind.as_deref().unwrap_or(""), l.direction, l.position) {
             ("directional", Some(d), _) => {
                 check_finite(at.path, &format!("light {i} direction"), &d)?;
                 let d = v3(d).normalize_or_zero();
@@ -345,7 +512,7 @@ fn lights(descs: &[LightDesc], at: &Place) -> Result<Vec<Light>> {
             ("point", _, None) => return refuse("a point light needs `position`".into()),
             (k, _, _) => {
                 return refuse(format!(
-                    "unknown kind {:?}: expected \"directional\" or \"point\"",
+                    "unknown kind {:?}: expected \"directional\" or \"point\" (or `gltf`)",
                     crate::text::shown_str(k)
                 ));
             }
@@ -353,9 +520,39 @@ fn lights(descs: &[LightDesc], at: &Place) -> Result<Vec<Light>> {
         lights.push(Light {
             kind,
             radiance: color * intensity,
+            range: None,
         });
     }
     Ok(lights)
+}
+
+/// A glTF light in vtex's terms, its intensity times `scale`: a directional light's lux are
+/// the irradiance it gives a surface facing it, a point or spot light's candela its intensity
+/// (irradiance `I / d^2`), as KHR_lights_punctual defines them; a spot's cone gets the
+/// specification's smooth falloff.
+fn gltf_light(g: &crate::mesh::gltf_scene::GltfLight, scale: f64) -> Light {
+    use crate::mesh::gltf_scene::GltfLightKind;
+    let kind = match g.kind {
+        GltfLightKind::Directional => LightKind::Directional(-g.direction),
+        GltfLightKind::Point => LightKind::Point(g.position),
+        GltfLightKind::Spot { inner, outer } => {
+            let scale = 1.0 / (inner.cos() - outer.cos()).max(0.001);
+            LightKind::Spot {
+                position: g.position,
+                axis: g.direction,
+                scale,
+                offset: -outer.cos() * scale,
+            }
+        }
+    };
+    Light {
+        kind,
+        radiance: v3(g.color) * (g.intensity * scale),
+        range: match g.kind {
+            GltfLightKind::Directional => None,
+            _ => g.range,
+        },
+    }
 }
 
 /// The render settings the scene gives, defaults elsewhere, checked; a frame gets its own

@@ -22,17 +22,7 @@ pub const MAX_PLACED_NODES: u64 = 1_000_000;
 
 /// Parse the glTF or GLB `bytes` of `path` (its buffers resolve from `path`'s folder).
 pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Result<Mesh> {
-    check_glb_header(path, bytes)?;
-    // Parse without the crate's validation: its validation indexes the accessor list with the
-    // POSITION index unchecked (a panic on a bad file), so that index is checked here first.
-    let raw = gltf::Gltf::from_slice_without_validation(bytes)
-        .map_err(|e| Error::input(path, None, format!("not a valid glTF file: {e}")))?;
-    let blob = raw.blob;
-    let json = raw.document.into_json();
-    check_indices(path, &json)?;
-    let document = gltf::Document::from_json(json)
-        .map_err(|e| Error::input(path, None, format!("not a valid glTF file: {e}")))?;
-    let gltf = gltf::Gltf { document, blob };
+    let gltf = document(path, bytes)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let buffers = load_buffers(path, base, &gltf, files)?;
 
@@ -67,7 +57,49 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
         });
     }
 
-    let doc = &gltf.document;
+    let mut skipped = 0usize;
+    walk(path, &gltf.document, |node, world| {
+        if let Some(m) = node.mesh() {
+            for prim in m.primitives() {
+                let place = format!("mesh {} primitive {}", m.index(), prim.index());
+                skipped += add_primitive(path, &place, &mut mesh, &prim, &buffers, world)?;
+            }
+        }
+        Ok(())
+    })?;
+    if skipped > 0 {
+        mesh.warnings.push(format!(
+            "{}: skipped {skipped} point or line primitive(s)",
+            path.display()
+        ));
+    }
+    Ok(mesh)
+}
+
+/// The glTF or GLB `bytes` of `path` parsed and validated: the indices the gltf crate reads
+/// unchecked (attribute accessors, node cameras and lights) are checked first, because its
+/// validation and its accessors index lists with them unchecked (a panic on a bad file).
+pub(super) fn document(path: &Path, bytes: &[u8]) -> Result<gltf::Gltf> {
+    check_glb_header(path, bytes)?;
+    let raw = gltf::Gltf::from_slice_without_validation(bytes)
+        .map_err(|e| Error::input(path, None, format!("not a valid glTF file: {e}")))?;
+    let blob = raw.blob;
+    let json = raw.document.into_json();
+    check_indices(path, &json)?;
+    let document = gltf::Document::from_json(json)
+        .map_err(|e| Error::input(path, None, format!("not a valid glTF file: {e}")))?;
+    Ok(gltf::Gltf { document, blob })
+}
+
+/// Visit every node the scene places, depth first in file order, with its world matrix: the
+/// default scene's nodes (or the first scene's, or every root node when the file has no
+/// scene). The placed count is bounded first (`check_expansion`); a hierarchy deeper than 256
+/// levels (a cycle) is refused.
+pub(super) fn walk(
+    path: &Path,
+    doc: &gltf::Document,
+    mut visit: impl FnMut(&gltf::Node, &DMat4) -> Result<()>,
+) -> Result<()> {
     let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
         Some(scene) => scene.nodes().collect(),
         None => {
@@ -87,7 +119,6 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
         .rev()
         .map(|n| (n, DMat4::IDENTITY, 0))
         .collect();
-    let mut skipped = 0usize;
     while let Some((node, parent, depth)) = stack.pop() {
         if depth > 256 {
             return Err(Error::input(
@@ -98,23 +129,12 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
         }
         let local = DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)));
         let world = parent * local;
-        if let Some(m) = node.mesh() {
-            for prim in m.primitives() {
-                let place = format!("mesh {} primitive {}", m.index(), prim.index());
-                skipped += add_primitive(path, &place, &mut mesh, &prim, &buffers, &world)?;
-            }
-        }
+        visit(&node, &world)?;
         for child in node.children().collect::<Vec<_>>().into_iter().rev() {
             stack.push((child, world, depth + 1));
         }
     }
-    if skipped > 0 {
-        mesh.warnings.push(format!(
-            "{}: skipped {skipped} point or line primitive(s)",
-            path.display()
-        ));
-    }
-    Ok(mesh)
+    Ok(())
 }
 
 /// The base colour texture of a material: its image decoded once (by the `image` crate, from
@@ -502,7 +522,8 @@ fn for_each_triangle(mode: Mode, indices: &[u32], mut push: impl FnMut(u32, u32,
     }
 }
 
-/// Indices the gltf crate's own validation reads unchecked: every primitive attribute's accessor.
+/// Indices the gltf crate reads unchecked: every primitive attribute's accessor, every node's
+/// camera and light.
 fn check_indices(path: &Path, json: &gltf::json::Root) -> Result<()> {
     let accessors = json.accessors.len();
     for (m, mesh) in json.meshes.iter().enumerate() {
@@ -524,6 +545,42 @@ fn check_indices(path: &Path, json: &gltf::json::Root) -> Result<()> {
                     ));
                 }
             }
+        }
+    }
+    let cameras = json.cameras.len();
+    let lights = json
+        .extensions
+        .as_ref()
+        .and_then(|e| e.khr_lights_punctual.as_ref())
+        .map_or(0, |l| l.lights.len());
+    for (n, node) in json.nodes.iter().enumerate() {
+        let place = format!("node {n}");
+        if let Some(c) = node.camera
+            && c.value() >= cameras
+        {
+            return Err(Error::input(
+                path,
+                Some(&place),
+                format!(
+                    "camera {} does not exist (the file has {cameras})",
+                    c.value()
+                ),
+            ));
+        }
+        if let Some(l) = node
+            .extensions
+            .as_ref()
+            .and_then(|e| e.khr_lights_punctual.as_ref())
+            && l.light.value() >= lights
+        {
+            return Err(Error::input(
+                path,
+                Some(&place),
+                format!(
+                    "KHR_lights_punctual light {} does not exist (the file has {lights})",
+                    l.light.value()
+                ),
+            ));
         }
     }
     Ok(())

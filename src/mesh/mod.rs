@@ -8,6 +8,7 @@
 
 mod decode;
 mod gltf_import;
+pub mod gltf_scene;
 mod obj;
 pub mod texture;
 

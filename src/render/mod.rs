@@ -158,16 +158,16 @@ mod tests {
         let mut checked = 0;
         for y in 0..img.height {
             for x in 0..img.width {
-                let dir = cam.direction(x as f64 + 0.5, y as f64 + 0.5);
+                let (eye, dir) = cam.ray(x as f64 + 0.5, y as f64 + 0.5);
                 // Slab intersection with [0,1] x [0,1] x [0,h].
                 let (lo, hi) = (DVec3::ZERO, DVec3::new(1.0, 1.0, h));
-                let t0 = (lo - cam.eye) / dir;
-                let t1 = (hi - cam.eye) / dir;
+                let t0 = (lo - eye) / dir;
+                let t1 = (hi - eye) / dir;
                 let (tin, tout) = (t0.min(t1).max_element(), t0.max(t1).min_element());
                 if tout <= tin {
                     continue;
                 }
-                let (pin, pout) = (cam.eye + dir * tin, cam.eye + dir * tout);
+                let (pin, pout) = (eye + dir * tin, eye + dir * tout);
                 // Keep rays that enter through the top and leave through the bottom, away from sides.
                 let inner = |p: DVec3| p.x > 0.03 && p.x < 0.97 && p.y > 0.03 && p.y < 0.97;
                 if !(inner(pin) && inner(pout)) {

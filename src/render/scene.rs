@@ -19,26 +19,59 @@ pub enum LightKind {
     /// Unit direction toward the light.
     Directional(DVec3),
     Point(DVec3),
+    /// A spot light at `position` shining along the unit `axis`, with KHR_lights_punctual's
+    /// cone falloff: `clamp(cos(angle to the axis) * scale + offset, 0, 1)^2`, where
+    /// `scale = 1 / max(0.001, cos inner - cos outer)` and `offset = -cos outer * scale`.
+    Spot {
+        position: DVec3,
+        axis: DVec3,
+        scale: f64,
+        offset: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy)]
 pub struct Light {
     pub kind: LightKind,
-    /// colour x intensity.
+    /// colour x intensity: irradiance on a surface facing a directional light; intensity
+    /// (irradiance times squared distance) of a point or spot light.
     pub radiance: DVec3,
+    /// A point or spot light's range: its irradiance windowed to zero there by
+    /// `clamp(1 - (d / range)^4, 0, 1)` (KHR_lights_punctual's recommendation); `None`: no end.
+    pub range: Option<f64>,
 }
 
 impl Light {
     /// Direction toward the light from `x`, the irradiance scale there, and the distance.
     #[inline]
     pub fn toward(&self, x: DVec3) -> (DVec3, DVec3, f64) {
+        let at = |p: DVec3| {
+            let v = p - x;
+            let d2 = v.length_squared().max(1e-300);
+            let d = d2.sqrt();
+            let window = self
+                .range
+                .map_or(1.0, |r| (1.0 - (d / r).powi(4)).clamp(0.0, 1.0));
+            (v / d, d2, d, window)
+        };
         match self.kind {
             LightKind::Directional(d) => (d, self.radiance, f64::INFINITY),
             LightKind::Point(p) => {
-                let v = p - x;
-                let d2 = v.length_squared().max(1e-300);
-                let d = d2.sqrt();
-                (v / d, self.radiance / d2, d)
+                let (l, d2, d, window) = at(p);
+                if self.range.is_none() {
+                    return (l, self.radiance / d2, d);
+                }
+                (l, self.radiance * (window / d2), d)
+            }
+            LightKind::Spot {
+                position,
+                axis,
+                scale,
+                offset,
+            } => {
+                let (l, d2, d, window) = at(position);
+                let cone = ((-l).dot(axis) * scale + offset).clamp(0.0, 1.0);
+                (l, self.radiance * (window * cone * cone / d2), d)
             }
         }
     }

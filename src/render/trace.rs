@@ -1019,7 +1019,7 @@ impl<'a> Tracer<'a> {
         &self,
         o: DVec3,
         d: DVec3,
-        slope: f64,
+        (r0, slope): (f64, f64),
         scratch: &mut Scratch,
         stats: &mut RenderStats,
     ) -> DVec3 {
@@ -1028,7 +1028,7 @@ impl<'a> Tracer<'a> {
         let hit = self.closest_opaque(o, d, 0.0, f64::INFINITY);
         let t_opaque = hit.as_ref().map_or(f64::INFINITY, |h| h.0);
         let mut primary = std::mem::take(&mut scratch.primary);
-        self.intervals(o, d, t_opaque, None, (0.0, slope), &mut primary);
+        self.intervals(o, d, t_opaque, None, (r0, slope), &mut primary);
         let mut radiance = DVec3::ZERO;
         let mut transmittance = 1.0;
         let v = -d;
@@ -1138,7 +1138,7 @@ impl<'a> Tracer<'a> {
                             .get_or_insert_with(|| Frame::new(texture_jacobian(&shell.patch, uvw)))
                     };
                     let mut a_world: Option<Sym3> = None;
-                    let r = slope * t;
+                    let r = r0 + slope * t;
                     let mut local = s.ambient * albedo;
                     // Parts that add little light reuse the last shadow and reflectance
                     // computed along this ray for the light (nearby, so nearly the same;
@@ -1201,7 +1201,7 @@ impl<'a> Tracer<'a> {
                 coarser.set(tail_coarsening(transmittance, tail));
                 true
             };
-            let level = |f| self.level(slope * (iv.t0 + dt * f), kappa) - coarser.get();
+            let level = |f| self.level(r0 + slope * (iv.t0 + dt * f), kappa) - coarser.get();
             stats.voxel_steps += walk_as(texel, lookup, a, b, level, visit);
         }
         scratch.primary = primary;
@@ -1236,7 +1236,7 @@ impl<'a> Tracer<'a> {
                         v,
                         color: m.color,
                         phong: m.phong,
-                        r: slope * t,
+                        r: r0 + slope * t,
                         origin: None,
                         skip: None,
                     };
@@ -1324,10 +1324,14 @@ pub fn render(
         )));
     }
     let tracer = Tracer::new(scene, options.mode)?.with_shadow_tables(samples);
-    let slope = match options.mode {
+    let cone = match options.mode {
         // Each sample's cone covers its share of the pixel.
-        Mode::Volume => camera.pixel_half_angle() / (spp as f64).sqrt(),
-        Mode::Reference | Mode::ReferenceWorld => 0.0,
+        Mode::Volume => {
+            let (r0, slope) = camera.footprint();
+            let share = (spp as f64).sqrt();
+            (r0 / share, slope / share)
+        }
+        Mode::Reference | Mode::ReferenceWorld => (0.0, 0.0),
     };
     progress.start("render", (y1 - y0) as u64);
     let rows: Vec<(Vec<[f32; 3]>, RenderStats)> = (y0..y1)
@@ -1366,8 +1370,8 @@ pub fn render(
                             }
                         };
                         let (ox, oy) = options.offset;
-                        let d = camera.direction(x as f64 + jx + ox, y as f64 + jy + oy);
-                        sum += tracer.trace(camera.eye, d, slope, scratch, &mut stats);
+                        let (o, d) = camera.ray(x as f64 + jx + ox, y as f64 + jy + oy);
+                        sum += tracer.trace(o, d, cone, scratch, &mut stats);
                     }
                     let c = sum / spp as f64;
                     row.push([c.x as f32, c.y as f32, c.z as f32]);
@@ -1459,8 +1463,7 @@ mod tests {
             let mut ivs = Vec::new();
             for y in 0..16 {
                 for x in 0..24 {
-                    let o = scene.camera.eye;
-                    let dir = scene.camera.direction(x as f64 + 0.5, y as f64 + 0.5);
+                    let (o, dir) = scene.camera.ray(x as f64 + 0.5, y as f64 + 0.5);
                     tracer.intervals(o, dir, f64::INFINITY, None, (0.0, 0.0), &mut ivs);
                     let Some((t, uvw, ..)) = ivs
                         .iter()

@@ -98,9 +98,15 @@ fn vdb_and_mitsuba_exports_read_back_and_agree() {
     for &i in &occupied {
         let [xx, yy, zz, xy, xz, yz]: [f32; 6] = sggx[6 * i..6 * i + 6].try_into().unwrap();
         let eps = 1e-5 * (xx + yy + zz).max(1e-30);
-        assert!(xx >= -eps && yy >= -eps && zz >= -eps, "voxel {i}: {xx} {yy} {zz}");
+        assert!(
+            xx >= -eps && yy >= -eps && zz >= -eps,
+            "voxel {i}: {xx} {yy} {zz}"
+        );
         for (a, b, c) in [(xx, yy, xy), (xx, zz, xz), (yy, zz, yz)] {
-            assert!(a * b - c * c >= -eps * (a + b), "voxel {i}: minor {a} {b} {c}");
+            assert!(
+                a * b - c * c >= -eps * (a + b),
+                "voxel {i}: minor {a} {b} {c}"
+            );
         }
     }
     let scene = std::fs::read_to_string(d.join("m/scene.xml")).expect("scene");

@@ -606,7 +606,7 @@ fn every_error_class_gives_its_exact_line() {
         ),
         (
             &["render", "kind.toml", "-o", "x.png"],
-            "vtex: error: kind.toml:5: light 0: unknown kind \"directonal\": expected \"directional\" or \"point\"",
+            "vtex: error: kind.toml:5: light 0: unknown kind \"directonal\": expected \"directional\" or \"point\" (or `gltf`)",
         ),
         (
             &["render", "nodir.toml", "-o", "x.png"],

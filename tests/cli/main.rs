@@ -11,6 +11,7 @@ mod build_farm;
 mod emit;
 mod export;
 mod farm;
+mod gltf_scene;
 mod hardening;
 mod map;
 mod preview;

@@ -470,6 +470,14 @@ pub struct MapParams {
     #[arg(long, default_value_t = 60.0, allow_hyphen_values = true)]
     #[serde(default = "default_crease")]
     pub crease: f64,
+    /// Map only the faces of this material (a glTF material's or OBJ `newmtl` name).
+    #[arg(long)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub material: Option<String>,
+    /// Map only the faces of this glTF node or OBJ object (`o`, or `g`).
+    #[arg(long)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub node: Option<String>,
 }
 
 impl MapParams {
@@ -741,7 +749,13 @@ pub fn map(input: &Path, texel: &Path, output: &Path, params: &MapParams) -> Res
     crate::io::check_output(output, "output", PATCHES_EXT, &[input, texel])?;
     let options = params.options()?;
     let texel_ref = crate::format::vpatch::texel_ref(texel, output)?;
-    let mesh = crate::mesh::load(input)?;
+    let mut mesh = crate::mesh::load(input)?;
+    if params.material.is_some() || params.node.is_some() {
+        let keep = mesh
+            .select(params.material.as_deref(), params.node.as_deref())
+            .map_err(|why| Error::input(input, None, why))?;
+        mesh.retain_faces(&keep);
+    }
     let (patches, stats) = crate::map::build_patches(&mesh, &options)?;
     let set = crate::format::vpatch::PatchSet {
         patches,

@@ -185,6 +185,9 @@ pub fn at_frame(
 #[serde(deny_unknown_fields)]
 pub struct MeshDesc {
     pub path: String,
+    /// Only the faces of this material, and of this glTF node or OBJ object.
+    pub material: Option<String>,
+    pub node: Option<String>,
     pub color: Option<[f64; 3]>,
     pub kd: Option<f64>,
     pub ks: Option<f64>,
@@ -214,6 +217,10 @@ pub struct TexelDesc {
     pub comb: Option<[f64; 3]>,
     pub height_var: Option<f64>,
     pub seed: Option<u64>,
+    /// With `mesh`: only the faces of this material, and of this glTF node or OBJ object,
+    /// carry the texel; the mesh's faces no such table claims render opaque.
+    pub material: Option<String>,
+    pub node: Option<String>,
     /// Render the base surface under the shells as opaque geometry (default true).
     pub base: Option<bool>,
     pub base_color: Option<[f64; 3]>,

@@ -221,8 +221,9 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let (camera, warnings) = camera(&desc.camera, source, &at, &mut files)?;
     let lights = lights(&desc.light, source, &at, &mut files)?;
     let settings = settings(&desc, source.frame, path)?;
-    let (mut materials, triangles) = opaque_meshes(&desc.mesh, source, &mut files)?;
+    let (mut materials, mut triangles) = opaque_meshes(&desc.mesh, source, &mut files, &at)?;
     let mut surfaces = Surfaces::default();
+    let mut claims = std::collections::BTreeMap::new();
     for (i, t) in desc.texel.iter().enumerate() {
         let base = t.base.unwrap_or(true).then(|| {
             materials.push(Material {
@@ -236,13 +237,30 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
             materials.len() as u32 - 1
         });
         let where_ = |why: String| at.error("texel", Some(i), format!("texel {i}: {why}"));
-        let (patches, texel) = texel_surface(t, source, &mut files, &where_)?;
+        let (patches, texel) = texel_surface(t, source, &mut files, &mut claims, &where_)?;
         surfaces.add(
             patches,
             &texel,
             base,
             desc.merge_shells.unwrap_or(true),
             settings.shell_lod,
+        );
+    }
+    // What the texel tables left of their meshes renders as the meshes' own opaque surfaces.
+    for claim in claims.values() {
+        let rest: Vec<bool> = claim.claimed.iter().map(|c| !c).collect();
+        let phong = PhongParams {
+            kd: 1.0,
+            ks: 0.0,
+            shininess: 20.0,
+        };
+        add_opaque(
+            &claim.mesh,
+            Some(&rest),
+            None,
+            phong,
+            &mut materials,
+            &mut triangles,
         );
     }
     let background = v3(desc.background.unwrap_or([0.0; 3]));
@@ -589,47 +607,84 @@ fn opaque_meshes(
     descs: &[MeshDesc],
     source: &Source,
     files: &mut Vec<PathBuf>,
+    at: &Place,
 ) -> Result<(Vec<Material>, Vec<Triangle>)> {
     let mut materials = Vec::new();
     let mut triangles = Vec::new();
-    for m in descs {
+    for (i, m) in descs.iter().enumerate() {
         let mesh = crate::mesh::load(&source.resolve(&m.path)?)?;
         files.extend(mesh.files.iter().cloned());
+        let keep = match (&m.material, &m.node) {
+            (None, None) => None,
+            (material, node) => Some(
+                mesh.select(material.as_deref(), node.as_deref())
+                    .map_err(|why| at.error("mesh", Some(i), format!("mesh {i}: {why}")))?,
+            ),
+        };
         let phong = PhongParams {
             kd: m.kd.unwrap_or(1.0),
             ks: m.ks.unwrap_or(0.0),
             shininess: m.shininess.unwrap_or(20.0),
         };
-        let base = materials.len() as u32;
-        for mat in &mesh.materials {
-            let color = m
-                .color
-                .map(v3)
-                .unwrap_or(Vec3::from_array(mat.color).as_dvec3());
-            materials.push(Material { color, phong });
-        }
-        for f in &mesh.faces {
-            let cs = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
-            for k in 1..cs.len().saturating_sub(1) {
-                let idx = [cs[0], cs[k], cs[k + 1]];
-                let v = idx.map(|c| mesh.positions[c.position as usize]);
-                let face_n = (v[1] - v[0]).cross(v[2] - v[0]).normalize_or_zero();
-                let n = idx.map(|c| {
-                    if c.normal != crate::mesh::NONE {
-                        mesh.normals[c.normal as usize].normalize_or(face_n)
-                    } else {
-                        face_n
-                    }
-                });
-                triangles.push(Triangle {
-                    v,
-                    n,
-                    material: base + f.material,
-                });
-            }
-        }
+        let color = m.color.map(v3);
+        add_opaque(
+            &mesh,
+            keep.as_deref(),
+            color,
+            phong,
+            &mut materials,
+            &mut triangles,
+        );
     }
     Ok((materials, triangles))
+}
+
+/// The faces of `mesh` that `keep` marks (all without it) as opaque triangles (fanned; vertex
+/// normals where the mesh has them, the face's elsewhere), with the mesh's materials (their
+/// colours, or `color`) appended to `materials`.
+fn add_opaque(
+    mesh: &crate::mesh::Mesh,
+    keep: Option<&[bool]>,
+    color: Option<DVec3>,
+    phong: PhongParams,
+    materials: &mut Vec<Material>,
+    triangles: &mut Vec<Triangle>,
+) {
+    let base = materials.len() as u32;
+    for mat in &mesh.materials {
+        let color = color.unwrap_or(Vec3::from_array(mat.color).as_dvec3());
+        materials.push(Material { color, phong });
+    }
+    for (fi, f) in mesh.faces.iter().enumerate() {
+        if keep.is_some_and(|k| !k[fi]) {
+            continue;
+        }
+        let cs = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+        for k in 1..cs.len().saturating_sub(1) {
+            let idx = [cs[0], cs[k], cs[k + 1]];
+            let v = idx.map(|c| mesh.positions[c.position as usize]);
+            let face_n = (v[1] - v[0]).cross(v[2] - v[0]).normalize_or_zero();
+            let n = idx.map(|c| {
+                if c.normal != crate::mesh::NONE {
+                    mesh.normals[c.normal as usize].normalize_or(face_n)
+                } else {
+                    face_n
+                }
+            });
+            triangles.push(Triangle {
+                v,
+                n,
+                material: base + f.material,
+            });
+        }
+    }
+}
+
+/// The faces of one base mesh that `[[texel]]` tables with `material` or `node` claimed: what
+/// is left of it renders opaque.
+struct Claimed {
+    mesh: crate::mesh::Mesh,
+    claimed: Vec<bool>,
 }
 
 /// One `[[texel]]` table's live patches and texel: a patch set (its texel checked against the
@@ -639,6 +694,7 @@ fn texel_surface(
     t: &TexelDesc,
     source: &Source,
     files: &mut Vec<PathBuf>,
+    claims: &mut std::collections::BTreeMap<PathBuf, Claimed>,
     where_: &dyn Fn(String) -> Error,
 ) -> Result<(Vec<Patch>, Texel)> {
     let live = |patches: &Patches| -> Vec<Patch> {
@@ -651,6 +707,11 @@ fn texel_surface(
             .collect()
     };
     if let Some(p) = &t.patches {
+        if t.material.is_some() || t.node.is_some() {
+            return Err(where_(
+                "`material` and `node` pick faces of a `mesh` (a patch set was mapped already: `vtex map --material`)".into(),
+            ));
+        }
         let file = source.resolve(p)?;
         let bytes = crate::io::read_input(&file)?;
         let set = crate::format::vpatch::decode(&file, &bytes)?;
@@ -705,8 +766,22 @@ fn texel_surface(
         ..Default::default()
     };
     options.check().map_err(|e| where_(e.to_string()))?;
-    let mesh = crate::mesh::load(&source.resolve(m)?)?;
+    let path = source.resolve(m)?;
+    let mut mesh = crate::mesh::load(&path)?;
     files.extend(mesh.files.iter().cloned());
+    if t.material.is_some() || t.node.is_some() {
+        let keep = mesh
+            .select(t.material.as_deref(), t.node.as_deref())
+            .map_err(where_)?;
+        let claim = claims.entry(path).or_insert_with(|| Claimed {
+            claimed: vec![false; mesh.faces.len()],
+            mesh: mesh.clone(),
+        });
+        for (c, k) in claim.claimed.iter_mut().zip(&keep) {
+            *c |= *k;
+        }
+        mesh.retain_faces(&keep);
+    }
     let (set, _) = build_patches(&mesh, &options)?;
     Ok((live(&set), texel))
 }

@@ -60,6 +60,7 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
     let mut skipped = 0usize;
     walk(path, &gltf.document, |node, world| {
         if let Some(m) = node.mesh() {
+            mesh.groups.push(node.name().unwrap_or("").to_string());
             for prim in m.primitives() {
                 let place = format!("mesh {} primitive {}", m.index(), prim.index());
                 skipped += add_primitive(path, &place, &mut mesh, &prim, &buffers, world)?;
@@ -392,13 +393,15 @@ fn add_primitive(
         },
     };
     let material = prim.material().index().map(|i| i as u32 + 1).unwrap_or(0);
+    // The node just placed (`parse` names it before its primitives).
+    let group = mesh.groups.len() as u32 - 1;
     let push = |a: u32, b: u32, c: u32| {
         let tri = if flip {
             [corner(a), corner(c), corner(b)]
         } else {
             [corner(a), corner(b), corner(c)]
         };
-        mesh.push_face(&tri, material);
+        mesh.push_face(&tri, material, group);
     };
     for_each_triangle(mode, &indices, push);
     Ok(0)

@@ -35,6 +35,8 @@ pub struct Face {
     pub first: u32,
     pub count: u32,
     pub material: u32,
+    /// Index into `Mesh::groups`: the glTF node that placed the face, or the OBJ object.
+    pub group: u32,
 }
 
 /// A material as far as vtex uses it: a linear diffuse colour and alpha, optionally textured,
@@ -130,6 +132,9 @@ pub struct Mesh {
     pub materials: Vec<Material>,
     /// The decoded images the materials' textures look up.
     pub images: Vec<texture::Image>,
+    /// The names of the faces' groups: per placed glTF node its node's name, per OBJ object
+    /// (`o`, or `g` where the file has no `o`) its name; "" where the file names none.
+    pub groups: Vec<String>,
     pub warnings: Vec<String>,
     /// Every file the import read, the mesh file first (material libraries, buffers): what a
     /// build hashes and `render --depfile` lists.
@@ -148,6 +153,7 @@ impl Mesh {
     pub fn from_polygons(positions: Vec<Vec3>, polygons: &[Vec<u32>]) -> Mesh {
         let mut mesh = Mesh::new();
         mesh.positions = positions;
+        mesh.groups.push(String::new());
         for poly in polygons {
             let corners: Vec<Corner> = poly
                 .iter()
@@ -158,7 +164,7 @@ impl Mesh {
                     color: NONE,
                 })
                 .collect();
-            mesh.push_face(&corners, 0);
+            mesh.push_face(&corners, 0, 0);
         }
         mesh
     }
@@ -248,8 +254,67 @@ impl Mesh {
             .sum()
     }
 
+    /// Which faces a `material` and a `node` name select (both when both are given; every face
+    /// when neither is): the faces whose material has that name, and whose group (glTF node,
+    /// OBJ object) has that name. A name no face carries is an error naming those there are.
+    pub fn select(
+        &self,
+        material: Option<&str>,
+        node: Option<&str>,
+    ) -> std::result::Result<Vec<bool>, String> {
+        let list = |names: Vec<&str>| {
+            let mut names: Vec<String> = names
+                .into_iter()
+                .map(|n| format!("{:?}", crate::text::shown_str(n)))
+                .collect();
+            names.sort();
+            names.dedup();
+            names.join(", ")
+        };
+        if let Some(m) = material
+            && !self.materials.iter().any(|x| x.name == m)
+        {
+            return Err(format!(
+                "no material named {:?} (the mesh's materials: {})",
+                crate::text::shown_str(m),
+                list(self.materials.iter().map(|x| x.name.as_str()).collect())
+            ));
+        }
+        if let Some(n) = node
+            && !self.groups.iter().any(|g| g == n)
+        {
+            return Err(format!(
+                "no node or object named {:?} (the mesh's: {})",
+                crate::text::shown_str(n),
+                list(self.groups.iter().map(|g| g.as_str()).collect())
+            ));
+        }
+        let keep: Vec<bool> = self
+            .faces
+            .iter()
+            .map(|f| {
+                material.is_none_or(|m| self.materials[f.material as usize].name == m)
+                    && node.is_none_or(|n| self.groups[f.group as usize] == n)
+            })
+            .collect();
+        if !keep.contains(&true) {
+            return Err("no face has both that material and that node".into());
+        }
+        Ok(keep)
+    }
+
+    /// Keep only the faces `keep` marks (the attributes stay, so vertex identities and the
+    /// seeds drawn from them are those of the whole mesh).
+    pub fn retain_faces(&mut self, keep: &[bool]) {
+        let mut i = 0;
+        self.faces.retain(|_| {
+            i += 1;
+            keep[i - 1]
+        });
+    }
+
     /// Append a polygon; corners must index existing attributes (checked by importers).
-    pub(crate) fn push_face(&mut self, corners: &[Corner], material: u32) {
+    pub(crate) fn push_face(&mut self, corners: &[Corner], material: u32, group: u32) {
         if corners.len() < 3 {
             return;
         }
@@ -257,6 +322,7 @@ impl Mesh {
             first: self.corners.len() as u32,
             count: corners.len() as u32,
             material,
+            group,
         });
         self.corners.extend_from_slice(corners);
     }

@@ -144,6 +144,8 @@ fn add_model(
     path: &Path,
 ) -> Result<()> {
     let m = &model.mesh;
+    let group = mesh.groups.len() as u32;
+    mesh.groups.push(model.name.clone());
     let pos_base = mesh.positions.len() as u32;
     let nrm_base = mesh.normals.len() as u32;
     let uv_base = mesh.uvs.len() as u32;
@@ -212,7 +214,7 @@ fn add_model(
                 color: NONE,
             });
         }
-        mesh.push_face(&corners, material);
+        mesh.push_face(&corners, material, group);
         start = end;
     }
     Ok(())

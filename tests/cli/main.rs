@@ -14,6 +14,7 @@ mod farm;
 mod gltf_scene;
 mod hardening;
 mod map;
+mod materials;
 mod preview;
 mod render;
 mod shell;

@@ -11,7 +11,7 @@ use crate::map::build_patches;
 use crate::patches::patch::Patch;
 use crate::patches::{FLAG_DEGENERATE, MapOptions, Patches};
 use crate::render::camera::{Camera, Projection};
-use crate::render::scene::{Content, Light, LightKind, Material, Scene, Surfaces, Triangle};
+use crate::render::scene::{Content, Light, LightKind, Looks, Material, Scene, Surfaces, Triangle};
 use crate::render::settings::RenderSettings;
 use crate::render::shading::PhongParams;
 use crate::texel::Texel;
@@ -221,7 +221,8 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let (camera, warnings) = camera(&desc.camera, source, &at, &mut files)?;
     let lights = lights(&desc.light, source, &at, &mut files)?;
     let settings = settings(&desc, source.frame, path)?;
-    let (mut materials, mut triangles) = opaque_meshes(&desc.mesh, source, &mut files, &at)?;
+    let (mut materials, mut triangles, mut looks) =
+        opaque_meshes(&desc.mesh, source, &mut files, &at)?;
     let mut surfaces = Surfaces::default();
     let mut claims = std::collections::BTreeMap::new();
     for (i, t) in desc.texel.iter().enumerate() {
@@ -233,6 +234,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
                     ks: 0.0,
                     shininess: 20.0,
                 },
+                look: None,
             });
             materials.len() as u32 - 1
         });
@@ -247,21 +249,15 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         );
     }
     // What the texel tables left of their meshes renders as the meshes' own opaque surfaces.
-    for claim in claims.values() {
+    for claim in std::mem::take(&mut claims).into_values() {
         let rest: Vec<bool> = claim.claimed.iter().map(|c| !c).collect();
         let phong = PhongParams {
             kd: 1.0,
             ks: 0.0,
             shininess: 20.0,
         };
-        add_opaque(
-            &claim.mesh,
-            Some(&rest),
-            None,
-            phong,
-            &mut materials,
-            &mut triangles,
-        );
+        let scene = (&mut materials, &mut triangles, &mut looks);
+        add_opaque(claim.mesh, Some(&rest), None, phong, scene);
     }
     let background = v3(desc.background.unwrap_or([0.0; 3]));
     let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
@@ -286,6 +282,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         tau,
         materials,
         triangles,
+        looks,
         surfaces,
     };
     Ok(Loaded {
@@ -608,9 +605,10 @@ fn opaque_meshes(
     source: &Source,
     files: &mut Vec<PathBuf>,
     at: &Place,
-) -> Result<(Vec<Material>, Vec<Triangle>)> {
+) -> Result<(Vec<Material>, Vec<Triangle>, Looks)> {
     let mut materials = Vec::new();
     let mut triangles = Vec::new();
+    let mut looks = Looks::default();
     for (i, m) in descs.iter().enumerate() {
         let mesh = crate::mesh::load(&source.resolve(&m.path)?)?;
         files.extend(mesh.files.iter().cloned());
@@ -627,39 +625,52 @@ fn opaque_meshes(
             shininess: m.shininess.unwrap_or(20.0),
         };
         let color = m.color.map(v3);
-        add_opaque(
-            &mesh,
-            keep.as_deref(),
-            color,
-            phong,
-            &mut materials,
-            &mut triangles,
-        );
+        let scene = (&mut materials, &mut triangles, &mut looks);
+        add_opaque(mesh, keep.as_deref(), color, phong, scene);
     }
-    Ok((materials, triangles))
+    Ok((materials, triangles, looks))
 }
 
 /// The faces of `mesh` that `keep` marks (all without it) as opaque triangles (fanned; vertex
-/// normals where the mesh has them, the face's elsewhere), with the mesh's materials (their
-/// colours, or `color`) appended to `materials`.
+/// normals where the mesh has them, the face's elsewhere), with the mesh's materials appended
+/// to the scene's: flat colours (`color` where given, which replaces the file's), or looks
+/// where the file's material is textured, the mesh vertex-coloured or alpha not opaque.
 fn add_opaque(
-    mesh: &crate::mesh::Mesh,
+    mut mesh: crate::mesh::Mesh,
     keep: Option<&[bool]>,
     color: Option<DVec3>,
     phong: PhongParams,
-    materials: &mut Vec<Material>,
-    triangles: &mut Vec<Triangle>,
+    (materials, triangles, looks): (&mut Vec<Material>, &mut Vec<Triangle>, &mut Looks),
 ) {
+    use crate::render::texture::{Pyramid, TriangleLook, needs_look};
     let base = materials.len() as u32;
-    for mat in &mesh.materials {
-        let color = color.unwrap_or(Vec3::from_array(mat.color).as_dvec3());
-        materials.push(Material { color, phong });
+    let looked: Vec<bool> = mesh
+        .materials
+        .iter()
+        .map(|mat| color.is_none() && needs_look(&mesh, mat))
+        .collect();
+    let first_look = looks.materials.len() as u32;
+    for (k, mat) in mesh.materials.iter().enumerate() {
+        let flat = color.unwrap_or(Vec3::from_array(mat.color).as_dvec3());
+        let look = looked[k].then(|| {
+            looks.alpha_tested |= mat.alpha_mode != crate::mesh::AlphaMode::Opaque;
+            looks
+                .materials
+                .push((mat.clone(), looks.pyramids.len() as u32));
+            looks.materials.len() as u32 - 1
+        });
+        materials.push(Material {
+            color: flat,
+            phong,
+            look,
+        });
     }
     for (fi, f) in mesh.faces.iter().enumerate() {
         if keep.is_some_and(|k| !k[fi]) {
             continue;
         }
-        let cs = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+        let first = f.first as usize;
+        let cs = &mesh.corners[first..first + f.count as usize];
         for k in 1..cs.len().saturating_sub(1) {
             let idx = [cs[0], cs[k], cs[k + 1]];
             let v = idx.map(|c| mesh.positions[c.position as usize]);
@@ -671,12 +682,31 @@ fn add_opaque(
                     face_n
                 }
             });
+            if looked[f.material as usize] {
+                let look = TriangleLook::of(
+                    &mesh,
+                    [first, first + k, first + k + 1],
+                    &mesh.materials[f.material as usize],
+                );
+                looks.set(triangles.len(), look);
+            }
             triangles.push(Triangle {
                 v,
                 n,
                 material: base + f.material,
             });
         }
+    }
+    if looks.materials.len() as u32 > first_look {
+        // The mesh's images as a pyramid, sRGB unless only data (alpha) maps read them.
+        let mut srgb = vec![false; mesh.images.len()];
+        for m in &mesh.materials {
+            if let Some(t) = m.color_texture {
+                srgb[t.image as usize] |= t.srgb;
+            }
+        }
+        let images = std::mem::take(&mut mesh.images);
+        looks.pyramids.push(Pyramid::build(images, &srgb));
     }
 }
 

@@ -9,6 +9,7 @@ pub mod settings;
 pub mod shading;
 pub mod shadow_table;
 pub mod shell_tree;
+pub mod texture;
 pub mod trace;
 
 #[cfg(test)]

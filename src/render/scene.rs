@@ -11,6 +11,7 @@ use crate::render::medium::RenderTexel;
 use crate::render::settings::RenderSettings;
 use crate::render::shading::PhongParams;
 use crate::render::shell_tree::{self, LodNode};
+use crate::render::texture::{Pyramid, TriangleLook};
 use crate::texel::Texel;
 use glam::{DVec3, Vec3};
 
@@ -81,6 +82,43 @@ impl Light {
 pub struct Material {
     pub color: DVec3,
     pub phong: PhongParams,
+    /// Index into `Looks::materials` where the surface is textured, vertex-coloured or
+    /// alpha-tested (`color` then stands for nothing).
+    pub look: Option<u32>,
+}
+
+/// What textured, vertex-coloured and alpha-tested opaque triangles look like.
+#[derive(Debug, Clone, Default)]
+pub struct Looks {
+    /// A mesh's own material, and the index of the pyramid of its mesh's images.
+    pub materials: Vec<(crate::mesh::Material, u32)>,
+    pub pyramids: Vec<Pyramid>,
+    /// Per opaque triangle, once any has a look (empty otherwise).
+    pub triangles: Vec<Option<TriangleLook>>,
+    /// Whether some look's alpha mode is not opaque (hits must then be tested).
+    pub alpha_tested: bool,
+}
+
+impl Looks {
+    /// Give triangle `i` its look.
+    pub fn set(&mut self, i: usize, look: TriangleLook) {
+        if self.triangles.len() <= i {
+            self.triangles.resize(i + 1, None);
+        }
+        self.triangles[i] = Some(look);
+    }
+
+    /// Colour and coverage of triangle `i` (of material `look`) at barycentric `(b1, b2)`,
+    /// read at the pyramid level a footprint of radius `r` covers.
+    pub fn at(&self, look: u32, i: u32, b1: f64, b2: f64, r: f64) -> ([f32; 3], f32) {
+        let (m, pyramid) = &self.materials[look as usize];
+        let Some(Some(t)) = self.triangles.get(i as usize) else {
+            return m.at(&[], None, [1.0; 4]);
+        };
+        let (uv, vertex) = t.at(b1, b2);
+        let level = (2.0 * r).max(1e-30).log2() as f32 + t.lod;
+        self.pyramids[*pyramid as usize].at(m, uv, vertex, level)
+    }
 }
 
 /// An opaque triangle: vertices, vertex normals (face normal where the mesh has none).
@@ -172,6 +210,7 @@ pub struct Scene {
     pub tau: f64,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
+    pub looks: Looks,
     /// The shells rendered: the patches read, neighbours on one affine map merged, and the
     /// inner nodes of the level-of-detail trees.
     pub shells: Vec<Shell>,
@@ -199,6 +238,7 @@ pub struct Content {
     pub tau: f64,
     pub materials: Vec<Material>,
     pub triangles: Vec<Triangle>,
+    pub looks: Looks,
     pub surfaces: Surfaces,
 }
 
@@ -272,8 +312,12 @@ impl Scene {
             tau,
             materials,
             triangles,
+            mut looks,
             surfaces,
         } = content;
+        if !looks.triangles.is_empty() {
+            looks.triangles.resize(triangles.len(), None);
+        }
         let Surfaces {
             shells,
             shell_items,
@@ -350,6 +394,7 @@ impl Scene {
             shell_items,
             lod,
             triangles,
+            looks,
             shells,
             patches,
             texels,

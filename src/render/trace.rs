@@ -477,6 +477,7 @@ impl<'a> Tracer<'a> {
                     let t = &s.triangles[k as usize];
                     if let Some((th, b1, b2)) =
                         crate::math::triangle_hit(t.v.map(|v| v.as_dvec3()), o, d, t_min, limit)
+                        && self.covered(k, b1, b2, o + d * th)
                     {
                         best = Some((th, Surface::Triangle(k, b1, b2)));
                     }
@@ -492,6 +493,39 @@ impl<'a> Tracer<'a> {
             Some(best.as_ref().map_or(tm, |b| (b.0 as f32) * (1.0 + 1e-6)))
         });
         best
+    }
+
+    /// Whether triangle `k`'s surface is there at barycentric `(b1, b2)` (point `x`): always,
+    /// unless its material's alpha says otherwise, read at the texture's finest level. A
+    /// `MASK` is there where alpha reaches the cutoff; a `BLEND` covers its alpha's fraction of
+    /// the surface: a point is there when its alpha exceeds a hash of the point's position
+    /// (the same point the same answer from every ray, so shadows match what the eye sees).
+    #[inline]
+    fn covered(&self, k: u32, b1: f64, b2: f64, x: DVec3) -> bool {
+        let s = self.scene;
+        if !s.looks.alpha_tested {
+            return true;
+        }
+        let Some(look) = s.materials[s.triangles[k as usize].material as usize].look else {
+            return true;
+        };
+        let (m, _) = &s.looks.materials[look as usize];
+        if m.alpha_mode == crate::mesh::AlphaMode::Opaque {
+            return true;
+        }
+        let (_, coverage) = s.looks.at(look, k, b1, b2, 0.0);
+        match m.alpha_mode {
+            crate::mesh::AlphaMode::Blend => {
+                let p = x.as_vec3();
+                let mut h = (k as u64) ^ 0x9E37_79B9_7F4A_7C15;
+                for c in [p.x, p.y, p.z] {
+                    h = (h ^ c.to_bits() as u64).wrapping_mul(0xD134_2543_DE82_EF95);
+                    h ^= h >> 29;
+                }
+                coverage > (h >> 40) as f32 / (1u64 << 24) as f32
+            }
+            _ => coverage > 0.5,
+        }
     }
 
     /// Whether anything opaque lies on the ray within `(t_min, t_max)`.
@@ -512,7 +546,7 @@ impl<'a> Tracer<'a> {
                     t_min,
                     t_max,
                 )
-                .is_some(),
+                .is_some_and(|(th, b1, b2)| self.covered(k, b1, b2, o + d * th)),
                 Opaque::Base(k) => {
                     s.shells[k as usize]
                         .patch
@@ -1230,13 +1264,20 @@ impl<'a> Tracer<'a> {
                         n = -n;
                     }
                     let m = &s.materials[material as usize];
+                    let r = r0 + slope * t;
+                    let color = match (m.look, surface) {
+                        (Some(look), Surface::Triangle(i, b1, b2)) => {
+                            Vec3::from_array(s.looks.at(look, i, b1, b2, r).0).as_dvec3()
+                        }
+                        _ => m.color,
+                    };
                     let hit = SurfaceHit {
                         x,
                         n,
                         v,
-                        color: m.color,
+                        color,
                         phong: m.phong,
-                        r: r0 + slope * t,
+                        r,
                         origin: None,
                         skip: None,
                     };

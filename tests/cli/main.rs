@@ -13,6 +13,7 @@ mod export;
 mod farm;
 mod gltf_scene;
 mod hardening;
+mod looks;
 mod map;
 mod materials;
 mod preview;

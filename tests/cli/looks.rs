@@ -1,0 +1,204 @@
+//! Opaque meshes rendered with their textures: the colour where the texture says, the mean of
+//! what a pixel covers where the texture is finer than the pixels (the mip pyramid), and alpha
+//! cut-outs seen through and shadowing as they are.
+
+use super::*;
+
+/// An 8-bit RGBA PNG of `w` x `h` from `f(x, y)`.
+fn png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 4]) {
+    let file = std::fs::File::create(path).unwrap();
+    let mut e = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    e.set_color(png::ColorType::Rgba);
+    e.set_depth(png::BitDepth::Eight);
+    let mut wr = e.write_header().unwrap();
+    let mut data = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            data.extend(f(x, y));
+        }
+    }
+    wr.write_image_data(&data).unwrap();
+}
+
+/// A square from (x0, y0) to (x0 + s, y0 + s) at height z with UVs 0..1 (OBJ: v up), its
+/// material `m` from `m.mtl`.
+fn square(d: &Path, name: &str, (x0, y0, s, z): (f64, f64, f64, f64), m: &str) {
+    std::fs::write(
+        d.join(name),
+        format!(
+            "mtllib m.mtl\nv {x0} {y0} {z}\nv {} {y0} {z}\nv {} {} {z}\nv {x0} {} {z}\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\nusemtl {m}\nf 1/1 2/2 3/3 4/4\n",
+            x0 + s,
+            x0 + s,
+            y0 + s,
+            y0 + s
+        ),
+    )
+    .unwrap();
+}
+
+/// Seen straight down from `height` over (0.5, 0.5), lit straight down with intensity 1 (a
+/// lit point of albedo c is c), `size` pixels, the field of view just holding the unit square.
+fn top_down(height: f64, size: u32) -> String {
+    let fov = 2.0 * (0.5 / height).atan().to_degrees();
+    format!(
+        "[camera]\neye = [0.5, 0.5, {height}]\ntarget = [0.5, 0.5, 0.0]\nup = [0.0, 1.0, 0.0]\nfov = {fov}\nwidth = {size}\nheight = {size}\n[[light]]\nkind = \"directional\"\ndirection = [0.0, 0.0, -1.0]\n"
+    )
+}
+
+fn render(d: &Path, scene: &str) -> vtex::render::image::Image {
+    std::fs::write(d.join("s.toml"), scene).unwrap();
+    let out = vtex(d, &["render", "s.toml", "-o", "out.exr"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    vtex::render::image::read(&d.join("out.exr")).expect("reads")
+}
+
+#[test]
+fn an_opaque_mesh_shows_its_texture_and_its_mean_where_the_texture_is_finer_than_a_pixel() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    // Left half red, right half blue (sRGB 255: linear 1); a 1-texel black and white checker.
+    png(&d.join("halves.png"), 64, 64, |x, _| {
+        if x < 32 {
+            [255, 0, 0, 255]
+        } else {
+            [0, 0, 255, 255]
+        }
+    });
+    png(&d.join("checker.png"), 256, 256, |x, y| {
+        let v = if (x + y) % 2 == 0 { 255 } else { 0 };
+        [v, v, v, 255]
+    });
+    std::fs::write(
+        d.join("m.mtl"),
+        "newmtl halves\nKd 1 1 1\nmap_Kd halves.png\nnewmtl checker\nKd 1 1 1\nmap_Kd checker.png\n",
+    )
+    .unwrap();
+    square(d, "halves.obj", (0.0, 0.0, 1.0, 0.0), "halves");
+    square(d, "checker.obj", (0.0, 0.0, 1.0, 0.0), "checker");
+    let img = render(
+        d,
+        &format!("{}[[mesh]]\npath = \"halves.obj\"\n", top_down(4.0, 32)),
+    );
+    for y in 2..30 {
+        for (x, want) in [(4, [1.0, 0.0, 0.0]), (27, [0.0, 0.0, 1.0])] {
+            let p = img.pixels[(y * 32 + x) as usize];
+            for k in 0..3 {
+                assert!((p[k] - want[k]).abs() < 1e-4, "pixel {x},{y}: {p:?}");
+            }
+        }
+    }
+    // 30 pixels over 256 texels: each pixel covers 8.5 x 8.5 of the checker, whose linear
+    // mean is 0.5; read bilinearly at the finest level, pixels fall anywhere in 0..1 (each
+    // pixel centre lands at another fraction of a texel), as the level-0 image shows.
+    let img = render(
+        d,
+        &format!("{}[[mesh]]\npath = \"checker.obj\"\n", top_down(4.0, 30)),
+    );
+    let worst = (2..28)
+        .flat_map(|y| (2..28).map(move |x| (x, y)))
+        .map(|(x, y)| (img.pixels[y * 30 + x][0] - 0.5).abs())
+        .fold(0f32, f32::max);
+    assert!(worst < 0.03, "the pyramid's mean: worst {worst}");
+    // What a bilinear read of the finest level alone would give at those pixel centres: far
+    // from the mean, so the check above tells the pyramid from no pyramid.
+    let checker = |x: i64, y: i64| ((x + y).rem_euclid(2) == 0) as u8 as f64;
+    let naive = |px: usize, py: usize| {
+        let (tx, ty) = (
+            (px as f64 + 0.5) / 30.0 * 256.0 - 0.5,
+            (py as f64 + 0.5) / 30.0 * 256.0 - 0.5,
+        );
+        let (x0, y0) = (tx.floor(), ty.floor());
+        let (fx, fy) = (tx - x0, ty - y0);
+        let (x0, y0) = (x0 as i64, y0 as i64);
+        checker(x0, y0) * (1.0 - fx) * (1.0 - fy)
+            + checker(x0 + 1, y0) * fx * (1.0 - fy)
+            + checker(x0, y0 + 1) * (1.0 - fx) * fy
+            + checker(x0 + 1, y0 + 1) * fx * fy
+    };
+    let naive_worst = (2..28)
+        .flat_map(|y| (2..28).map(move |x| (x, y)))
+        .map(|(x, y)| (naive(x, y) - 0.5).abs())
+        .fold(0f64, f64::max);
+    assert!(naive_worst > 0.3, "{naive_worst}");
+    // A colour written in the scene replaces the file's material, texture and all.
+    let img = render(
+        d,
+        &format!(
+            "{}[[mesh]]\npath = \"halves.obj\"\ncolor = [0.2, 0.3, 0.4]\n",
+            top_down(4.0, 32)
+        ),
+    );
+    let p = img.pixels[16 * 32 + 4];
+    assert!(
+        (p[0] - 0.2).abs() < 1e-4 && (p[2] - 0.4).abs() < 1e-4,
+        "{p:?}"
+    );
+}
+
+#[test]
+fn alpha_cut_outs_are_seen_through_and_cast_the_shadow_they_have() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    // A leaf card whose left half is cut out (map_d alpha 0), above a white ground.
+    png(&d.join("card.png"), 16, 16, |x, _| {
+        [0, 255, 0, if x < 8 { 0 } else { 255 }]
+    });
+    std::fs::write(
+        d.join("m.mtl"),
+        "newmtl card\nKd 1 1 1\nmap_Kd card.png\nmap_d card.png\nnewmtl white\nKd 1 1 1\n",
+    )
+    .unwrap();
+    square(d, "card.obj", (0.25, 0.25, 0.5, 0.2), "card");
+    square(d, "ground.obj", (-1.0, -1.0, 3.0, 0.0), "white");
+    let head = top_down(4.0, 32);
+    let img = render(
+        d,
+        &format!("{head}[[mesh]]\npath = \"card.obj\"\n[[mesh]]\npath = \"ground.obj\"\n"),
+    );
+    // Pixels 10..14 see the card's left (cut out: the ground, white, lit), 18..22 its right
+    // (green); rows over the card's middle. The light is straight down: the ground under the
+    // cut-out is lit, under the card's right half it is in shadow.
+    for y in 12..20 {
+        for x in 10..14 {
+            let p = img.pixels[(y * 32 + x) as usize];
+            assert!(
+                (p[0] - 1.0).abs() < 1e-4 && (p[1] - 1.0).abs() < 1e-4,
+                "cut out {x},{y}: {p:?}"
+            );
+        }
+        for x in 18..22 {
+            let p = img.pixels[(y * 32 + x) as usize];
+            assert!(
+                p[0].abs() < 1e-4 && (p[1] - 1.0).abs() < 1e-4,
+                "card {x},{y}: {p:?}"
+            );
+        }
+    }
+    // A light travelling toward -x at 45 degrees: the card's opaque right half (x 0.5..0.75,
+    // z 0.2) shadows the ground at x 0.3..0.55, seen through the cut-out; the cut-out half
+    // shadows nothing (ground x 0.11: its shadow ray crosses the card at x 0.31, cut out).
+    let tilted = head.replace(
+        "direction = [0.0, 0.0, -1.0]",
+        "direction = [-1.0, 0.0, -1.0]",
+    );
+    let img = render(
+        d,
+        &format!("{tilted}[[mesh]]\npath = \"ground.obj\"\n[[mesh]]\npath = \"card.obj\"\n"),
+    );
+    let cos = std::f32::consts::FRAC_1_SQRT_2;
+    // Pixel column px looks at ground x = (px + 0.5) / 32.
+    for y in 12..20 {
+        let shadowed = img.pixels[y * 32 + 12];
+        assert!(
+            shadowed[0].abs() < 1e-4,
+            "ground x 0.39 through the cut-out: {shadowed:?}"
+        );
+        let lit = img.pixels[y * 32 + 3];
+        assert!((lit[0] - cos).abs() < 1e-4, "ground x 0.11: {lit:?}");
+        let card = img.pixels[y * 32 + 20];
+        assert!(
+            card[0].abs() < 1e-4 && (card[1] - cos).abs() < 1e-4,
+            "card: {card:?}"
+        );
+    }
+}

@@ -221,6 +221,9 @@ pub struct TexelDesc {
     /// carry the texel; the mesh's faces no such table claims render opaque.
     pub material: Option<String>,
     pub node: Option<String>,
+    /// `"base"`: the texel's albedo times the base's colour under each point (`"none"`, the
+    /// default: the texel's own).
+    pub tint: Option<String>,
     /// Render the base surface under the shells as opaque geometry (default true).
     pub base: Option<bool>,
     pub base_color: Option<[f64; 3]>,

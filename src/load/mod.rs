@@ -11,7 +11,9 @@ use crate::map::build_patches;
 use crate::patches::patch::Patch;
 use crate::patches::{FLAG_DEGENERATE, MapOptions, Patches};
 use crate::render::camera::{Camera, Projection};
-use crate::render::scene::{Content, Light, LightKind, Looks, Material, Scene, Surfaces, Triangle};
+use crate::render::scene::{
+    Content, Light, LightKind, Looks, Material, Scene, Surfaces, Tint, Triangle,
+};
 use crate::render::settings::RenderSettings;
 use crate::render::shading::PhongParams;
 use crate::texel::Texel;
@@ -239,11 +241,17 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
             materials.len() as u32 - 1
         });
         let where_ = |why: String| at.error("texel", Some(i), format!("texel {i}: {why}"));
-        let (patches, texel) = texel_surface(t, source, &mut files, &mut claims, &where_)?;
+        let found = texel_surface(t, source, &mut files, &mut claims, &mut looks, &where_)?;
+        let (patches, texel, tint) = found;
+        // A tinted texel's base shows the base's colours, unless `base_color` says otherwise.
+        if let (Some(b), Some(tint), None) = (base, tint, t.base_color) {
+            materials[b as usize].look = Some(tint.look);
+        }
         surfaces.add(
             patches,
             &texel,
             base,
+            tint,
             desc.merge_shells.unwrap_or(true),
             settings.shell_lod,
         );
@@ -725,8 +733,19 @@ fn texel_surface(
     source: &Source,
     files: &mut Vec<PathBuf>,
     claims: &mut std::collections::BTreeMap<PathBuf, Claimed>,
+    looks: &mut Looks,
     where_: &dyn Fn(String) -> Error,
-) -> Result<(Vec<Patch>, Texel)> {
+) -> Result<(Vec<Patch>, Texel, Option<Tint>)> {
+    let tinted = match t.tint.as_deref() {
+        None | Some("none") => false,
+        Some("base") => true,
+        Some(other) => {
+            return Err(where_(format!(
+                "tint {:?}: expected \"base\" or \"none\"",
+                crate::text::shown_str(other)
+            )));
+        }
+    };
     let live = |patches: &Patches| -> Vec<Patch> {
         patches
             .patches
@@ -737,6 +756,11 @@ fn texel_surface(
             .collect()
     };
     if let Some(p) = &t.patches {
+        if tinted {
+            return Err(where_(
+                "`tint = \"base\"` needs the base mesh (`mesh`): a patch set does not carry its base's material".into(),
+            ));
+        }
         if t.material.is_some() || t.node.is_some() {
             return Err(where_(
                 "`material` and `node` pick faces of a `mesh` (a patch set was mapped already: `vtex map --material`)".into(),
@@ -761,7 +785,7 @@ fn texel_surface(
             ));
         }
         let texel = crate::format::vtex::decode(&texel_path, &tb)?;
-        return Ok((live(&set.patches), texel));
+        return Ok((live(&set.patches), texel, None));
     }
     let Some(m) = &t.mesh else {
         return Err(where_(
@@ -812,8 +836,80 @@ fn texel_surface(
         }
         mesh.retain_faces(&keep);
     }
+    let tint = if tinted {
+        Some(base_tint(&mesh, &options, looks).map_err(where_)?)
+    } else {
+        None
+    };
     let (set, _) = build_patches(&mesh, &options)?;
-    Ok((live(&set), texel))
+    Ok((live(&set), texel, tint))
+}
+
+/// The tint a base mesh gives the texel mapped on it (`tint = "base"`): its one material's
+/// look (the faces must share one), read through the UVs the map placed the texel by (none
+/// without UVs: the material's flat colour), with the texture's mean density over the faces.
+fn base_tint(
+    mesh: &crate::mesh::Mesh,
+    options: &MapOptions,
+    looks: &mut Looks,
+) -> std::result::Result<Tint, String> {
+    let mut used: Vec<u32> = mesh.faces.iter().map(|f| f.material).collect();
+    used.sort_unstable();
+    used.dedup();
+    if used.len() != 1 {
+        let names: Vec<String> = used
+            .iter()
+            .map(|&m| {
+                format!(
+                    "{:?}",
+                    crate::text::shown_str(&mesh.materials[m as usize].name)
+                )
+            })
+            .collect();
+        return Err(format!(
+            "`tint = \"base\"` needs the mapped faces to share one material; they use {} ({}): pick one with `material`",
+            used.len(),
+            names.join(", ")
+        ));
+    }
+    let m = &mesh.materials[used[0] as usize];
+    // The same rule as the map's: texel coordinates come from the UVs when every corner has one.
+    let uses_uvs =
+        !mesh.corners.is_empty() && mesh.corners.iter().all(|c| c.uv != crate::mesh::NONE);
+    let mut lod = 0.0;
+    if let (true, Some(t)) = (uses_uvs, m.color_texture) {
+        let (mut uv_area, mut world) = (0.0, 0.0);
+        for f in &mesh.faces {
+            let cs = &mesh.corners[f.first as usize..(f.first + f.count) as usize];
+            for k in 1..cs.len().saturating_sub(1) {
+                let c = [cs[0], cs[k], cs[k + 1]];
+                let p = c.map(|c| mesh.positions[c.position as usize].as_dvec3());
+                let q = c.map(|c| mesh.uvs[c.uv as usize].as_dvec2());
+                world += 0.5 * (p[1] - p[0]).cross(p[2] - p[0]).length();
+                uv_area += 0.5 * (q[1] - q[0]).perp_dot(q[2] - q[0]).abs();
+            }
+        }
+        let image = &mesh.images[t.image as usize];
+        let texels = uv_area * image.width as f64 * image.height as f64;
+        if world > 0.0 && texels > 0.0 {
+            lod = (0.5 * (texels / world).log2()) as f32;
+        }
+    }
+    let mut srgb = vec![false; mesh.images.len()];
+    if let Some(t) = m.color_texture {
+        srgb[t.image as usize] = t.srgb;
+    }
+    let pyramid = looks.pyramids.len() as u32;
+    looks.pyramids.push(crate::render::texture::Pyramid::build(
+        mesh.images.clone(),
+        &srgb,
+    ));
+    looks.materials.push((m.clone(), pyramid));
+    Ok(Tint {
+        look: looks.materials.len() as u32 - 1,
+        tiles: uses_uvs.then_some(options.tiles),
+        lod,
+    })
 }
 
 /// Bake a sample mesh into a texel in memory (voxelize + filter with default rules).

@@ -13,7 +13,7 @@ use crate::render::shading::PhongParams;
 use crate::render::shell_tree::{self, LodNode};
 use crate::render::texture::{Pyramid, TriangleLook};
 use crate::texel::Texel;
-use glam::{DVec3, Vec3};
+use glam::{DVec2, DVec3, Vec3};
 
 #[derive(Debug, Clone, Copy)]
 pub enum LightKind {
@@ -99,7 +99,36 @@ pub struct Looks {
     pub alpha_tested: bool,
 }
 
+/// How a texel surface takes its base's colours (`tint = "base"`): the base material's look,
+/// read at the base's UV under a texel point (its texel coordinates over `tiles`, when the map
+/// placed the texel by the mesh's UVs), at the level the footprint covers there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tint {
+    pub look: u32,
+    /// Texel repeats per UV unit; `None`: the base has no UVs (its flat colour only).
+    pub tiles: Option<DVec2>,
+    /// `log2` of the base texture's texels per world unit over the mapped faces.
+    pub lod: f32,
+}
+
 impl Looks {
+    /// Colour of look `look` at `uv` (no vertex colour), read at the pyramid level a footprint
+    /// of radius `r` covers where the texture has `2^lod` texels per world unit.
+    pub fn material_at(&self, look: u32, uv: Option<glam::Vec2>, r: f64, lod: f32) -> DVec3 {
+        let (m, pyramid) = &self.materials[look as usize];
+        let level = (2.0 * r).max(1e-30).log2() as f32 + lod;
+        let (c, _) = self.pyramids[*pyramid as usize].at(m, uv, [1.0; 4], level);
+        Vec3::from_array(c).as_dvec3()
+    }
+
+    /// The colour tint `t` gives the point at patch coordinates `(u, v)` of `patch`.
+    pub fn tint_at(&self, t: &Tint, patch: &Patch, u: f64, v: f64, r: f64) -> DVec3 {
+        let uv = t
+            .tiles
+            .map(|tiles| (patch.texel_st(u, v) / tiles).as_vec2());
+        self.material_at(t.look, uv, r, t.lod)
+    }
+
     /// Give triangle `i` its look.
     pub fn set(&mut self, i: usize, look: TriangleLook) {
         if self.triangles.len() <= i {
@@ -217,6 +246,8 @@ pub struct Scene {
     /// The patches read (live ones), before merging.
     pub patches: usize,
     pub texels: Vec<RenderTexel>,
+    /// Per texel (as `texels`), its tint by its base's colours.
+    pub tints: Vec<Option<Tint>>,
     /// The opaque primitives: triangles and the shells' bases where rendered.
     pub opaque: Vec<Opaque>,
     pub opaque_bvh: Bvh,
@@ -250,6 +281,8 @@ pub struct Surfaces {
     pub shell_items: Vec<ShellItem>,
     pub lod: Vec<LodNode>,
     pub texels: Vec<RenderTexel>,
+    /// Per texel surface (as `texels`), the tint by its base's colours, if any.
+    pub tints: Vec<Option<Tint>>,
     /// The live patches added, before merging.
     pub patches: usize,
 }
@@ -264,11 +297,13 @@ impl Surfaces {
         patches: Vec<Patch>,
         texel: &Texel,
         base: Option<u32>,
+        tint: Option<Tint>,
         merge: bool,
         shell_lod: f64,
     ) {
         let index = self.texels.len() as u32;
         self.texels.push(RenderTexel::from_texel(texel));
+        self.tints.push(tint);
         self.patches += patches.len();
         let merged = if merge {
             merge_affine(&patches)
@@ -323,6 +358,7 @@ impl Scene {
             shell_items,
             lod,
             texels,
+            tints,
             patches,
         } = surfaces;
         let mut opaque_boxes: Vec<(Vec3, Vec3)> = triangles
@@ -398,6 +434,7 @@ impl Scene {
             shells,
             patches,
             texels,
+            tints,
             scale,
         }
     }

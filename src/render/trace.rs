@@ -1089,11 +1089,15 @@ impl<'a> Tracer<'a> {
                     if n.dot(v) < 0.0 {
                         n = -n;
                     }
+                    let tint = s.tints[shell.texel as usize].as_ref();
+                    let color = tint.map_or(albedo, |t| {
+                        albedo * s.looks.tint_at(t, &shell.patch, uvw.x, uvw.y, 0.0)
+                    });
                     let hit = SurfaceHit {
                         x,
                         n,
                         v,
-                        color: albedo,
+                        color,
                         phong: texel.phong,
                         r: 0.0,
                         origin: Some((iv.shell, uvw)),
@@ -1106,6 +1110,7 @@ impl<'a> Tracer<'a> {
                 continue;
             }
             let mid = (iv.uvw0 + iv.uvw1) * 0.5;
+            let tint = s.tints[shell.texel as usize].as_ref();
             // An affine shell (one merged from a flat grid, or any flat parallelogram) has one
             // Jacobian everywhere.
             let frame = self.frames[iv.shell as usize];
@@ -1136,6 +1141,16 @@ impl<'a> Tracer<'a> {
                 if ext <= 0.0 {
                     return true;
                 }
+                // Tinted by the base's colour under the step's middle, at its footprint.
+                let albedo = match tint {
+                    Some(t) => {
+                        let f = 0.5 * (step.f0 + step.f1);
+                        let p = iv.uvw0 + (iv.uvw1 - iv.uvw0) * f;
+                        let r = r0 + slope * (iv.t0 + dt * f);
+                        albedo * s.looks.tint_at(t, &shell.patch, p.x, p.y, r)
+                    }
+                    None => albedo,
+                };
                 // A step through a uniform (collapsed) cell larger than the wanted voxel is
                 // shaded in parts, so lighting can vary along it.
                 let parts = shading_parts((step.f1 - step.f0) * len, step.voxel);
@@ -1268,6 +1283,14 @@ impl<'a> Tracer<'a> {
                     let color = match (m.look, surface) {
                         (Some(look), Surface::Triangle(i, b1, b2)) => {
                             Vec3::from_array(s.looks.at(look, i, b1, b2, r).0).as_dvec3()
+                        }
+                        // A tinted texel's base shows the base's own colours.
+                        (Some(_), Surface::Base(i, u, w)) => {
+                            let sh = &s.shells[i as usize];
+                            match &s.tints[sh.texel as usize] {
+                                Some(t) => s.looks.tint_at(t, &sh.patch, u, w, r),
+                                None => m.color,
+                            }
                         }
                         _ => m.color,
                     };

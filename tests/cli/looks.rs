@@ -20,6 +20,17 @@ fn png(path: &Path, w: u32, h: u32, f: impl Fn(u32, u32) -> [u8; 4]) {
     wr.write_image_data(&data).unwrap();
 }
 
+/// `halves.png`, 64 x 64: its left half red, its right half blue (sRGB 255: linear 1).
+fn halves(d: &Path) {
+    png(&d.join("halves.png"), 64, 64, |x, _| {
+        if x < 32 {
+            [255, 0, 0, 255]
+        } else {
+            [0, 0, 255, 255]
+        }
+    });
+}
+
 /// A square from (x0, y0) to (x0 + s, y0 + s) at height z with UVs 0..1 (OBJ: v up), its
 /// material `m` from `m.mtl`.
 fn square(d: &Path, name: &str, (x0, y0, s, z): (f64, f64, f64, f64), m: &str) {
@@ -56,14 +67,8 @@ fn render(d: &Path, scene: &str) -> vtex::render::image::Image {
 fn an_opaque_mesh_shows_its_texture_and_its_mean_where_the_texture_is_finer_than_a_pixel() {
     let dir = tempfile::tempdir().expect("tempdir");
     let d = dir.path();
-    // Left half red, right half blue (sRGB 255: linear 1); a 1-texel black and white checker.
-    png(&d.join("halves.png"), 64, 64, |x, _| {
-        if x < 32 {
-            [255, 0, 0, 255]
-        } else {
-            [0, 0, 255, 255]
-        }
-    });
+    // The halves, and a 1-texel black and white checker.
+    halves(d);
     png(&d.join("checker.png"), 256, 256, |x, y| {
         let v = if (x + y) % 2 == 0 { 255 } else { 0 };
         [v, v, v, 255]
@@ -201,4 +206,86 @@ fn alpha_cut_outs_are_seen_through_and_cast_the_shadow_they_have() {
             "card: {card:?}"
         );
     }
+}
+
+#[test]
+fn a_texel_tinted_by_its_base_takes_the_base_texture_at_every_level() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    halves(d);
+    std::fs::write(
+        d.join("m.mtl"),
+        "newmtl base\nKd 1 1 1\nmap_Kd halves.png\n",
+    )
+    .unwrap();
+    square(d, "base.obj", (0.0, 0.0, 1.0, 0.0), "base");
+    bake_lawn(d, "16", &["--cyclic", "--bounds", "0,0,0,1,1,1"]);
+    let head = top_down(3.0, 48).replace(
+        "direction = [0.0, 0.0, -1.0]\n",
+        "direction = [-0.3, 0.2, -1.0]\nintensity = 2.0\n",
+    );
+    let texel = |tint: &str, base: &str| {
+        format!(
+            "{head}ambient = [0.1, 0.1, 0.1]\n[[texel]]\nmesh = \"base.obj\"\ntexel = \"t.vtex\"\nheight = 0.1\ntiles = [4.0, 4.0]\n{tint}{base}"
+        )
+        .replace("ambient = [0.1, 0.1, 0.1]\n", "")
+        .replacen("[camera]", "ambient = [0.1, 0.1, 0.1]\n[camera]", 1)
+    };
+    // Every octree level: the tinted image is the untinted one times the base's colour under
+    // each pixel, red on the left half and blue on the right (columns by the seam and by the
+    // sides excepted, where the footprint's mip level mixes the two: the texture repeats, so
+    // its left side borders blue).
+    for level in 0..=4 {
+        let max = format!("max_level = {level}.0\n");
+        let plain = render(d, &format!("{max}{}", texel("", "base = false\n")));
+        let tinted = render(
+            d,
+            &format!("{max}{}", texel("tint = \"base\"\n", "base = false\n")),
+        );
+        let mut lit = 0;
+        for y in 0..48 {
+            for x in (3..20).chain(28..45) {
+                let (a, b) = (plain.pixels[y * 48 + x], tinted.pixels[y * 48 + x]);
+                let want = if x < 24 {
+                    [a[0], 0.0, 0.0]
+                } else {
+                    [0.0, 0.0, a[2]]
+                };
+                for k in 0..3 {
+                    assert!(
+                        (b[k] - want[k]).abs() <= 1e-5 * a[k].max(1.0),
+                        "level {level} pixel {x},{y}: {b:?} vs {a:?}"
+                    );
+                }
+                lit += (a[0] > 0.01) as usize;
+            }
+        }
+        assert!(lit > 500, "level {level}: the texel is seen ({lit} pixels)");
+    }
+    // The base under a tinted texel shows the base's own colours (a transparent medium,
+    // tau = 0, lets every ray reach it).
+    let img = render(d, &format!("tau = 0.0\n{}", texel("tint = \"base\"\n", "")));
+    for y in 4..44 {
+        let (red, blue) = (img.pixels[y * 48 + 8], img.pixels[y * 48 + 40]);
+        assert!(red[0] > 0.1 && red[1] == 0.0 && red[2] == 0.0, "{red:?}");
+        assert!(
+            blue[2] > 0.1 && blue[0] == 0.0 && blue[1] == 0.0,
+            "{blue:?}"
+        );
+    }
+    // A patch set carries no base material: refused with the reason.
+    let out = vtex(
+        d,
+        &[
+            "map", "base.obj", "--texel", "t.vtex", "--height", "0.1", "-o", "b.vpatch",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    std::fs::write(
+        d.join("s.toml"),
+        format!("{head}[[texel]]\npatches = \"b.vpatch\"\ntint = \"base\"\n"),
+    )
+    .unwrap();
+    let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
+    assert_refused(&out, "`tint = \"base\"` needs the base mesh");
 }

@@ -158,4 +158,12 @@ fn a_texel_on_one_material_leaves_the_rest_of_the_mesh_opaque() {
     .unwrap();
     let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
     assert_refused(&out, "s.toml:11: texel 0: no material named \"Moss\"");
+    // A tint needs one material under the texel: the whole grid has two.
+    let whole = texel.replace("material = \"Grass\"\n", "tint = \"base\"\n");
+    std::fs::write(d.join("s.toml"), format!("{head}{whole}")).unwrap();
+    let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
+    assert_refused(
+        &out,
+        "they use 2 (\"Grass\", \"Rock\"): pick one with `material`",
+    );
 }

@@ -478,6 +478,15 @@ pub struct MapParams {
     #[arg(long)]
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub node: Option<String>,
+    /// How --tiles places the texel on a mesh with UVs: per UV unit, or whole tiles per patch
+    /// (a texture atlas's UVs are no layout for a texel).
+    #[arg(long, value_enum, default_value_t)]
+    #[serde(default, skip_serializing_if = "is_uv_placement")]
+    pub placement: crate::map::Placement,
+}
+
+fn is_uv_placement(p: &crate::map::Placement) -> bool {
+    *p == crate::map::Placement::Uv
 }
 
 impl MapParams {
@@ -756,7 +765,7 @@ pub fn map(input: &Path, texel: &Path, output: &Path, params: &MapParams) -> Res
             .map_err(|why| Error::input(input, None, why))?;
         mesh.retain_faces(&keep);
     }
-    let (patches, stats) = crate::map::build_patches(&mesh, &options)?;
+    let (patches, stats) = crate::map::build_patches_placed(&mesh, &options, params.placement)?;
     let set = crate::format::vpatch::PatchSet {
         patches,
         options,

@@ -199,6 +199,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
             flags,
             input_faces: input_faces as usize,
             uses_uvs: r.flags & FLAG_UVS != 0,
+            base_uvs: Vec::new(),
         },
         options,
         texel: TexelRef {
@@ -340,7 +341,9 @@ mod tests {
             seed: 3,
             ..Default::default()
         };
-        let (patches, _) = build_patches(&mesh, &options).expect("maps");
+        let (mut patches, _) = build_patches(&mesh, &options).expect("maps");
+        // The base UVs live in memory only: the format does not carry them.
+        patches.base_uvs.clear();
         let set = PatchSet {
             patches,
             options,

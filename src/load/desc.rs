@@ -224,6 +224,8 @@ pub struct TexelDesc {
     /// `"base"`: the texel's albedo times the base's colour under each point (`"none"`, the
     /// default: the texel's own).
     pub tint: Option<String>,
+    /// `"uv"` (default): `tiles` per unit of the mesh's UVs; `"patch"`: whole tiles per patch.
+    pub placement: Option<String>,
     /// Render the base surface under the shells as opaque geometry (default true).
     pub base: Option<bool>,
     pub base_color: Option<[f64; 3]>,

@@ -7,7 +7,6 @@
 mod desc;
 
 use crate::error::{Error, Result};
-use crate::map::build_patches;
 use crate::patches::patch::Patch;
 use crate::patches::{FLAG_DEGENERATE, MapOptions, Patches};
 use crate::render::camera::{Camera, Projection};
@@ -244,7 +243,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         let found = texel_surface(t, source, &mut files, &mut claims, &mut looks, &where_)?;
         let (patches, texel, tint) = found;
         // A tinted texel's base shows the base's colours, unless `base_color` says otherwise.
-        if let (Some(b), Some(tint), None) = (base, tint, t.base_color) {
+        if let (Some(b), Some((tint, _)), None) = (base, &tint, t.base_color) {
             materials[b as usize].look = Some(tint.look);
         }
         surfaces.add(
@@ -725,6 +724,10 @@ struct Claimed {
     claimed: Vec<bool>,
 }
 
+/// A texel surface as loaded: its live patches, its texel, and its tint with the base UVs at
+/// each live patch's corners (empty where the base has no UVs).
+type TexelSurface = (Vec<Patch>, Texel, Option<(Tint, Vec<[DVec2; 4]>)>);
+
 /// One `[[texel]]` table's live patches and texel: a patch set (its texel checked against the
 /// hash it was mapped with), or a base mesh mapped on the fly with a texel read or a sample
 /// baked on the fly. `where_` makes the table's errors.
@@ -735,7 +738,7 @@ fn texel_surface(
     claims: &mut std::collections::BTreeMap<PathBuf, Claimed>,
     looks: &mut Looks,
     where_: &dyn Fn(String) -> Error,
-) -> Result<(Vec<Patch>, Texel, Option<Tint>)> {
+) -> Result<TexelSurface> {
     let tinted = match t.tint.as_deref() {
         None | Some("none") => false,
         Some("base") => true,
@@ -836,23 +839,40 @@ fn texel_surface(
         }
         mesh.retain_faces(&keep);
     }
+    let placement = match t.placement.as_deref() {
+        None | Some("uv") => crate::map::Placement::Uv,
+        Some("patch") => crate::map::Placement::Patch,
+        Some(other) => {
+            return Err(where_(format!(
+                "placement {:?}: expected \"uv\" or \"patch\"",
+                crate::text::shown_str(other)
+            )));
+        }
+    };
     let tint = if tinted {
-        Some(base_tint(&mesh, &options, looks).map_err(where_)?)
+        Some(base_tint(&mesh, looks).map_err(where_)?)
     } else {
         None
     };
-    let (set, _) = build_patches(&mesh, &options)?;
+    let (set, _) = crate::map::build_patches_placed(&mesh, &options, placement)?;
+    // The base UVs of the live patches, for the tint.
+    let tint = tint.map(|t| {
+        let uvs = set
+            .base_uvs
+            .iter()
+            .zip(&set.flags)
+            .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
+            .map(|(uv, _)| *uv)
+            .collect();
+        (t, uvs)
+    });
     Ok((live(&set), texel, tint))
 }
 
 /// The tint a base mesh gives the texel mapped on it (`tint = "base"`): its one material's
-/// look (the faces must share one), read through the UVs the map placed the texel by (none
-/// without UVs: the material's flat colour), with the texture's mean density over the faces.
-fn base_tint(
-    mesh: &crate::mesh::Mesh,
-    options: &MapOptions,
-    looks: &mut Looks,
-) -> std::result::Result<Tint, String> {
+/// look (the faces must share one), read through the mesh's own UVs (none: the material's flat
+/// colour), with the texture's mean density over the faces.
+fn base_tint(mesh: &crate::mesh::Mesh, looks: &mut Looks) -> std::result::Result<Tint, String> {
     let mut used: Vec<u32> = mesh.faces.iter().map(|f| f.material).collect();
     used.sort_unstable();
     used.dedup();
@@ -873,7 +893,7 @@ fn base_tint(
         ));
     }
     let m = &mesh.materials[used[0] as usize];
-    // The same rule as the map's: texel coordinates come from the UVs when every corner has one.
+    // The same rule as the map's: the base UVs count when every corner has one.
     let uses_uvs =
         !mesh.corners.is_empty() && mesh.corners.iter().all(|c| c.uv != crate::mesh::NONE);
     let mut lod = 0.0;
@@ -907,7 +927,6 @@ fn base_tint(
     looks.materials.push((m.clone(), pyramid));
     Ok(Tint {
         look: looks.materials.len() as u32 - 1,
-        tiles: uses_uvs.then_some(options.tiles),
         lod,
     })
 }

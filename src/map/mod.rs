@@ -38,6 +38,8 @@ struct CornerData {
     n: DVec3,
     h: f64,
     st: DVec2,
+    /// The base mesh's own UV (zero where it has none).
+    uv: DVec2,
 }
 
 fn mid(a: &CornerData, b: &CornerData) -> CornerData {
@@ -47,8 +49,12 @@ fn mid(a: &CornerData, b: &CornerData) -> CornerData {
         n: (a.n + b.n).normalize_or(a.n),
         h: (a.h + b.h) * 0.5,
         st: (a.st + b.st) * 0.5,
+        uv: (a.uv + b.uv) * 0.5,
     }
 }
+
+/// A patch and the base mesh's UVs at its corners.
+type PatchUv = (Patch, [DVec2; 4]);
 
 fn round32(v: DVec3) -> DVec3 {
     v.as_vec3().as_dvec3()
@@ -63,12 +69,46 @@ fn patch_of(c: [CornerData; 4]) -> Patch {
     }
 }
 
-/// Build the patches of a base mesh.
+/// Build the patches of a base mesh: the texel placed by the mesh's UVs where every corner has
+/// one, whole tiles per patch elsewhere.
 pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapStats)> {
+    build_patches_placed(mesh, options, Placement::Uv)
+}
+
+/// How the texel is placed over a base mesh that has UVs.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Placement {
+    /// `tiles` repeats per unit of the mesh's UVs (the default; whole tiles per patch where
+    /// the mesh has no UVs).
+    #[default]
+    Uv,
+    /// Whole tiles per patch whatever the UVs say (a texture atlas's UVs are not a layout for
+    /// the texel); the UVs stay the base's own, for a tint.
+    Patch,
+}
+
+/// `build_patches` with the placement chosen.
+pub fn build_patches_placed(
+    mesh: &Mesh,
+    options: &MapOptions,
+    placement: Placement,
+) -> Result<(Patches, MapStats)> {
     options.check()?;
     let topo = Topology::of(mesh);
     let cos_crease = options.crease_degrees.to_radians().cos();
-    let has_uvs = !mesh.corners.is_empty() && mesh.corners.iter().all(|c| c.uv != NONE);
+    let base_uvs = !mesh.corners.is_empty() && mesh.corners.iter().all(|c| c.uv != NONE);
+    let has_uvs = base_uvs && placement == Placement::Uv;
 
     // Per welded vertex perturbations, seeded by (seed, vertex).
     let perturb = |v: u32| -> (DVec3, f64) {
@@ -78,7 +118,7 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
         (j, options.height * (1.0 + options.height_var * r))
     };
 
-    let per_face: Vec<Vec<(Patch, u32)>> = mesh
+    let per_face: Vec<Vec<(PatchUv, u32)>> = mesh
         .faces
         .par_iter()
         .enumerate()
@@ -107,11 +147,17 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
                         // Whole tiles per patch; set per patch in `face_patches`.
                         DVec2::new(k as f64, 0.0)
                     };
+                    let uv = if base_uvs {
+                        mesh.uvs[corner.uv as usize].as_dvec2()
+                    } else {
+                        DVec2::ZERO
+                    };
                     CornerData {
                         p: topo.welded[v as usize],
                         n,
                         h,
                         st,
+                        uv,
                     }
                 })
                 .collect();
@@ -125,10 +171,14 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
 
     let mut patches = Vec::new();
     let mut faces = Vec::new();
+    let mut uvs = Vec::new();
     for list in per_face {
-        for (p, f) in list {
+        for ((p, uv), f) in list {
             patches.push(p);
             faces.push(f);
+            if base_uvs {
+                uvs.push(uv);
+            }
         }
     }
     let flags: Vec<u8> = patches
@@ -151,6 +201,7 @@ pub fn build_patches(mesh: &Mesh, options: &MapOptions) -> Result<(Patches, MapS
             flags,
             input_faces: mesh.faces.len(),
             uses_uvs: has_uvs,
+            base_uvs: uvs,
         },
         stats,
     ))
@@ -244,7 +295,7 @@ impl Topology {
 /// The patches of one face of corners `data` (unit normal `own`): a quad stays one patch, a
 /// triangle or n-gon becomes `n` (corner, next edge midpoint, centroid, previous edge
 /// midpoint). Without UVs (`whole` the tiles per patch) each patch gets the whole tile range.
-fn face_patches(data: &[CornerData], own: DVec3, whole: Option<DVec2>) -> Vec<Patch> {
+fn face_patches(data: &[CornerData], own: DVec3, whole: Option<DVec2>) -> Vec<(Patch, [DVec2; 4])> {
     let whole_st = |q: &mut [CornerData; 4]| {
         if let Some(t) = whole {
             let corners = [DVec2::ZERO, DVec2::new(t.x, 0.0), t, DVec2::new(0.0, t.y)];
@@ -257,7 +308,7 @@ fn face_patches(data: &[CornerData], own: DVec3, whole: Option<DVec2>) -> Vec<Pa
     if data.len() == 4 {
         let mut q = [data[0], data[1], data[2], data[3]];
         whole_st(&mut q);
-        out.push(patch_of(q));
+        out.push((patch_of(q), q.map(|c| c.uv)));
     } else if data.len() >= 3 {
         let n = data.len();
         let mut centre = CornerData {
@@ -265,23 +316,26 @@ fn face_patches(data: &[CornerData], own: DVec3, whole: Option<DVec2>) -> Vec<Pa
             n: DVec3::ZERO,
             h: 0.0,
             st: DVec2::ZERO,
+            uv: DVec2::ZERO,
         };
         for d in data {
             centre.p += d.p;
             centre.n += d.n;
             centre.h += d.h;
             centre.st += d.st;
+            centre.uv += d.uv;
         }
         centre.p /= n as f64;
         centre.n = centre.n.normalize_or(own);
         centre.h /= n as f64;
         centre.st /= n as f64;
+        centre.uv /= n as f64;
         for i in 0..n {
             let next = mid(&data[i], &data[(i + 1) % n]);
             let prev = mid(&data[(i + n - 1) % n], &data[i]);
             let mut q = [data[i], next, centre, prev];
             whole_st(&mut q);
-            out.push(patch_of(q));
+            out.push((patch_of(q), q.map(|c| c.uv)));
         }
     }
     out

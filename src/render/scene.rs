@@ -100,13 +100,11 @@ pub struct Looks {
 }
 
 /// How a texel surface takes its base's colours (`tint = "base"`): the base material's look,
-/// read at the base's UV under a texel point (its texel coordinates over `tiles`, when the map
-/// placed the texel by the mesh's UVs), at the level the footprint covers there.
+/// read at the base's UV under a texel point (the UVs of each shell's patch corners,
+/// `Scene::base_uvs`, bilinear between them), at the level the footprint covers there.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Tint {
     pub look: u32,
-    /// Texel repeats per UV unit; `None`: the base has no UVs (its flat colour only).
-    pub tiles: Option<DVec2>,
     /// `log2` of the base texture's texels per world unit over the mapped faces.
     pub lod: f32,
 }
@@ -121,11 +119,23 @@ impl Looks {
         Vec3::from_array(c).as_dvec3()
     }
 
-    /// The colour tint `t` gives the point at patch coordinates `(u, v)` of `patch`.
-    pub fn tint_at(&self, t: &Tint, patch: &Patch, u: f64, v: f64, r: f64) -> DVec3 {
-        let uv = t
-            .tiles
-            .map(|tiles| (patch.texel_st(u, v) / tiles).as_vec2());
+    /// The colour tint `t` gives the point at patch coordinates `(u, v)` of a shell whose
+    /// patch corners have the base UVs `corners` (`None`: the base has no UVs, its flat colour).
+    pub fn tint_at(
+        &self,
+        t: &Tint,
+        corners: Option<&[glam::Vec2; 4]>,
+        u: f64,
+        v: f64,
+        r: f64,
+    ) -> DVec3 {
+        let uv = corners.map(|c| {
+            let (u, v) = (u as f32, v as f32);
+            c[0] * ((1.0 - u) * (1.0 - v))
+                + c[1] * (u * (1.0 - v))
+                + c[2] * (u * v)
+                + c[3] * ((1.0 - u) * v)
+        });
         self.material_at(t.look, uv, r, t.lod)
     }
 
@@ -248,6 +258,8 @@ pub struct Scene {
     pub texels: Vec<RenderTexel>,
     /// Per texel (as `texels`), its tint by its base's colours.
     pub tints: Vec<Option<Tint>>,
+    /// Per shell (or empty), the base UVs at its patch's corners (`Surfaces::base_uvs`).
+    pub base_uvs: Vec<Option<[glam::Vec2; 4]>>,
     /// The opaque primitives: triangles and the shells' bases where rendered.
     pub opaque: Vec<Opaque>,
     pub opaque_bvh: Bvh,
@@ -283,6 +295,9 @@ pub struct Surfaces {
     pub texels: Vec<RenderTexel>,
     /// Per texel surface (as `texels`), the tint by its base's colours, if any.
     pub tints: Vec<Option<Tint>>,
+    /// Per shell (as `shells`, once a tinted surface is added; empty before), the base UVs at
+    /// its patch's corners.
+    pub base_uvs: Vec<Option<[glam::Vec2; 4]>>,
     /// The live patches added, before merging.
     pub patches: usize,
 }
@@ -297,13 +312,20 @@ impl Surfaces {
         patches: Vec<Patch>,
         texel: &Texel,
         base: Option<u32>,
-        tint: Option<Tint>,
+        tint: Option<(Tint, Vec<[DVec2; 4]>)>,
         merge: bool,
         shell_lod: f64,
     ) {
         let index = self.texels.len() as u32;
         self.texels.push(RenderTexel::from_texel(texel));
-        self.tints.push(tint);
+        // A tinted surface's shells are its patches one for one (each with its base UVs): not
+        // merged, no level-of-detail tree.
+        let (merge, shell_lod) = match &tint {
+            Some(_) => (false, 0.0),
+            None => (merge, shell_lod),
+        };
+        let base_uvs = tint.as_ref().map(|(_, uvs)| uvs.clone());
+        self.tints.push(tint.map(|(t, _)| t));
         self.patches += patches.len();
         let merged = if merge {
             merge_affine(&patches)
@@ -332,6 +354,16 @@ impl Surfaces {
                 .chain(nodes)
                 .map(|(patch, base)| Shell::new(patch, index, base)),
         );
+        if let Some(uvs) = base_uvs {
+            self.base_uvs.resize(first as usize, None);
+            self.base_uvs
+                .extend(uvs.iter().map(|c| Some(c.map(|x| x.as_vec2()))));
+            if uvs.is_empty() {
+                self.base_uvs.resize(self.shells.len(), None);
+            }
+        } else if !self.base_uvs.is_empty() {
+            self.base_uvs.resize(self.shells.len(), None);
+        }
     }
 }
 
@@ -359,6 +391,7 @@ impl Scene {
             lod,
             texels,
             tints,
+            base_uvs,
             patches,
         } = surfaces;
         let mut opaque_boxes: Vec<(Vec3, Vec3)> = triangles
@@ -435,6 +468,7 @@ impl Scene {
             patches,
             texels,
             tints,
+            base_uvs,
             scale,
         }
     }

@@ -1091,7 +1091,8 @@ impl<'a> Tracer<'a> {
                     }
                     let tint = s.tints[shell.texel as usize].as_ref();
                     let color = tint.map_or(albedo, |t| {
-                        albedo * s.looks.tint_at(t, &shell.patch, uvw.x, uvw.y, 0.0)
+                        let corners = s.base_uvs.get(iv.shell as usize).and_then(|c| c.as_ref());
+                        albedo * s.looks.tint_at(t, corners, uvw.x, uvw.y, 0.0)
                     });
                     let hit = SurfaceHit {
                         x,
@@ -1147,7 +1148,8 @@ impl<'a> Tracer<'a> {
                         let f = 0.5 * (step.f0 + step.f1);
                         let p = iv.uvw0 + (iv.uvw1 - iv.uvw0) * f;
                         let r = r0 + slope * (iv.t0 + dt * f);
-                        albedo * s.looks.tint_at(t, &shell.patch, p.x, p.y, r)
+                        let corners = s.base_uvs.get(iv.shell as usize).and_then(|c| c.as_ref());
+                        albedo * s.looks.tint_at(t, corners, p.x, p.y, r)
                     }
                     None => albedo,
                 };
@@ -1288,7 +1290,11 @@ impl<'a> Tracer<'a> {
                         (Some(_), Surface::Base(i, u, w)) => {
                             let sh = &s.shells[i as usize];
                             match &s.tints[sh.texel as usize] {
-                                Some(t) => s.looks.tint_at(t, &sh.patch, u, w, r),
+                                Some(t) => {
+                                    let corners =
+                                        s.base_uvs.get(i as usize).and_then(|c| c.as_ref());
+                                    s.looks.tint_at(t, corners, u, w, r)
+                                }
                                 None => m.color,
                             }
                         }

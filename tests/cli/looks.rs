@@ -273,6 +273,49 @@ fn a_texel_tinted_by_its_base_takes_the_base_texture_at_every_level() {
             "{blue:?}"
         );
     }
+    // A base whose UVs are an atlas (the whole square reads u 0.05..0.2 of the texture, all
+    // red) with the texel placed by whole tiles per patch: red everywhere, and the map says it
+    // did not place by UVs.
+    std::fs::write(
+        d.join("atlas.obj"),
+        "mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nvt 0.05 0.05\nvt 0.2 0.05\nvt 0.2 0.2\nvt 0.05 0.2\nusemtl base\nf 1/1 2/2 3/3 4/4\n",
+    )
+    .unwrap();
+    let atlas = |tint: &str| {
+        texel(tint, "base = false\n")
+            .replace("base.obj", "atlas.obj")
+            .replace(
+                "tiles = [4.0, 4.0]\n",
+                "tiles = [4.0, 4.0]\nplacement = \"patch\"\n",
+            )
+    };
+    let plain = render(d, &atlas(""));
+    let tinted = render(d, &atlas("tint = \"base\"\n"));
+    let mut lit = 0;
+    for (a, b) in plain.pixels.iter().zip(&tinted.pixels) {
+        assert!((b[0] - a[0]).abs() <= 1e-5 * a[0].max(1.0) && b[1] == 0.0 && b[2] == 0.0);
+        lit += (a[0] > 0.01) as usize;
+    }
+    assert!(lit > 500, "{lit}");
+    let out = json(&vtex(
+        d,
+        &[
+            "map",
+            "atlas.obj",
+            "--texel",
+            "t.vtex",
+            "--height",
+            "0.1",
+            "--tiles",
+            "4,4",
+            "--placement",
+            "patch",
+            "-o",
+            "a.vpatch",
+            "--json",
+        ],
+    ));
+    assert_eq!(out["uses_uvs"], false);
     // A patch set carries no base material: refused with the reason.
     let out = vtex(
         d,

@@ -57,8 +57,8 @@ pub fn manifest(data: &[u8]) {
         crate::build::manifest::parse(text, &nowhere("vtex.toml"), &nowhere(""), &nowhere("out"));
 }
 
-/// A mesh file (OBJ when it does not look like glTF), and when it loads, voxelized at 8^3 and
-/// mapped (bounded work whatever the mesh).
+/// A mesh file (OBJ when it does not look like glTF; a glTF file's cameras and lights too),
+/// and when it loads, voxelized at 8^3 and mapped (bounded work whatever the mesh).
 pub fn mesh(data: &[u8]) {
     let name = if data.starts_with(b"glTF") {
         "fuzz.glb"
@@ -67,6 +67,10 @@ pub fn mesh(data: &[u8]) {
     } else {
         "fuzz.obj"
     };
+    if name != "fuzz.obj" {
+        // The cameras and lights a glTF scene places, read as `[camera] gltf` reads them.
+        let _ = crate::mesh::gltf_scene::parse(&nowhere(name), data);
+    }
     let Ok(mesh) = crate::mesh::from_bytes(&nowhere(name), data) else {
         return;
     };
@@ -92,7 +96,7 @@ pub fn cache_entry(data: &[u8]) {
     let _ = crate::build::entry_reads(&entry.meta, &nowhere(""), &own);
 }
 
-/// An image as vtex reads one: a texture (PNG or JPEG, by the `image` crate, with its limits)
+/// An image as vtex reads one: a texture (PNG or JPEG, by `png` and `zune-jpeg`, with its limits)
 /// under a memory budget of 1 to 256 MiB left by the textures decoded before it (told by the
 /// first byte), and an EXR band for `vtex merge`, merged alone when it reads.
 pub fn image(data: &[u8]) {

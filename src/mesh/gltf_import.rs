@@ -138,7 +138,7 @@ pub(super) fn walk(
     Ok(())
 }
 
-/// The base colour texture of a material: its image decoded once (by the `image` crate, from
+/// The base colour texture of a material: its image decoded once (by `png` or `zune-jpeg`, from
 /// bytes read here: a buffer view, a `data:` URI or a file inside the asset folder), its
 /// sampler's wrap modes and its `KHR_texture_transform`.
 fn texture_of(

@@ -1111,6 +1111,18 @@ mod tests {
             };
             let filtered = crate::filter::build(&leaves, &options).expect("builds");
             let tris = triangles(&filtered);
+            // The triangles under a BVH (boxes padded a little: the exact test below decides),
+            // so a segment tests the few it may meet, not all of them.
+            let boxes: Vec<(glam::Vec3, glam::Vec3)> = tris
+                .iter()
+                .map(|t| {
+                    let pad = DVec3::splat(1e-5);
+                    let lo = t[0].min(t[1]).min(t[2]) - pad;
+                    let hi = t[0].max(t[1]).max(t[2]) + pad;
+                    (lo.as_vec3(), hi.as_vec3())
+                })
+                .collect();
+            let bvh = crate::render::bvh::Bvh::build(&boxes);
             let mut chains = filtered.clone();
             chains.extinction = calibrate_with(&filtered, true).0;
             let mut cells = filtered.clone();
@@ -1136,12 +1148,16 @@ mod tests {
                         if b.cmplt(DVec3::ZERO).any() || b.cmpgt(DVec3::ONE).any() {
                             continue;
                         }
-                        let (lo, hi) = (a.min(b), a.max(b));
-                        let blocked = tris.iter().any(|t| {
-                            let tlo = t[0].min(t[1]).min(t[2]);
-                            let thi = t[0].max(t[1]).max(t[2]);
-                            tlo.cmple(hi).all() && thi.cmpge(lo).all() && hits(t, a, w, 0.0, len)
-                        });
+                        let mut blocked = false;
+                        bvh.walk(
+                            a.as_vec3(),
+                            w.as_vec3(),
+                            (len * 1.001) as f32,
+                            |i, limit| {
+                                blocked = hits(&tris[i as usize], a, w, 0.0, len);
+                                (!blocked).then_some(limit)
+                            },
+                        );
                         geo += if blocked { 0.0 } else { 1.0 };
                         for (m, medium) in model.iter_mut().zip(&media) {
                             let depth = crate::render::shadow_table::walk_depth(

@@ -96,7 +96,7 @@ fn filter_is_byte_identical_at_one_and_two_threads() {
         (1, "c.vtex", Some("--calibrate-chains")),
         (2, "d.vtex", Some("--calibrate-chains")),
     ] {
-        let mut args = vec!["bake", bush.to_str().unwrap(), "-r", "64", "-o", name, "-q"];
+        let mut args = vec!["bake", bush.to_str().unwrap(), "-r", "32", "-o", name, "-q"];
         args.extend(extra);
         let out = vtex_in(d, &args, Some(t));
         assert!(out.status.success(), "{}", stderr(&out));

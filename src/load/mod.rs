@@ -724,6 +724,41 @@ struct Claimed {
     claimed: Vec<bool>,
 }
 
+/// The patches of a set that are not degenerate.
+fn live(patches: &Patches) -> Vec<Patch> {
+    patches
+        .patches
+        .iter()
+        .zip(&patches.flags)
+        .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
+        .map(|(p, _)| *p)
+        .collect()
+}
+
+/// A patch set from `vtex map` and its texel, checked against the hash it was mapped with;
+/// both files join `files`.
+fn patch_set(file: &Path, files: &mut Vec<PathBuf>) -> Result<(Patches, Texel)> {
+    let bytes = crate::io::read_input(file)?;
+    let set = crate::format::vpatch::decode(file, &bytes)?;
+    files.push(file.to_path_buf());
+    let texel_path = crate::io::parent_dir(file).join(&set.texel.path);
+    let tb = crate::io::read_input(&texel_path)
+        .map_err(|e| Error::input(file, Some("section TEXL"), format!("its texel: {e}")))?;
+    files.push(texel_path.clone());
+    if *blake3::hash(&tb).as_bytes() != set.texel.hash {
+        return Err(Error::input(
+            file,
+            Some("section TEXL"),
+            format!(
+                "texel {} changed since it was mapped (content hash differs): map again",
+                texel_path.display()
+            ),
+        ));
+    }
+    let texel = crate::format::vtex::decode(&texel_path, &tb)?;
+    Ok((set.patches, texel))
+}
+
 /// A texel surface as loaded: its live patches, its texel, and its tint with the base UVs at
 /// each live patch's corners (empty where the base has no UVs).
 type TexelSurface = (Vec<Patch>, Texel, Option<(Tint, Vec<[DVec2; 4]>)>);
@@ -749,15 +784,6 @@ fn texel_surface(
             )));
         }
     };
-    let live = |patches: &Patches| -> Vec<Patch> {
-        patches
-            .patches
-            .iter()
-            .zip(&patches.flags)
-            .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
-            .map(|(p, _)| *p)
-            .collect()
-    };
     if let Some(p) = &t.patches {
         if tinted {
             return Err(where_(
@@ -769,26 +795,8 @@ fn texel_surface(
                 "`material` and `node` pick faces of a `mesh` (a patch set was mapped already: `vtex map --material`)".into(),
             ));
         }
-        let file = source.resolve(p)?;
-        let bytes = crate::io::read_input(&file)?;
-        let set = crate::format::vpatch::decode(&file, &bytes)?;
-        files.push(file.clone());
-        let texel_path = crate::io::parent_dir(&file).join(&set.texel.path);
-        let tb = crate::io::read_input(&texel_path)
-            .map_err(|e| Error::input(&file, Some("section TEXL"), format!("its texel: {e}")))?;
-        files.push(texel_path.clone());
-        if *blake3::hash(&tb).as_bytes() != set.texel.hash {
-            return Err(Error::input(
-                &file,
-                Some("section TEXL"),
-                format!(
-                    "texel {} changed since it was mapped (content hash differs): map again",
-                    texel_path.display()
-                ),
-            ));
-        }
-        let texel = crate::format::vtex::decode(&texel_path, &tb)?;
-        return Ok((live(&set.patches), texel, None));
+        let (patches, texel) = patch_set(&source.resolve(p)?, files)?;
+        return Ok((live(&patches), texel, None));
     }
     let Some(m) = &t.mesh else {
         return Err(where_(

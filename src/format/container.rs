@@ -189,6 +189,68 @@ fn u64_at(b: &[u8], at: usize) -> u64 {
     u64::from_le_bytes(a)
 }
 
+/// The section table of a header of `header_bytes` whose `count` entries start at `table`:
+/// every entry's section inside the file, of a plausible size, with a known codec.
+fn section_table(
+    path: &Path,
+    bytes: &[u8],
+    table: usize,
+    count: u32,
+    header_bytes: usize,
+) -> Result<Vec<Section>> {
+    let mut sections = Vec::with_capacity(count as usize);
+    for i in 0..count as usize {
+        let at = table + i * SECTION_ENTRY_BYTES;
+        let mut id = [0u8; 4];
+        id.copy_from_slice(&bytes[at..at + 4]);
+        let mut sum = [0u8; CHECKSUM_BYTES];
+        sum.copy_from_slice(&bytes[at + 32..at + 48]);
+        let s = Section {
+            id,
+            codec: u32_at(bytes, at + 4),
+            offset: u64_at(bytes, at + 8),
+            stored_len: u64_at(bytes, at + 16),
+            raw_len: u64_at(bytes, at + 24),
+            checksum: sum,
+            entry_offset: at,
+        };
+        let end = s.offset.checked_add(s.stored_len);
+        if s.offset < header_bytes as u64 || end.is_none_or(|e| e > bytes.len() as u64) {
+            return Err(Error::input(
+                path,
+                Some(&format!("section {}, offset {:#x}", id_name(&id), s.offset)),
+                format!(
+                    "section of {} bytes lies outside the file ({} bytes): truncated?",
+                    s.stored_len,
+                    bytes.len()
+                ),
+            ));
+        }
+        if s.raw_len > MAX_RAW_SECTION || (s.codec == CODEC_RAW && s.raw_len != s.stored_len) {
+            return Err(Error::input(
+                path,
+                Some(&format!(
+                    "section {}, entry at offset {at:#x}",
+                    id_name(&id)
+                )),
+                format!("implausible section size {} bytes", s.raw_len),
+            ));
+        }
+        if s.codec != CODEC_RAW && s.codec != CODEC_ZSTD {
+            return Err(Error::input(
+                path,
+                Some(&format!(
+                    "section {}, entry at offset {at:#x}",
+                    id_name(&id)
+                )),
+                format!("unknown codec {}", s.codec),
+            ));
+        }
+        sections.push(s);
+    }
+    Ok(sections)
+}
+
 impl<'a> Reader<'a> {
     /// Check the header in numbered steps: 1 magic, 2 version, 3 sizes, 4 header checksum,
     /// 5 section table bounds. Section payloads are checked when read.
@@ -281,57 +343,7 @@ impl<'a> Reader<'a> {
             ));
         }
         // 5. Section table.
-        let mut sections = Vec::with_capacity(count as usize);
-        let table = PREAMBLE_BYTES + fixed_len;
-        for i in 0..count as usize {
-            let at = table + i * SECTION_ENTRY_BYTES;
-            let mut id = [0u8; 4];
-            id.copy_from_slice(&bytes[at..at + 4]);
-            let mut sum = [0u8; CHECKSUM_BYTES];
-            sum.copy_from_slice(&bytes[at + 32..at + 48]);
-            let s = Section {
-                id,
-                codec: u32_at(bytes, at + 4),
-                offset: u64_at(bytes, at + 8),
-                stored_len: u64_at(bytes, at + 16),
-                raw_len: u64_at(bytes, at + 24),
-                checksum: sum,
-                entry_offset: at,
-            };
-            let end = s.offset.checked_add(s.stored_len);
-            if s.offset < header_bytes as u64 || end.is_none_or(|e| e > bytes.len() as u64) {
-                return Err(Error::input(
-                    path,
-                    Some(&format!("section {}, offset {:#x}", id_name(&id), s.offset)),
-                    format!(
-                        "section of {} bytes lies outside the file ({} bytes): truncated?",
-                        s.stored_len,
-                        bytes.len()
-                    ),
-                ));
-            }
-            if s.raw_len > MAX_RAW_SECTION || (s.codec == CODEC_RAW && s.raw_len != s.stored_len) {
-                return Err(Error::input(
-                    path,
-                    Some(&format!(
-                        "section {}, entry at offset {at:#x}",
-                        id_name(&id)
-                    )),
-                    format!("implausible section size {} bytes", s.raw_len),
-                ));
-            }
-            if s.codec != CODEC_RAW && s.codec != CODEC_ZSTD {
-                return Err(Error::input(
-                    path,
-                    Some(&format!(
-                        "section {}, entry at offset {at:#x}",
-                        id_name(&id)
-                    )),
-                    format!("unknown codec {}", s.codec),
-                ));
-            }
-            sections.push(s);
-        }
+        let sections = section_table(path, bytes, PREAMBLE_BYTES + fixed_len, count, header_bytes)?;
         Ok(Reader {
             path,
             bytes,

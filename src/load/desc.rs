@@ -225,7 +225,7 @@ pub struct TexelDesc {
     /// default: the texel's own).
     pub tint: Option<String>,
     /// `"uv"` (default): `tiles` per unit of the mesh's UVs; `"patch"`: whole tiles per patch.
-    pub placement: Option<String>,
+    pub placement: Option<crate::map::Placement>,
     /// Render the base surface under the shells as opaque geometry (default true).
     pub base: Option<bool>,
     pub base_color: Option<[f64; 3]>,

@@ -219,8 +219,10 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         at_frame(&mut desc, f as f64)
             .map_err(|(table, index, why)| at.error(&table, index, why))?;
     }
-    let (camera, warnings) = camera(&desc.camera, source, &at, &mut files)?;
-    let lights = lights(&desc.light, source, &at, &mut files)?;
+    let mut gltf = GltfFiles::default();
+    let (camera, warnings) = camera(&desc.camera, source, &at, &mut gltf)?;
+    let lights = lights(&desc.light, source, &at, &mut gltf)?;
+    files.extend(gltf.0.keys().cloned());
     let settings = settings(&desc, source.frame, path)?;
     let (mut materials, mut triangles, mut looks) =
         opaque_meshes(&desc.mesh, source, &mut files, &at)?;
@@ -230,11 +232,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         let base = t.base.unwrap_or(true).then(|| {
             materials.push(Material {
                 color: v3(t.base_color.unwrap_or([0.25, 0.22, 0.18])),
-                phong: PhongParams {
-                    kd: 1.0,
-                    ks: 0.0,
-                    shininess: 20.0,
-                },
+                phong: PhongParams::MATTE,
                 look: None,
             });
             materials.len() as u32 - 1
@@ -256,15 +254,16 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         );
     }
     // What the texel tables left of their meshes renders as the meshes' own opaque surfaces.
-    for claim in std::mem::take(&mut claims).into_values() {
+    for (file, claim) in std::mem::take(&mut claims) {
         let rest: Vec<bool> = claim.claimed.iter().map(|c| !c).collect();
-        let phong = PhongParams {
-            kd: 1.0,
-            ks: 0.0,
-            shininess: 20.0,
-        };
         let scene = (&mut materials, &mut triangles, &mut looks);
-        add_opaque(claim.mesh, Some(&rest), None, phong, scene);
+        add_opaque(
+            (&file, &claim.mesh),
+            Some(&rest),
+            None,
+            PhongParams::MATTE,
+            scene,
+        );
     }
     let background = v3(desc.background.unwrap_or([0.0; 3]));
     let ambient = v3(desc.ambient.unwrap_or([0.0; 3]));
@@ -314,6 +313,20 @@ impl Place<'_> {
     }
 }
 
+/// The glTF files a scene's camera and lights read, each read and parsed once.
+#[derive(Default)]
+struct GltfFiles(std::collections::BTreeMap<PathBuf, crate::mesh::gltf_scene::GltfScene>);
+
+impl GltfFiles {
+    fn read(&mut self, path: &Path) -> Result<&crate::mesh::gltf_scene::GltfScene> {
+        if !self.0.contains_key(path) {
+            let scene = crate::mesh::gltf_scene::load(path)?;
+            self.0.insert(path.to_path_buf(), scene);
+        }
+        Ok(&self.0[path])
+    }
+}
+
 /// The camera a `[camera]` table describes, checked: written out (`eye`, `target`, `up`,
 /// `fov`), or a glTF file's (`gltf`, with `name` or `index`); with any warnings (a glTF
 /// camera's aspect ratio that the image's size overrides).
@@ -321,7 +334,7 @@ fn camera(
     c: &CameraDesc,
     source: &Source,
     at: &Place,
-    files: &mut Vec<PathBuf>,
+    gltf: &mut GltfFiles,
 ) -> Result<(Camera, Vec<String>)> {
     let width = c.width.unwrap_or(444);
     let height = c.height.unwrap_or(444);
@@ -329,21 +342,19 @@ fn camera(
         .map_err(|why| at.error("camera", None, format!("camera size {why}")))?;
     let refuse = |why: String| Err(at.error("camera", None, format!("camera: {why}")));
     if let Some(file) = &c.gltf {
-        let written = [
+        if let Some(key) = first_given(&[
             ("eye", c.eye.is_some()),
             ("target", c.target.is_some()),
             ("up", c.up.is_some()),
             ("fov", c.fov.is_some()),
             ("[[camera.key]]", !c.key.is_empty()),
-        ];
-        if let Some((key, _)) = written.iter().find(|(_, given)| *given) {
+        ]) {
             return refuse(format!(
                 "`{key}` with `gltf`: a glTF camera takes its place and lens from the file"
             ));
         }
         let path = source.resolve(file)?;
-        let found = crate::mesh::gltf_scene::load(&path)?;
-        files.push(path.clone());
+        let found = gltf.read(&path)?;
         return gltf_camera(&found.cameras, c, &path, width, height, at);
     }
     if c.name.is_some() || c.index.is_some() {
@@ -375,6 +386,12 @@ fn camera(
         )
     })?;
     Ok((frame(projection, width, height), Vec::new()))
+}
+
+/// The first of `keys` that the table gives (`(name, given)`): a key a glTF camera or light
+/// would take from its file instead.
+fn first_given<'k>(keys: &[(&'k str, bool)]) -> Option<&'k str> {
+    keys.iter().find(|(_, given)| *given).map(|(k, _)| *k)
 }
 
 /// A camera at `eye` looking along `view` with `up` toward the image's top, orthonormalised
@@ -482,29 +499,26 @@ fn lights(
     descs: &[LightDesc],
     source: &Source,
     at: &Place,
-    files: &mut Vec<PathBuf>,
+    gltf: &mut GltfFiles,
 ) -> Result<Vec<Light>> {
     let mut lights = Vec::new();
     for (i, l) in descs.iter().enumerate() {
         let intensity = l.intensity.unwrap_or(1.0);
         let refuse = |why: String| Err(at.error("light", Some(i), format!("light {i}: {why}")));
         if let Some(file) = &l.gltf {
-            let written = [
+            if let Some(key) = first_given(&[
                 ("kind", l.kind.is_some()),
                 ("direction", l.direction.is_some()),
                 ("position", l.position.is_some()),
                 ("color", l.color.is_some()),
                 ("[[light.key]]", !l.key.is_empty()),
-            ];
-            if let Some((key, _)) = written.iter().find(|(_, given)| *given) {
+            ]) {
                 return refuse(format!(
                     "`{key}` with `gltf`: glTF lights come as the file gives them (`intensity` scales them)"
                 ));
             }
             check_finite(at.path, &format!("light {i}"), &[intensity])?;
-            let path = source.resolve(file)?;
-            let found = crate::mesh::gltf_scene::load(&path)?;
-            files.push(path);
+            let found = gltf.read(&source.resolve(file)?)?;
             lights.extend(found.lights.iter().map(|g| gltf_light(g, intensity)));
             continue;
         }
@@ -617,7 +631,8 @@ fn opaque_meshes(
     let mut triangles = Vec::new();
     let mut looks = Looks::default();
     for (i, m) in descs.iter().enumerate() {
-        let mesh = crate::mesh::load(&source.resolve(&m.path)?)?;
+        let path = source.resolve(&m.path)?;
+        let mesh = crate::mesh::load(&path)?;
         files.extend(mesh.files.iter().cloned());
         let keep = match (&m.material, &m.node) {
             (None, None) => None,
@@ -626,14 +641,15 @@ fn opaque_meshes(
                     .map_err(|why| at.error("mesh", Some(i), format!("mesh {i}: {why}")))?,
             ),
         };
+        let matte = PhongParams::MATTE;
         let phong = PhongParams {
-            kd: m.kd.unwrap_or(1.0),
-            ks: m.ks.unwrap_or(0.0),
-            shininess: m.shininess.unwrap_or(20.0),
+            kd: m.kd.unwrap_or(matte.kd),
+            ks: m.ks.unwrap_or(matte.ks),
+            shininess: m.shininess.unwrap_or(matte.shininess),
         };
         let color = m.color.map(v3);
         let scene = (&mut materials, &mut triangles, &mut looks);
-        add_opaque(mesh, keep.as_deref(), color, phong, scene);
+        add_opaque((&path, &mesh), keep.as_deref(), color, phong, scene);
     }
     Ok((materials, triangles, looks))
 }
@@ -643,27 +659,27 @@ fn opaque_meshes(
 /// to the scene's: flat colours (`color` where given, which replaces the file's), or looks
 /// where the file's material is textured, the mesh vertex-coloured or alpha not opaque.
 fn add_opaque(
-    mut mesh: crate::mesh::Mesh,
+    (file, mesh): (&Path, &crate::mesh::Mesh),
     keep: Option<&[bool]>,
     color: Option<DVec3>,
     phong: PhongParams,
     (materials, triangles, looks): (&mut Vec<Material>, &mut Vec<Triangle>, &mut Looks),
 ) {
-    use crate::render::texture::{Pyramid, TriangleLook, needs_look};
+    use crate::render::texture::{TriangleLook, needs_look};
     let base = materials.len() as u32;
     let looked: Vec<bool> = mesh
         .materials
         .iter()
-        .map(|mat| color.is_none() && needs_look(&mesh, mat))
+        .map(|mat| color.is_none() && needs_look(mesh, mat))
         .collect();
-    let first_look = looks.materials.len() as u32;
+    let pyramid = looked
+        .contains(&true)
+        .then(|| looks.pyramid_for(file, mesh));
     for (k, mat) in mesh.materials.iter().enumerate() {
         let flat = color.unwrap_or(Vec3::from_array(mat.color).as_dvec3());
-        let look = looked[k].then(|| {
+        let look = pyramid.filter(|_| looked[k]).map(|pyramid| {
             looks.alpha_tested |= mat.alpha_mode != crate::mesh::AlphaMode::Opaque;
-            looks
-                .materials
-                .push((mat.clone(), looks.pyramids.len() as u32));
+            looks.materials.push((mat.clone(), pyramid));
             looks.materials.len() as u32 - 1
         });
         materials.push(Material {
@@ -691,7 +707,7 @@ fn add_opaque(
             });
             if looked[f.material as usize] {
                 let look = TriangleLook::of(
-                    &mesh,
+                    mesh,
                     [first, first + k, first + k + 1],
                     &mesh.materials[f.material as usize],
                 );
@@ -704,17 +720,6 @@ fn add_opaque(
             });
         }
     }
-    if looks.materials.len() as u32 > first_look {
-        // The mesh's images as a pyramid, sRGB unless only data (alpha) maps read them.
-        let mut srgb = vec![false; mesh.images.len()];
-        for m in &mesh.materials {
-            if let Some(t) = m.color_texture {
-                srgb[t.image as usize] |= t.srgb;
-            }
-        }
-        let images = std::mem::take(&mut mesh.images);
-        looks.pyramids.push(Pyramid::build(images, &srgb));
-    }
 }
 
 /// The faces of one base mesh that `[[texel]]` tables with `material` or `node` claimed: what
@@ -726,12 +731,17 @@ struct Claimed {
 
 /// The patches of a set that are not degenerate.
 fn live(patches: &Patches) -> Vec<Patch> {
-    patches
-        .patches
+    live_of(&patches.patches, &patches.flags)
+}
+
+/// Of per-patch `items` (none where `items` is empty), those of the patches whose `flags` do
+/// not mark them degenerate.
+fn live_of<T: Copy>(items: &[T], flags: &[u8]) -> Vec<T> {
+    items
         .iter()
-        .zip(&patches.flags)
+        .zip(flags)
         .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
-        .map(|(p, _)| *p)
+        .map(|(x, _)| *x)
         .collect()
 }
 
@@ -832,13 +842,17 @@ fn texel_surface(
     };
     options.check().map_err(|e| where_(e.to_string()))?;
     let path = source.resolve(m)?;
-    let mut mesh = crate::mesh::load(&path)?;
+    // A mesh another table claimed faces of is read once.
+    let mut mesh = match claims.get(&path) {
+        Some(claim) => claim.mesh.clone(),
+        None => crate::mesh::load(&path)?,
+    };
     files.extend(mesh.files.iter().cloned());
     if t.material.is_some() || t.node.is_some() {
         let keep = mesh
             .select(t.material.as_deref(), t.node.as_deref())
             .map_err(where_)?;
-        let claim = claims.entry(path).or_insert_with(|| Claimed {
+        let claim = claims.entry(path.clone()).or_insert_with(|| Claimed {
             claimed: vec![false; mesh.faces.len()],
             mesh: mesh.clone(),
         });
@@ -847,40 +861,25 @@ fn texel_surface(
         }
         mesh.retain_faces(&keep);
     }
-    let placement = match t.placement.as_deref() {
-        None | Some("uv") => crate::map::Placement::Uv,
-        Some("patch") => crate::map::Placement::Patch,
-        Some(other) => {
-            return Err(where_(format!(
-                "placement {:?}: expected \"uv\" or \"patch\"",
-                crate::text::shown_str(other)
-            )));
-        }
-    };
     let tint = if tinted {
-        Some(base_tint(&mesh, looks).map_err(where_)?)
+        Some(base_tint((&path, &mesh), looks).map_err(where_)?)
     } else {
         None
     };
+    let placement = t.placement.unwrap_or_default();
     let (set, _) = crate::map::build_patches_placed(&mesh, &options, placement)?;
     // The base UVs of the live patches, for the tint.
-    let tint = tint.map(|t| {
-        let uvs = set
-            .base_uvs
-            .iter()
-            .zip(&set.flags)
-            .filter(|(_, f)| **f & FLAG_DEGENERATE == 0)
-            .map(|(uv, _)| *uv)
-            .collect();
-        (t, uvs)
-    });
+    let tint = tint.map(|t| (t, live_of(&set.base_uvs, &set.flags)));
     Ok((live(&set), texel, tint))
 }
 
 /// The tint a base mesh gives the texel mapped on it (`tint = "base"`): its one material's
 /// look (the faces must share one), read through the mesh's own UVs (none: the material's flat
 /// colour), with the texture's mean density over the faces.
-fn base_tint(mesh: &crate::mesh::Mesh, looks: &mut Looks) -> std::result::Result<Tint, String> {
+fn base_tint(
+    (file, mesh): (&Path, &crate::mesh::Mesh),
+    looks: &mut Looks,
+) -> std::result::Result<Tint, String> {
     let mut used: Vec<u32> = mesh.faces.iter().map(|f| f.material).collect();
     used.sort_unstable();
     used.dedup();
@@ -917,21 +916,9 @@ fn base_tint(mesh: &crate::mesh::Mesh, looks: &mut Looks) -> std::result::Result
                 uv_area += 0.5 * (q[1] - q[0]).perp_dot(q[2] - q[0]).abs();
             }
         }
-        let image = &mesh.images[t.image as usize];
-        let texels = uv_area * image.width as f64 * image.height as f64;
-        if world > 0.0 && texels > 0.0 {
-            lod = (0.5 * (texels / world).log2()) as f32;
-        }
+        lod = crate::render::texture::texel_lod(uv_area, world, &mesh.images[t.image as usize]);
     }
-    let mut srgb = vec![false; mesh.images.len()];
-    if let Some(t) = m.color_texture {
-        srgb[t.image as usize] = t.srgb;
-    }
-    let pyramid = looks.pyramids.len() as u32;
-    looks.pyramids.push(crate::render::texture::Pyramid::build(
-        mesh.images.clone(),
-        &srgb,
-    ));
+    let pyramid = looks.pyramid_for(file, mesh);
     looks.materials.push((m.clone(), pyramid));
     Ok(Tint {
         look: looks.materials.len() as u32 - 1,

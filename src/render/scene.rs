@@ -97,6 +97,8 @@ pub struct Looks {
     pub triangles: Vec<Option<TriangleLook>>,
     /// Whether some look's alpha mode is not opaque (hits must then be tested).
     pub alpha_tested: bool,
+    /// Which pyramid each mesh file's images became (one per file, however many tables read it).
+    pub pyramid_of: std::collections::BTreeMap<std::path::PathBuf, u32>,
 }
 
 /// How a texel surface takes its base's colours (`tint = "base"`): the base material's look,
@@ -110,6 +112,17 @@ pub struct Tint {
 }
 
 impl Looks {
+    /// The pyramid of the images of `mesh`, read from `file`: built the first time it is asked.
+    pub fn pyramid_for(&mut self, file: &std::path::Path, mesh: &crate::mesh::Mesh) -> u32 {
+        if let Some(&k) = self.pyramid_of.get(file) {
+            return k;
+        }
+        self.pyramids.push(Pyramid::of_mesh(mesh));
+        let k = self.pyramids.len() as u32 - 1;
+        self.pyramid_of.insert(file.to_path_buf(), k);
+        k
+    }
+
     /// Colour of look `look` at `uv` (no vertex colour), read at the pyramid level a footprint
     /// of radius `r` covers where the texture has `2^lod` texels per world unit.
     pub fn material_at(&self, look: u32, uv: Option<glam::Vec2>, r: f64, lod: f32) -> DVec3 {
@@ -354,14 +367,12 @@ impl Surfaces {
                 .chain(nodes)
                 .map(|(patch, base)| Shell::new(patch, index, base)),
         );
-        if let Some(uvs) = base_uvs {
+        // Once a surface is tinted, `base_uvs` runs along `shells` (`None` where untinted).
+        if base_uvs.is_some() || !self.base_uvs.is_empty() {
             self.base_uvs.resize(first as usize, None);
+            let uvs = base_uvs.unwrap_or_default();
             self.base_uvs
                 .extend(uvs.iter().map(|c| Some(c.map(|x| x.as_vec2()))));
-            if uvs.is_empty() {
-                self.base_uvs.resize(self.shells.len(), None);
-            }
-        } else if !self.base_uvs.is_empty() {
             self.base_uvs.resize(self.shells.len(), None);
         }
     }

@@ -32,6 +32,15 @@ pub struct PhongParams {
     pub shininess: f64,
 }
 
+impl PhongParams {
+    /// A diffuse surface, as a scene's surfaces are where it says nothing else.
+    pub const MATTE: PhongParams = PhongParams {
+        kd: 1.0,
+        ks: 0.0,
+        shininess: 20.0,
+    };
+}
+
 /// Phong on one surface element with unit normal `n`, unit directions to the viewer `v` and to
 /// the light `l`: `kd (n.l) + ks (r.v)^e`, zero when the light is behind the element.
 #[inline]

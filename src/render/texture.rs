@@ -62,6 +62,18 @@ impl Pyramid {
         )
     }
 
+    /// The pyramid of `mesh`'s images: sRGB where a material reads one as an sRGB base colour
+    /// map, linear where only data (alpha) maps read it.
+    pub fn of_mesh(mesh: &Mesh) -> Pyramid {
+        let mut srgb = vec![false; mesh.images.len()];
+        for m in &mesh.materials {
+            if let Some(t) = m.color_texture {
+                srgb[t.image as usize] |= t.srgb;
+            }
+        }
+        Pyramid::build(mesh.images.clone(), &srgb)
+    }
+
     /// The levels held.
     pub fn levels(&self) -> usize {
         self.levels.len()
@@ -157,13 +169,7 @@ impl TriangleLook {
                 let world = (p[1] - p[0]).cross(p[2] - p[0]).length();
                 let uv = uv.map(|x| x.as_dvec2());
                 let uv_area = (uv[1] - uv[0]).perp_dot(uv[2] - uv[0]).abs();
-                let image = &mesh.images[t.image as usize];
-                let texels = uv_area * image.width as f64 * image.height as f64;
-                if world > 0.0 && texels > 0.0 {
-                    (0.5 * (texels / world).log2()) as f32
-                } else {
-                    0.0
-                }
+                texel_lod(uv_area, world, &mesh.images[t.image as usize])
             }
             _ => 0.0,
         };
@@ -179,6 +185,17 @@ impl TriangleLook {
             self.color[0][k] * b0 + self.color[1][k] * b1 + self.color[2][k] * b2
         });
         (uv, c)
+    }
+}
+
+/// `log2` of the texels per world unit of `image` over a surface of `world` area whose UVs
+/// cover `uv_area` (0 for a degenerate surface or UV map).
+pub fn texel_lod(uv_area: f64, world: f64, image: &Image) -> f32 {
+    let texels = uv_area * image.width as f64 * image.height as f64;
+    if world > 0.0 && texels > 0.0 {
+        (0.5 * (texels / world).log2()) as f32
+    } else {
+        0.0
     }
 }
 

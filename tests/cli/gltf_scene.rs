@@ -32,25 +32,6 @@ fn look_at(eye: DVec3, target: DVec3, up: DVec3) -> String {
     format!("[{}]", m.join(","))
 }
 
-/// Render `scene` (TOML text) in `d` to `name` (EXR), returning its pixels and stderr.
-fn render(d: &Path, scene: &str, name: &str) -> (Vec<[f32; 3]>, u32, String) {
-    std::fs::write(d.join("s.toml"), scene).unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", name]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let img = vtex::render::image::read(&d.join(name)).expect("reads");
-    (img.pixels, img.width, stderr(&out))
-}
-
-fn rmse(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    let sum: f64 = a
-        .iter()
-        .zip(b)
-        .flat_map(|(p, q)| (0..3).map(move |k| (p[k] as f64 - q[k] as f64).powi(2)))
-        .sum();
-    (sum / (3 * a.len()) as f64).sqrt()
-}
-
 #[test]
 fn a_gltf_camera_renders_as_the_same_camera_written_in_toml() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -91,14 +72,16 @@ fn a_gltf_camera_renders_as_the_same_camera_written_in_toml() {
         "[camera]\neye = [{}, {}, {}]\ntarget = [{}, {}, {}]\nfov = {fov}\n{rest}",
         eye.x, eye.y, eye.z, target.x, target.y, target.z
     );
-    let (want, _, _) = render(d, &toml_camera, "toml.exr");
+    let (want, _) = render_exr(d, &toml_camera, "toml.exr");
     for pick in ["name = \"main\"", "name = \"shot\"", "index = 0"] {
-        let (got, _, err) = render(
+        let (got, err) = render_exr(
             d,
             &format!("[camera]\ngltf = \"cam.gltf\"\n{pick}\n{rest}"),
             "gltf.exr",
         );
-        let e = rmse(&got, &want);
+        let e = vtex::render::image::compare(&got, &want)
+            .expect("same size")
+            .rmse;
         assert!(e < 1e-4, "{pick}: RMSE {e}");
         // The file's aspect ratio (2) loses to the image's 64 x 48, with a warning.
         assert!(
@@ -107,22 +90,11 @@ fn a_gltf_camera_renders_as_the_same_camera_written_in_toml() {
         );
     }
     // Refusals: a camera the file lacks, keys that a glTF camera takes from the file.
-    std::fs::write(
-        d.join("s.toml"),
-        format!("[camera]\ngltf = \"cam.gltf\"\nname = \"nope\"\n{rest}"),
-    )
-    .unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
-    assert_refused(&out, "places no camera named \"nope\"");
-    assert_refused(&out, "s.toml:1");
-    std::fs::write(
-        d.join("s.toml"),
-        format!("[camera]\ngltf = \"cam.gltf\"\nfov = 20.0\n{rest}"),
-    )
-    .unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
-    assert_refused(&out, "`fov` with `gltf`");
-    assert!(!d.join("x.exr").exists());
+    let scene = format!("[camera]\ngltf = \"cam.gltf\"\nname = \"nope\"\n{rest}");
+    render_refused(d, &scene, "s.toml:1: camera: ");
+    render_refused(d, &scene, "places no camera named \"nope\"");
+    let scene = format!("[camera]\ngltf = \"cam.gltf\"\nfov = 20.0\n{rest}");
+    render_refused(d, &scene, "`fov` with `gltf`");
 }
 
 /// An opaque white unit square at z = 0 (two triangles), seen straight down by an
@@ -158,12 +130,12 @@ fn lit_square(d: &Path, light: &str) -> (Vec<[f32; 3]>, u32) {
             r#"{"type":"directional","intensity":1.5}"#,
         ],
     );
-    let (pixels, width, _) = render(
+    let (img, _) = render_exr(
         d,
         "[camera]\ngltf = \"lit.gltf\"\nwidth = 40\nheight = 40\n[[light]]\ngltf = \"lit.gltf\"\n[[mesh]]\npath = \"square.obj\"\ncolor = [1.0, 1.0, 1.0]\n",
         "lit.exr",
     );
-    (pixels, width)
+    (img.pixels, img.width)
 }
 
 /// Every pixel of a lit square against `want(x)` (the RGB irradiance at the surface point x).

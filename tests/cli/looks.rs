@@ -57,10 +57,7 @@ fn top_down(height: f64, size: u32) -> String {
 }
 
 fn render(d: &Path, scene: &str) -> vtex::render::image::Image {
-    std::fs::write(d.join("s.toml"), scene).unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "out.exr"]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    vtex::render::image::read(&d.join("out.exr")).expect("reads")
+    render_exr(d, scene, "out.exr").0
 }
 
 #[test]
@@ -324,11 +321,9 @@ fn a_texel_tinted_by_its_base_takes_the_base_texture_at_every_level() {
         ],
     );
     assert!(out.status.success(), "{}", stderr(&out));
-    std::fs::write(
-        d.join("s.toml"),
-        format!("{head}[[texel]]\npatches = \"b.vpatch\"\ntint = \"base\"\n"),
-    )
-    .unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
-    assert_refused(&out, "`tint = \"base\"` needs the base mesh");
+    render_refused(
+        d,
+        &format!("{head}[[texel]]\npatches = \"b.vpatch\"\ntint = \"base\"\n"),
+        "`tint = \"base\"` needs the base mesh",
+    );
 }

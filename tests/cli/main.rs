@@ -136,3 +136,23 @@ fn assert_refused(out: &Output, needle: &str) {
     assert!(err.starts_with("vtex: error: "), "{err}");
     assert!(err.contains(needle), "{err:?} should contain {needle:?}");
 }
+
+/// Write `scene` to `d/s.toml` and render it to `d/NAME` (an EXR): the image and stderr.
+fn render_exr(d: &Path, scene: &str, name: &str) -> (vtex::render::image::Image, String) {
+    std::fs::write(d.join("s.toml"), scene).unwrap();
+    let out = vtex(d, &["render", "s.toml", "-o", name]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let img = vtex::render::image::read(&d.join(name)).expect("reads");
+    (img, stderr(&out))
+}
+
+/// Write `scene` to `d/s.toml`: rendering it is refused with `needle`, and writes nothing.
+fn render_refused(d: &Path, scene: &str, needle: &str) {
+    std::fs::write(d.join("s.toml"), scene).unwrap();
+    let out = vtex(d, &["render", "s.toml", "-o", "refused.exr"]);
+    assert_refused(&out, needle);
+    assert!(
+        !d.join("refused.exr").exists(),
+        "a refused render wrote its image"
+    );
+}

@@ -114,10 +114,7 @@ fn a_texel_on_one_material_leaves_the_rest_of_the_mesh_opaque() {
     // exactly (Phong kd 1, cos 1), and no grass shell stands between it and light or eye.
     let head = "[camera]\neye = [2.0, 2.0, 10.0]\ntarget = [2.0, 2.0, 0.0]\nup = [0.0, 1.0, 0.0]\nfov = 22.619864948040426\nwidth = 64\nheight = 64\n[[light]]\nkind = \"directional\"\ndirection = [0.0, 0.0, -1.0]\n";
     let texel = "[[texel]]\nmesh = \"grid.obj\"\ntexel = \"t.vtex\"\nheight = 0.1\ntiles = [4.0, 4.0]\nmaterial = \"Grass\"\nbase = false\n";
-    std::fs::write(d.join("s.toml"), format!("{head}{texel}")).unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "auto.exr"]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let img = vtex::render::image::read(&d.join("auto.exr")).expect("reads");
+    let (img, _) = render_exr(d, &format!("{head}{texel}"), "auto.exr");
     // Pixel 16 i + 8 looks at x = i + 0.53 (and rows from the top at y = 4 - j - 0.53).
     let at = |(i, j): (u32, u32)| img.pixels[((16 * (3 - j) + 8) * 64 + 16 * i + 8) as usize];
     for &sq in &rock {
@@ -135,14 +132,8 @@ fn a_texel_on_one_material_leaves_the_rest_of_the_mesh_opaque() {
         );
     }
     // The same as the rest named by hand under [[mesh]].
-    std::fs::write(
-        d.join("s.toml"),
-        format!("{head}[[mesh]]\npath = \"grid.obj\"\nmaterial = \"Rock\"\n{texel}"),
-    )
-    .unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "named.exr"]);
-    assert!(out.status.success(), "{}", stderr(&out));
-    let named = vtex::render::image::read(&d.join("named.exr")).expect("reads");
+    let named = format!("{head}[[mesh]]\npath = \"grid.obj\"\nmaterial = \"Rock\"\n{texel}");
+    let (named, _) = render_exr(d, &named, "named.exr");
     let worst = img
         .pixels
         .iter()
@@ -151,19 +142,13 @@ fn a_texel_on_one_material_leaves_the_rest_of_the_mesh_opaque() {
         .fold(0f32, f32::max);
     assert!(worst < 1e-5, "auto rest vs named rest: {worst}");
     // A material the mesh lacks is refused at the table's line.
-    std::fs::write(
-        d.join("s.toml"),
-        format!("{head}{}", texel.replace("Grass", "Moss")),
-    )
-    .unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
-    assert_refused(&out, "s.toml:11: texel 0: no material named \"Moss\"");
+    let moss = format!("{head}{}", texel.replace("Grass", "Moss"));
+    render_refused(d, &moss, "s.toml:11: texel 0: no material named \"Moss\"");
     // A tint needs one material under the texel: the whole grid has two.
     let whole = texel.replace("material = \"Grass\"\n", "tint = \"base\"\n");
-    std::fs::write(d.join("s.toml"), format!("{head}{whole}")).unwrap();
-    let out = vtex(d, &["render", "s.toml", "-o", "x.exr"]);
-    assert_refused(
-        &out,
+    render_refused(
+        d,
+        &format!("{head}{whole}"),
         "they use 2 (\"Grass\", \"Rock\"): pick one with `material`",
     );
 }

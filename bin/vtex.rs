@@ -57,6 +57,18 @@ struct SampleLimit {
     /// The most samples (width x height x spp) one render may take.
     #[arg(long, default_value_t = vtex::limits::DEFAULT_MAX_SAMPLES)]
     max_samples: u64,
+    /// The most core-seconds one render may be estimated to take: a pilot of up to 32 x 32
+    /// rays counts the render's work before it starts, priced by per-unit costs fitted on this
+    /// project's machine (`vtex bench cost`; deterministic, not a clock).
+    #[arg(long, default_value_t = vtex::limits::DEFAULT_MAX_CORE_SECONDS, value_parser = positive_seconds)]
+    max_core_seconds: f64,
+}
+
+fn positive_seconds(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && !v.is_nan() => Ok(v),
+        _ => Err(format!("expected a number of seconds above 0, got {s:?}")),
+    }
 }
 
 #[derive(Subcommand)]
@@ -224,6 +236,8 @@ enum BenchWhat {
     Fidelity,
     /// The figure pipelines: a first build of each, then a no-op rebuild of all.
     Build,
+    /// The render cost model behind --max-core-seconds: per-unit costs fitted on half the render scenes, the error of the pilot's estimate on the other half (about 10 minutes on 2 cores at --repeat 1).
+    Cost,
 }
 
 #[derive(Args)]
@@ -661,15 +675,19 @@ fn inspect(file: &std::path::Path, levels: bool, common: &Common) -> Result<()> 
 }
 
 impl Command {
-    /// `--max-samples` of a subcommand that renders; the default elsewhere (nothing renders).
-    fn sample_limit(&self) -> u64 {
+    /// `--max-samples` and `--max-core-seconds` of a subcommand that renders; the defaults
+    /// elsewhere (nothing renders).
+    fn sample_limit(&self) -> (u64, f64) {
         match self {
             Command::Render(RenderArgs { limit, .. })
             | Command::Build(BuildArgs { limit, .. })
             | Command::Step { limit, .. }
             | Command::Inspect { limit, .. }
-            | Command::Bench { limit, .. } => limit.max_samples,
-            _ => vtex::limits::DEFAULT_MAX_SAMPLES,
+            | Command::Bench { limit, .. } => (limit.max_samples, limit.max_core_seconds),
+            _ => (
+                vtex::limits::DEFAULT_MAX_SAMPLES,
+                vtex::limits::DEFAULT_MAX_CORE_SECONDS,
+            ),
         }
     }
 }
@@ -677,7 +695,9 @@ impl Command {
 fn run(cli: Cli) -> Result<()> {
     let common = cli.common.clone();
     vtex::limits::set_max_memory(common.max_memory.saturating_mul(1 << 20));
-    vtex::limits::set_max_samples(cli.command.sample_limit());
+    let (max_samples, max_core_seconds) = cli.command.sample_limit();
+    vtex::limits::set_max_samples(max_samples);
+    vtex::limits::set_max_core_seconds(max_core_seconds);
     vtex::limits::set_allow_outside(common.allow_outside);
     if let Some(n) = common.threads {
         if n == 0 {
@@ -820,6 +840,7 @@ fn bench(
         BenchWhat::Render => vtex::bench::render(inputs, work, repeat)?,
         BenchWhat::Fidelity => vtex::bench::fidelity(inputs, work, views)?,
         BenchWhat::Build => vtex::bench::build(inputs, work, repeat)?,
+        BenchWhat::Cost => vtex::bench::cost(inputs, work, repeat)?,
     };
     if common.json {
         emit(&serde_json::Value::Array(report.iter().map(|r| r.to_json()).collect()).to_string());

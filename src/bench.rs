@@ -613,6 +613,131 @@ pub fn render(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResul
     Ok(out)
 }
 
+/// The cost model's fit (`render::cost`): the render benchmark's scenes at 160 x 160, each at 1
+/// and 16 spp and as the 16-spp reference, their processor time (the least of `repeat` runs)
+/// against their work counters. Fitted on every other scene (the training fold), reported on
+/// all: per run the measured and predicted core-seconds, the full render's counts priced and
+/// the pilot's estimate priced (what `--max-core-seconds` compares), and per fold the median
+/// and largest relative error; last, the fitted per-unit costs, to paste into `cost::UNIT_NS`.
+pub fn cost(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResult>> {
+    prepare(inputs, dir)?;
+    // The constants being fitted must not refuse the renders that fit them.
+    crate::limits::set_max_core_seconds(f64::INFINITY);
+    let scenes: Vec<(String, String)> = bench_scenes(160)
+        .into_iter()
+        .map(|(n, t)| (n.to_string(), t))
+        .chain(patch_count_scenes())
+        .collect();
+    let counts_of = |v: &Value, key: &str| -> [u64; 9] {
+        std::array::from_fn(|k| match key {
+            "" => v[crate::render::cost::COUNTERS[k]].as_u64().unwrap_or(0),
+            _ => v[key][k].as_u64().unwrap_or(0),
+        })
+    };
+    struct Run {
+        name: String,
+        training: bool,
+        counts: [u64; 9],
+        pilot: [u64; 9],
+        seconds: f64,
+    }
+    let mut runs: Vec<Run> = Vec::new();
+    for (i, (name, text)) in scenes.iter().enumerate() {
+        let scene = dir.join(format!("{name}.toml"));
+        crate::io::write_atomic(&scene, text.as_bytes())?;
+        for (mode, spp, reference) in [
+            ("1spp", 1, false),
+            ("16spp", 16, false),
+            ("reference", 16, true),
+        ] {
+            let mut best: Option<Value> = None;
+            for _ in 0..repeat.max(1) {
+                let v = render_step(
+                    &scene,
+                    &dir.join(format!("{name}.png")),
+                    Some(spp),
+                    reference,
+                )?;
+                let better = best
+                    .as_ref()
+                    .is_none_or(|b| v["core_seconds"].as_f64() < b["core_seconds"].as_f64());
+                if better {
+                    best = Some(v);
+                }
+            }
+            let v = best.unwrap_or_default();
+            runs.push(Run {
+                name: format!("{name} {mode}"),
+                training: i % 2 == 0,
+                counts: counts_of(&v, ""),
+                pilot: counts_of(&v, "estimate_counts"),
+                seconds: v["core_seconds"].as_f64().unwrap_or(0.0),
+            });
+        }
+    }
+    let training: Vec<([u64; 9], f64)> = runs
+        .iter()
+        .filter(|r| r.training)
+        .map(|r| (r.counts, r.seconds))
+        .collect();
+    let unit_ns = crate::render::cost::fit(&training);
+    let price = |c: &[u64; 9]| {
+        c.iter()
+            .zip(unit_ns)
+            .map(|(&n, u)| n as f64 * u)
+            .sum::<f64>()
+            * 1e-9
+    };
+    let mut out = Vec::new();
+    let mut errors: [Vec<f64>; 2] = [Vec::new(), Vec::new()];
+    for Run {
+        name,
+        training,
+        counts,
+        pilot,
+        seconds,
+    } in &runs
+    {
+        let (model, estimate) = (price(counts), price(pilot));
+        let fold = if *training { "training" } else { "held-out" };
+        errors[usize::from(*training)].push((estimate / seconds.max(1e-9)).ln().abs());
+        out.push(BenchResult::new(
+            format!("cost {name}"),
+            json!({
+                "fold": fold,
+                "core_seconds": seconds,
+                "model_core_seconds": model,
+                "estimated_core_seconds": estimate,
+            }),
+        ));
+    }
+    let [mut held_out, mut trained] = errors;
+    for (fold, e) in [("held-out", &mut held_out), ("training", &mut trained)] {
+        e.sort_by(f64::total_cmp);
+        let median = e.get(e.len() / 2).copied().unwrap_or(0.0);
+        let worst = e.last().copied().unwrap_or(0.0);
+        out.push(BenchResult::new(
+            format!("cost fold {fold}"),
+            json!({
+                "runs": e.len(),
+                "median_factor": median.exp(),
+                "worst_factor": worst.exp(),
+            }),
+        ));
+    }
+    out.push(BenchResult::new(
+        "cost unit_ns".into(),
+        Value::Object(
+            crate::render::cost::COUNTERS
+                .iter()
+                .zip(unit_ns)
+                .map(|(k, u)| (k.to_string(), json!(u)))
+                .collect(),
+        ),
+    ));
+    Ok(out)
+}
+
 /// Samples per pixel of the converged reference: two independent halves of this many each.
 const TRUTH_HALF_SPP: u32 = 512;
 /// Sub-pixel camera offsets of the shift-variance measure: a 4 x 4 grid over the pixel, at

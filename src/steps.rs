@@ -917,8 +917,10 @@ fn render_one(
         offset: params.pixel_offset.map_or((0.0, 0.0), |o| (o.dx, o.dy)),
     };
     let t0 = Instant::now();
+    let cpu0 = crate::limits::cpu_seconds();
     let (image, stats) = crate::render::trace::render(scene, &options, progress)?;
     let render_seconds = t0.elapsed().as_secs_f64();
+    let core_seconds = crate::limits::cpu_seconds() - cpu0;
     let bytes = match rows {
         Some((y0, _)) => {
             let band = crate::render::image::Band {
@@ -953,6 +955,12 @@ fn render_one(
         "shadow_steps": stats.shadow_steps,
         "shadow_lookups": stats.shadow_lookups,
         "shading_points": stats.shading_points,
+        "bvh_nodes": stats.bvh_nodes,
+        "intervals": stats.intervals,
+        "curved_tests": stats.curved_tests,
+        "core_seconds": core_seconds,
+        "estimated_core_seconds": crate::render::cost::core_seconds(&stats.estimate),
+        "estimate_counts": stats.estimate,
         "shells": scene.patches,
         "merged_shells": scene.shells.len() - scene.lod_shells(),
         "lod_shells": scene.lod_shells(),

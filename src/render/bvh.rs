@@ -160,22 +160,25 @@ impl Bvh {
 
     /// Visit the primitives whose boxes the ray `o + t d` meets within `(0, t_max)`, near boxes
     /// first. `visit(prim, t_max)` returns the new `t_max` (smaller to shrink the search) or
-    /// `None` to stop the walk.
+    /// `None` to stop the walk. Returns the number of nodes taken off the stack (the walk's
+    /// work, counted by the renderer's statistics and its cost estimate).
     pub fn walk(
         &self,
         o: Vec3,
         d: Vec3,
         mut t_max: f32,
         mut visit: impl FnMut(u32, f32) -> Option<f32>,
-    ) {
+    ) -> u64 {
         if self.nodes.is_empty() {
-            return;
+            return 0;
         }
         let inv = Vec3::ONE / d;
         let mut stack = [0u32; STACK];
         let mut sp = 1;
+        let mut visited = 0;
         while sp > 0 {
             sp -= 1;
+            visited += 1;
             let node = &self.nodes[stack[sp] as usize];
             if !slab(node, o, inv, t_max) {
                 continue;
@@ -184,7 +187,7 @@ impl Bvh {
                 for &i in &self.indices[node.first as usize..(node.first + node.count) as usize] {
                     match visit(i, t_max) {
                         Some(t) => t_max = t,
-                        None => return,
+                        None => return visited,
                     }
                 }
             } else {
@@ -206,6 +209,7 @@ impl Bvh {
                 sp += 2;
             }
         }
+        visited
     }
 }
 

@@ -2,6 +2,7 @@
 
 pub mod bvh;
 pub mod camera;
+pub mod cost;
 pub mod image;
 pub mod medium;
 pub mod scene;

@@ -299,13 +299,15 @@ pub fn cross(
     (r0, slope): (f64, f64),
     lod: f64,
     mut cross: impl FnMut(u32, f64, f64),
-) {
+) -> u64 {
     // Depth is at most 33 for u32 cell counts: 3 per level plus 4 fits.
     let mut stack = [(0u32, 0.0f64); 128];
     stack[0] = (root, t_max);
     let mut sp = 1;
+    let mut visited = 0;
     while sp > 0 {
         sp -= 1;
+        visited += 1;
         let (n, t_hi) = stack[sp];
         let node = &nodes[n as usize];
         let (near, far) = crate::render::bvh::box_range(node.lo, node.hi, o, inv);
@@ -332,6 +334,7 @@ pub fn cross(
             }
         }
     }
+    visited
 }
 
 const EMPTY: LodNode = LodNode {

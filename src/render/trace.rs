@@ -172,9 +172,34 @@ pub struct RenderStats {
     /// Points of the medium shaded (each with its lights' shadow and reflectance, computed or
     /// reused from the ray's last).
     pub shading_points: u64,
+    /// Bounding-volume nodes visited: the opaque meshes', the shells' and (in the references)
+    /// the texels' source triangles'.
+    pub bvh_nodes: u64,
+    /// Shell intervals found along view and shadow rays.
+    pub intervals: u64,
+    /// Curved shells crossed by a ray's bounding boxes, each tested against its bilinear faces.
+    pub curved_tests: u64,
+    /// The pilot's counts scaled to the whole render (`pilot`): what `cost` prices before the
+    /// render runs. Zero in the statistics of a part of the render.
+    pub estimate: [u64; 9],
 }
 
 impl RenderStats {
+    /// The work counters in the order of `cost::COUNTERS`.
+    pub fn counts(&self) -> [u64; 9] {
+        [
+            self.primary_rays,
+            self.shadow_rays,
+            self.voxel_steps,
+            self.shadow_steps,
+            self.shadow_lookups,
+            self.shading_points,
+            self.bvh_nodes,
+            self.intervals,
+            self.curved_tests,
+        ]
+    }
+
     fn add(&mut self, o: &RenderStats) {
         self.primary_rays += o.primary_rays;
         self.shadow_rays += o.shadow_rays;
@@ -182,6 +207,9 @@ impl RenderStats {
         self.shadow_steps += o.shadow_steps;
         self.shadow_lookups += o.shadow_lookups;
         self.shading_points += o.shading_points;
+        self.bvh_nodes += o.bvh_nodes;
+        self.intervals += o.intervals;
+        self.curved_tests += o.curved_tests;
     }
 }
 
@@ -285,6 +313,19 @@ struct Scratch {
     shadow: ShadowScratch,
     /// The trilinear lookups' last descents, reset per interval (not rebuilt: 2.7 kB).
     finders: Finders,
+}
+
+impl Scratch {
+    fn new() -> Scratch {
+        Scratch {
+            primary: Vec::with_capacity(64),
+            shadow: ShadowScratch {
+                intervals: Vec::with_capacity(64),
+                finders: Finders::new(),
+            },
+            finders: Finders::new(),
+        }
+    }
 }
 
 /// What a shadow ray reuses: its intervals and its trilinear lookups' descents.
@@ -462,7 +503,14 @@ impl<'a> Tracer<'a> {
     }
 
     /// The closest opaque hit along the ray within `(t_min, t_max)`.
-    fn closest_opaque(&self, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> Option<(f64, Surface)> {
+    fn closest_opaque(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        t_min: f64,
+        t_max: f64,
+        stats: &mut RenderStats,
+    ) -> Option<(f64, Surface)> {
         let s = self.scene;
         let mut best: Option<(f64, Surface)> = None;
         let tm = if t_max.is_finite() {
@@ -470,7 +518,7 @@ impl<'a> Tracer<'a> {
         } else {
             f32::INFINITY
         };
-        s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, _| {
+        stats.bvh_nodes += s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, _| {
             let limit = best.as_ref().map_or(t_max, |b| b.0);
             match s.opaque[i as usize] {
                 Opaque::Triangle(k) => {
@@ -529,7 +577,14 @@ impl<'a> Tracer<'a> {
     }
 
     /// Whether anything opaque lies on the ray within `(t_min, t_max)`.
-    fn any_opaque(&self, o: DVec3, d: DVec3, t_min: f64, t_max: f64) -> bool {
+    fn any_opaque(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        t_min: f64,
+        t_max: f64,
+        stats: &mut RenderStats,
+    ) -> bool {
         let s = self.scene;
         let mut hit = false;
         let tm = if t_max.is_finite() {
@@ -537,7 +592,7 @@ impl<'a> Tracer<'a> {
         } else {
             f32::INFINITY
         };
-        s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
+        stats.bvh_nodes += s.opaque_bvh.walk(o.as_vec3(), d.as_vec3(), tm, |i, limit| {
             hit = match s.opaque[i as usize] {
                 Opaque::Triangle(k) => crate::math::triangle_hit(
                     s.triangles[k as usize].v.map(|v| v.as_dvec3()),
@@ -565,6 +620,7 @@ impl<'a> Tracer<'a> {
     /// `origin.0` the point `t = 0` has shell coordinates `origin.1` (the ray starts inside it).
     /// `radius = (r0, slope)`: the cone's radius at `t` is `r0 + slope t`, which picks the
     /// level of detail of grids of shells (`lod`).
+    #[allow(clippy::too_many_arguments)]
     fn intervals(
         &self,
         o: DVec3,
@@ -573,6 +629,7 @@ impl<'a> Tracer<'a> {
         origin: Option<(u32, DVec3)>,
         radius: (f64, f64),
         out: &mut Vec<Interval>,
+        stats: &mut RenderStats,
     ) {
         out.clear();
         let s = self.scene;
@@ -587,26 +644,33 @@ impl<'a> Tracer<'a> {
             s.settings.shell_lod
         };
         let (of, inv) = (o.as_vec3(), Vec3::ONE / d.as_vec3());
-        s.shell_bvh.walk(of, d.as_vec3(), tm, |item, limit| {
+        let (mut tree_nodes, mut curved) = (0, 0);
+        stats.bvh_nodes += s.shell_bvh.walk(of, d.as_vec3(), tm, |item, limit| {
             match s.shell_items[item as usize] {
-                ShellItem::Shell(i) => self.push_shell(i, o, d, 0.0, t_max, origin, out),
-                ShellItem::Tree(root) => crate::render::shell_tree::cross(
-                    &s.lod,
-                    root,
-                    of,
-                    inv,
-                    t_max,
-                    radius,
-                    lod,
-                    |i, a, b| self.push_shell(i, o, d, a, b, origin, out),
-                ),
+                ShellItem::Shell(i) => curved += self.push_shell(i, o, d, 0.0, t_max, origin, out),
+                ShellItem::Tree(root) => {
+                    tree_nodes += crate::render::shell_tree::cross(
+                        &s.lod,
+                        root,
+                        of,
+                        inv,
+                        t_max,
+                        radius,
+                        lod,
+                        |i, a, b| curved += self.push_shell(i, o, d, a, b, origin, out),
+                    )
+                }
             }
             Some(limit)
         });
         out.sort_by(|a, b| a.t0.total_cmp(&b.t0).then(a.shell.cmp(&b.shell)));
+        stats.bvh_nodes += tree_nodes;
+        stats.curved_tests += curved;
+        stats.intervals += out.len() as u64;
     }
 
-    /// Push the intervals of shell `i` along the ray clipped to `(t_from, t_to)`.
+    /// Push the intervals of shell `i` along the ray clipped to `(t_from, t_to)`. Returns 1
+    /// where that took a curved shell's crossings (the dear test), else 0.
     #[allow(clippy::too_many_arguments)]
     fn push_shell(
         &self,
@@ -617,15 +681,15 @@ impl<'a> Tracer<'a> {
         t_to: f64,
         origin: Option<(u32, DVec3)>,
         out: &mut Vec<Interval>,
-    ) {
+    ) -> u64 {
         let shell = &self.scene.shells[i as usize];
         if shell.inverse.is_some() {
             let Some((ta, tb, a, b)) = shell.affine_interval(o, d) else {
-                return;
+                return 0;
             };
             let (t0, t1) = (ta.max(t_from), tb.min(t_to));
             if t1 <= t0 {
-                return;
+                return 0;
             }
             let at = |t: f64| (a + b * t).clamp(DVec3::ZERO, DVec3::ONE);
             let uvw0 = match origin {
@@ -639,7 +703,7 @@ impl<'a> Tracer<'a> {
                 uvw1: at(t1),
                 shell: i,
             });
-            return;
+            return 0;
         }
         let mut c = [Crossing::NONE; 12];
         let n = shell.patch.crossings_with(&shell.faces, o, d, &mut c);
@@ -683,6 +747,7 @@ impl<'a> Tracer<'a> {
                 shell: i,
             });
         }
+        1
     }
 
     /// The fractional octree level for a cone of world radius `r` in a shell whose texture
@@ -714,10 +779,10 @@ impl<'a> Tracer<'a> {
         } = *q;
         stats.shadow_rays += 1;
         let eps = 1e-7 * self.scene.scale;
-        if self.any_opaque(x, l, eps, dist) {
+        if self.any_opaque(x, l, eps, dist, stats) {
             return 0.0;
         }
-        self.intervals(x, l, dist, origin, (r, 0.0), &mut scratch.intervals);
+        self.intervals(x, l, dist, origin, (r, 0.0), &mut scratch.intervals, stats);
         let (intervals, finders) = (&scratch.intervals, &mut scratch.finders);
         // Shadow rays from opaque points (the ground's shadow of the canopy, seen sharply) read
         // a level as `shadow_lookup` says; from texel points the nearest cells (trilinear there
@@ -759,7 +824,7 @@ impl<'a> Tracer<'a> {
                     Some((sh, _)) if sh == iv.shell && iv.t0 == 0.0 => skip,
                     _ => None,
                 };
-                if self.reference_hit(iv, x, l, skip).is_some() {
+                if self.reference_hit(iv, x, l, skip, stats).is_some() {
                     return 0.0;
                 }
                 continue;
@@ -854,6 +919,7 @@ impl<'a> Tracer<'a> {
         o: DVec3,
         d: DVec3,
         skip: Option<usize>,
+        stats: &mut RenderStats,
     ) -> Option<(f64, DVec3, DVec3, DVec3, usize)> {
         let shell = &self.scene.shells[iv.shell as usize];
         let curved = self.mode == Mode::ReferenceWorld && shell.inverse.is_none();
@@ -865,6 +931,7 @@ impl<'a> Tracer<'a> {
             (iv.t1, iv.uvw1),
             skip,
             if curved { WORLD_PATH_DEPTH } else { 0 },
+            stats,
         )
     }
 
@@ -882,6 +949,7 @@ impl<'a> Tracer<'a> {
         b: (f64, DVec3),
         skip: Option<usize>,
         depth: u32,
+        stats: &mut RenderStats,
     ) -> Option<(f64, DVec3, DVec3, DVec3, usize)> {
         let (pa, pb) = (
             texture_point(&shell.patch, a.1),
@@ -895,16 +963,17 @@ impl<'a> Tracer<'a> {
                 let off = texture_point(&shell.patch, um) - 0.5 * (pa + pb);
                 if off.length() > WORLD_PATH_TOL {
                     let m = (tm, um);
-                    return self
-                        .path_hit(shell, o, d, a, m, skip, depth - 1)
-                        .or_else(|| self.path_hit(shell, o, d, m, b, None, depth - 1));
+                    if let Some(hit) = self.path_hit(shell, o, d, a, m, skip, depth - 1, stats) {
+                        return Some(hit);
+                    }
+                    return self.path_hit(shell, o, d, m, b, None, depth - 1, stats);
                 }
             }
         }
         if (pb - pa).length() <= 0.0 {
             return None;
         }
-        let (f, n_t, albedo, tri) = self.source_hit(shell.texel, pa, pb, skip)?;
+        let (f, n_t, albedo, tri) = self.source_hit(shell.texel, pa, pb, skip, stats)?;
         Some((
             a.0 + (b.0 - a.0) * f,
             a.1 + (b.1 - a.1) * f,
@@ -922,6 +991,7 @@ impl<'a> Tracer<'a> {
         a: DVec3,
         b: DVec3,
         skip: Option<usize>,
+        stats: &mut RenderStats,
     ) -> Option<(f64, DVec3, DVec3, usize)> {
         let set = &self.sources[texel as usize];
         let dir = b - a;
@@ -962,7 +1032,7 @@ impl<'a> Tracer<'a> {
             // The triangle to leave out is one of the start tile's.
             let skip_here = if f == 0.0 { skip } else { None };
             let mut best: Option<(f64, usize)> = None;
-            set.bvh.walk(
+            stats.bvh_nodes += set.bvh.walk(
                 o.as_vec3(),
                 dir.as_vec3(),
                 exit as f32 * (1.0 + 1e-6),
@@ -1059,10 +1129,10 @@ impl<'a> Tracer<'a> {
     ) -> DVec3 {
         stats.primary_rays += 1;
         let s = self.scene;
-        let hit = self.closest_opaque(o, d, 0.0, f64::INFINITY);
+        let hit = self.closest_opaque(o, d, 0.0, f64::INFINITY, stats);
         let t_opaque = hit.as_ref().map_or(f64::INFINITY, |h| h.0);
         let mut primary = std::mem::take(&mut scratch.primary);
-        self.intervals(o, d, t_opaque, None, (r0, slope), &mut primary);
+        self.intervals(o, d, t_opaque, None, (r0, slope), &mut primary, stats);
         let mut radiance = DVec3::ZERO;
         let mut transmittance = 1.0;
         let v = -d;
@@ -1082,7 +1152,8 @@ impl<'a> Tracer<'a> {
             }
             let w = (b - a) / len;
             if self.mode.is_reference() {
-                if let Some((t, uvw, n_t, albedo, tri)) = self.reference_hit(iv, o, d, None) {
+                if let Some((t, uvw, n_t, albedo, tri)) = self.reference_hit(iv, o, d, None, stats)
+                {
                     let x = o + d * t;
                     let jt = texture_jacobian(&shell.patch, uvw);
                     let mut n = (jt.inverse().transpose() * n_t).normalize_or_zero();
@@ -1372,6 +1443,48 @@ pub fn resolve(scene: &Scene, options: &RenderOptions) -> Result<(Camera, u32)> 
     Ok((camera, spp))
 }
 
+/// Pixels along each side of the pilot's grid (`pilot`).
+const PILOT_SIDE: u32 = 32;
+
+/// The work of a render of `samples` samples over rows `y0..y1`, estimated before it runs:
+/// one ray through the middle of each cell of a grid of up to `PILOT_SIDE` x `PILOT_SIDE`
+/// pixels, traced with the render's own cone and tables, its counts scaled by samples over
+/// rays. Returns the pilot's rays and the scaled counts (`RenderStats::counts` order).
+/// Deterministic: the same scene and options give the same counts at any thread count.
+fn pilot(
+    tracer: &Tracer,
+    camera: &Camera,
+    (y0, y1): (u32, u32),
+    (ox, oy): (f64, f64),
+    cone: (f64, f64),
+    samples: u64,
+) -> (u64, [u64; 9]) {
+    let gx = camera.width.min(PILOT_SIDE);
+    let gy = (y1 - y0).min(PILOT_SIDE);
+    let counted: Vec<RenderStats> = (0..gy)
+        .into_par_iter()
+        .map_init(Scratch::new, |scratch, j| {
+            let mut stats = RenderStats::default();
+            let y = y0 as f64 + (j as f64 + 0.5) * (y1 - y0) as f64 / gy as f64;
+            for i in 0..gx {
+                let x = (i as f64 + 0.5) * camera.width as f64 / gx as f64;
+                let (o, d) = camera.ray(x + ox, y + oy);
+                tracer.trace(o, d, cone, scratch, &mut stats);
+            }
+            stats
+        })
+        .collect();
+    let mut total = RenderStats::default();
+    for s in &counted {
+        total.add(s);
+    }
+    let rays = (gx as u64 * gy as u64).max(1);
+    let scaled = total
+        .counts()
+        .map(|n| (n as u128 * samples as u128 / rays as u128).min(u64::MAX as u128) as u64);
+    (rays, scaled)
+}
+
 /// Render the scene.
 pub fn render(
     scene: &Scene,
@@ -1403,56 +1516,57 @@ pub fn render(
         }
         Mode::Reference | Mode::ReferenceWorld => (0.0, 0.0),
     };
+    let (pilot_rays, estimate) = pilot(&tracer, &camera, (y0, y1), options.offset, cone, samples);
+    let price = crate::render::cost::core_seconds(&estimate);
+    if price > crate::limits::max_core_seconds() {
+        return Err(Error::usage(format!(
+            "{width}x{height} at {spp} spp is estimated at {price:.0} core-seconds (a pilot of {pilot_rays} rays, priced by `vtex bench cost`), more than the limit of {} (raise it with --max-core-seconds S)",
+            crate::limits::max_core_seconds()
+        )));
+    }
     progress.start("render", (y1 - y0) as u64);
     let rows: Vec<(Vec<[f32; 3]>, RenderStats)> = (y0..y1)
         .into_par_iter()
-        .map_init(
-            || Scratch {
-                primary: Vec::with_capacity(64),
-                shadow: ShadowScratch {
-                    intervals: Vec::with_capacity(64),
-                    finders: Finders::new(),
-                },
-                finders: Finders::new(),
-            },
-            |scratch, y| {
-                let mut stats = RenderStats::default();
-                let mut row = Vec::with_capacity(width as usize);
-                for x in 0..width {
-                    let mut sum = DVec3::ZERO;
-                    let pixel = y as u64 * width as u64 + x as u64;
-                    let mut rng =
-                        Rng::new(scene.settings.seed ^ pixel.wrapping_mul(0xD134_2543_DE82_EF95));
-                    for k in 0..spp {
-                        let (jx, jy) = if spp == 1 {
-                            (0.5, 0.5)
+        .map_init(Scratch::new, |scratch, y| {
+            let mut stats = RenderStats::default();
+            let mut row = Vec::with_capacity(width as usize);
+            for x in 0..width {
+                let mut sum = DVec3::ZERO;
+                let pixel = y as u64 * width as u64 + x as u64;
+                let mut rng =
+                    Rng::new(scene.settings.seed ^ pixel.wrapping_mul(0xD134_2543_DE82_EF95));
+                for k in 0..spp {
+                    let (jx, jy) = if spp == 1 {
+                        (0.5, 0.5)
+                    } else {
+                        // Stratified over a sqrt(spp) grid where spp is a square, jittered.
+                        let (r1, r2) = (rng.next_f64(), rng.next_f64());
+                        let g = (spp as f64).sqrt().round() as u32;
+                        if g * g == spp {
+                            (
+                                ((k % g) as f64 + r1) / g as f64,
+                                ((k / g) as f64 + r2) / g as f64,
+                            )
                         } else {
-                            // Stratified over a sqrt(spp) grid where spp is a square, jittered.
-                            let (r1, r2) = (rng.next_f64(), rng.next_f64());
-                            let g = (spp as f64).sqrt().round() as u32;
-                            if g * g == spp {
-                                (
-                                    ((k % g) as f64 + r1) / g as f64,
-                                    ((k / g) as f64 + r2) / g as f64,
-                                )
-                            } else {
-                                (r1, r2)
-                            }
-                        };
-                        let (ox, oy) = options.offset;
-                        let (o, d) = camera.ray(x as f64 + jx + ox, y as f64 + jy + oy);
-                        sum += tracer.trace(o, d, cone, scratch, &mut stats);
-                    }
-                    let c = sum / spp as f64;
-                    row.push([c.x as f32, c.y as f32, c.z as f32]);
+                            (r1, r2)
+                        }
+                    };
+                    let (ox, oy) = options.offset;
+                    let (o, d) = camera.ray(x as f64 + jx + ox, y as f64 + jy + oy);
+                    sum += tracer.trace(o, d, cone, scratch, &mut stats);
                 }
-                progress.advance(1);
-                (row, stats)
-            },
-        )
+                let c = sum / spp as f64;
+                row.push([c.x as f32, c.y as f32, c.z as f32]);
+            }
+            progress.advance(1);
+            (row, stats)
+        })
         .collect();
     progress.finish();
-    let mut stats = RenderStats::default();
+    let mut stats = RenderStats {
+        estimate,
+        ..RenderStats::default()
+    };
     let mut pixels = Vec::with_capacity((width * (y1 - y0)) as usize);
     for (row, s) in rows {
         pixels.extend(row);
@@ -1531,13 +1645,15 @@ mod tests {
             let tracer = Tracer::new(&scene, mode).expect("tracer");
             let (mut worst, mut hits) = (0f64, 0);
             let mut ivs = Vec::new();
+            let mut stats = RenderStats::default();
             for y in 0..16 {
                 for x in 0..24 {
                     let (o, dir) = scene.camera.ray(x as f64 + 0.5, y as f64 + 0.5);
-                    tracer.intervals(o, dir, f64::INFINITY, None, (0.0, 0.0), &mut ivs);
+                    let s = &mut stats;
+                    tracer.intervals(o, dir, f64::INFINITY, None, (0.0, 0.0), &mut ivs, s);
                     let Some((t, uvw, ..)) = ivs
                         .iter()
-                        .find_map(|iv| tracer.reference_hit(iv, o, dir, None))
+                        .find_map(|iv| tracer.reference_hit(iv, o, dir, None, s))
                     else {
                         continue;
                     };

@@ -922,3 +922,95 @@ fn a_folder_that_cannot_be_written_fails_before_the_work() {
     drop(ro);
     assert_eq!(std::fs::read_dir(d.join("ro")).expect("ls").count(), 0);
 }
+
+/// The render of `scene` (in `d/s.toml`) at `size` x `size` and `spp` under `extra` flags.
+fn render_json(d: &Path, size: u32, spp: u32, extra: &[&str]) -> Output {
+    let (size, spp) = (size.to_string(), spp.to_string());
+    let mut args = vec![
+        "render", "s.toml", "-o", "c.png", "--json", "--width", &size, "--height", &size, "--spp",
+        &spp,
+    ];
+    args.extend_from_slice(extra);
+    vtex(d, &args)
+}
+
+/// The time-like sample budget: a render is priced before it starts by a pilot that counts its
+/// work (`render::cost`), and refused when the price passes `--max-core-seconds`; before, only
+/// the sample count was bounded, and 32 x 32 at 16,384 spp (16.7 M samples, within the limit)
+/// ran past a minute.
+#[test]
+fn a_render_is_priced_by_a_pilot_and_refused_over_its_core_second_budget() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    std::fs::write(
+        d.join("s.toml"),
+        format!(
+            "[camera]\neye = [0.5, -0.8, 0.9]\ntarget = [0.5, 0.5, 0.1]\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.4, -1.0]\n{}",
+            on_plane("bush.obj", "height = 0.4\n")
+        ),
+    )
+    .expect("write");
+    // The counters' names are the JSON keys of `render --json`.
+    let counters = vtex::render::cost::COUNTERS;
+    // At 1 spp on an image no larger than the pilot's 32 x 32 grid, the pilot traces the very
+    // rays of the render (pixel centres, the same cone): its counts are the render's.
+    let v = json(&render_json(d, 32, 1, &[]));
+    for (k, c) in counters.iter().enumerate() {
+        assert_eq!(
+            v["estimate_counts"][k], v[c],
+            "{c}: the pilot's against the render's"
+        );
+    }
+    assert!(
+        v["voxel_steps"].as_u64() > Some(1000),
+        "the bush is walked: {v}"
+    );
+    // On a larger image at 4 spp the pilot sees one ray in 32 (a 32 x 32 grid of a 128 x 128
+    // image, a quarter of the cone): its counts scaled by 32 estimate the render's. The primary
+    // rays exactly; the others within 15% (the bush covers about 350 of the pilot's 1024 pixels;
+    // a sampling error of a few percent, and the finer cone at 4 spp walks the same levels as
+    // the pilot's).
+    let v = json(&render_json(d, 128, 4, &[]));
+    assert_eq!(v["estimate_counts"][0], v["primary_rays"]);
+    for (k, c) in counters.iter().enumerate().skip(1) {
+        let (est, got) = (
+            v["estimate_counts"][k].as_f64().unwrap(),
+            v[c].as_f64().unwrap(),
+        );
+        assert!(
+            (est - got).abs() <= 0.15 * got,
+            "{c}: the pilot estimates {est}, the render counts {got}"
+        );
+    }
+    // The gate is that estimate, priced: a budget just above it lets the render run, one just
+    // below refuses it before any work, with the price named, and writes nothing.
+    let price = v["estimated_core_seconds"].as_f64().unwrap();
+    assert!(price > 0.0, "the work is priced: {v}");
+    std::fs::remove_file(d.join("c.png")).expect("rendered");
+    let above = format!("{}", price * 1.01);
+    assert!(
+        render_json(d, 128, 4, &["--max-core-seconds", &above])
+            .status
+            .success()
+    );
+    std::fs::remove_file(d.join("c.png")).expect("rendered");
+    let below = format!("{}", price * 0.99);
+    let out = render_json(d, 128, 4, &["--max-core-seconds", &below]);
+    assert_refused(&out, "raise it with --max-core-seconds");
+    assert!(stderr(&out).contains("core-seconds"), "{}", stderr(&out));
+    assert!(
+        !d.join("c.png").exists(),
+        "a refused render wrote its image"
+    );
+    // The case: 16,384 spp on 32 x 32 is priced at about 16,384 times the 1-spp
+    // render (finer cones walk deeper, so at least that) and refused under a budget of a
+    // second, at once.
+    let out = render_json(d, 32, 16384, &["--max-core-seconds", "1"]);
+    assert_refused(&out, "more than the limit of 1 ");
+    // A budget must be a positive number of seconds.
+    for bad in ["0", "-3", "nan", "soon"] {
+        let out = render_json(d, 32, 1, &["--max-core-seconds", bad]);
+        assert_eq!(out.status.code(), Some(2), "{bad}: {}", stderr(&out));
+        assert!(!d.join("c.png").exists());
+    }
+}

@@ -57,8 +57,9 @@ pub fn manifest(data: &[u8]) {
         crate::build::manifest::parse(text, &nowhere("vtex.toml"), &nowhere(""), &nowhere("out"));
 }
 
-/// A mesh file (OBJ when it does not look like glTF; a glTF file's cameras and lights too),
-/// and when it loads, voxelized at 8^3 and mapped (bounded work whatever the mesh).
+/// A mesh file (OBJ when it does not look like glTF; a glTF file's cameras and lights too, and
+/// its poses: the rest pose and its first clip looped at 0.3 s), and when it loads, voxelized
+/// at 8^3 and mapped (bounded work whatever the mesh).
 pub fn mesh(data: &[u8]) {
     let name = if data.starts_with(b"glTF") {
         "fuzz.glb"
@@ -70,6 +71,14 @@ pub fn mesh(data: &[u8]) {
     if name != "fuzz.obj" {
         // The cameras and lights a glTF scene places, read as `[camera] gltf` reads them.
         let _ = crate::mesh::gltf_scene::parse(&nowhere(name), data);
+        for clip in [None, Some(crate::mesh::animation::ClipRef::Index(0))] {
+            let pose = crate::mesh::animation::Pose {
+                clip,
+                time: 0.3,
+                looping: true,
+            };
+            let _ = crate::mesh::from_bytes_posed(&nowhere(name), data, Some(&pose));
+        }
     }
     let Ok(mesh) = crate::mesh::from_bytes(&nowhere(name), data) else {
         return;
@@ -168,6 +177,9 @@ pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
         "manifest" => vec![read("pipelines/demo.toml")?, read("pipelines/fig4.toml")?],
         "mesh" => vec![
             read("samples/buildings.obj")?,
+            // A skin with a clip, and morph targets with a clip (the shared assets).
+            read("../../shared/assets/SimpleSkin.gltf")?,
+            read("../../shared/assets/AnimatedMorphCube.glb")?,
             b"v 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvn 0 0 1\nf 1/1/1 2/1/1 3/1/1\n".to_vec(),
             // One triangle in a glTF with a base64 buffer, placed twice.
             br#"{"asset":{"version":"2.0"},"scene":0,"scenes":[{"nodes":[0]}],"nodes":[{"mesh":0,"children":[1]},{"mesh":0,"scale":[2,2,2]}],"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"buffers":[{"byteLength":36,"uri":"data:application/octet-stream;base64,AAAAAAAAAAAAAAAAAACAPwAAAAAAAAAAAAAAAAAAgD8AAAAA"}],"bufferViews":[{"buffer":0,"byteLength":36}],"accessors":[{"bufferView":0,"componentType":5126,"count":3,"type":"VEC3","min":[0,0,0],"max":[1,1,0]}]}"#.to_vec(),

@@ -483,6 +483,24 @@ pub struct MapParams {
     #[arg(long, value_enum, default_value_t)]
     #[serde(default, skip_serializing_if = "is_uv_placement")]
     pub placement: crate::map::Placement,
+    /// Pose a glTF base by this animation clip (its name, or its index) at --time: skins,
+    /// morph targets and node animation applied; the same patches, corners and tiling at every
+    /// pose, so the texel stays glued to the surface.
+    #[arg(long)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub animation: Option<String>,
+    /// With --animation: the clip's time in seconds (default 0).
+    #[arg(long, allow_hyphen_values = true)]
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub time: Option<f64>,
+    /// With --animation: wrap a time past the clip's end (else such a time is refused).
+    #[arg(long = "loop")]
+    #[serde(default, rename = "loop", skip_serializing_if = "is_false")]
+    pub looping: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 fn is_uv_placement(p: &crate::map::Placement) -> bool {
@@ -502,6 +520,21 @@ impl MapParams {
         };
         options.check()?;
         Ok(options)
+    }
+
+    /// The pose the base is mapped in: `None` for the static mesh.
+    pub fn pose(&self) -> Result<Option<crate::mesh::animation::Pose>> {
+        match (&self.animation, self.time, self.looping) {
+            (None, None, false) => Ok(None),
+            (None, _, _) => Err(Error::usage(
+                "--time and --loop pose an animation: name it with --animation NAME",
+            )),
+            (Some(a), time, looping) => Ok(Some(crate::mesh::animation::Pose {
+                clip: Some(crate::mesh::animation::ClipRef::parse(a)),
+                time: time.unwrap_or(0.0),
+                looping,
+            })),
+        }
     }
 }
 
@@ -758,7 +791,10 @@ pub fn map(input: &Path, texel: &Path, output: &Path, params: &MapParams) -> Res
     crate::io::check_output(output, "output", PATCHES_EXT, &[input, texel])?;
     let options = params.options()?;
     let texel_ref = crate::format::vpatch::texel_ref(texel, output)?;
-    let mut mesh = crate::mesh::load(input)?;
+    let mut mesh = match params.pose()? {
+        Some(pose) => crate::mesh::load_posed(input, &pose)?,
+        None => crate::mesh::load(input)?,
+    };
     if params.material.is_some() || params.node.is_some() {
         let keep = mesh
             .select(params.material.as_deref(), params.node.as_deref())

@@ -7,10 +7,11 @@
 //! Every accessor is bounds-checked here before the gltf crate reads it, because its readers
 //! index slices with unchecked arithmetic on counts from the file.
 
+use super::animation::{self, Pose};
 use super::texture::{self, Image, Texture, Wrap};
 use super::{AlphaMode, Corner, Material, Mesh, NONE};
 use crate::error::{Error, Result};
-use glam::{DMat3, DMat4, Vec2};
+use glam::{DMat3, DMat4, DVec3, Vec2};
 use gltf::mesh::Mode;
 use std::path::{Path, PathBuf};
 
@@ -20,11 +21,32 @@ use std::path::{Path, PathBuf};
 pub const MAX_PLACED_TRIANGLES: u64 = 20_000_000;
 pub const MAX_PLACED_NODES: u64 = 1_000_000;
 
-/// Parse the glTF or GLB `bytes` of `path` (its buffers resolve from `path`'s folder).
-pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Result<Mesh> {
+/// Parse the glTF or GLB `bytes` of `path` (its buffers resolve from `path`'s folder). With
+/// a `pose`, nodes take their animated transforms, skinned meshes are skinned and morph targets
+/// applied (`animation`); without, every node keeps its own transform and skins and morph
+/// targets are left out (the bind pose as the file stores it).
+pub(super) fn parse(
+    path: &Path,
+    bytes: &[u8],
+    files: &mut Vec<PathBuf>,
+    pose: Option<&Pose>,
+) -> Result<Mesh> {
     let gltf = document(path, bytes)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let buffers = load_buffers(path, base, &gltf, files)?;
+    let posed = match pose {
+        Some(p) => Some(animation::node_pose(path, &gltf.document, &buffers, p)?),
+        None => None,
+    };
+    let locals = posed.as_ref().map(|p| &p.local[..]);
+    // Every node's world matrix, for the joints of skins.
+    let mut worlds = vec![DMat4::IDENTITY; gltf.document.nodes().len()];
+    if posed.is_some() {
+        walk(path, &gltf.document, locals, |node, world| {
+            worlds[node.index()] = *world;
+            Ok(())
+        })?;
+    }
 
     let mut mesh = Mesh::new();
     let mut decoded: Vec<Option<u32>> = vec![None; gltf.document.images().len()];
@@ -58,12 +80,30 @@ pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Resu
     }
 
     let mut skipped = 0usize;
-    walk(path, &gltf.document, |node, world| {
+    walk(path, &gltf.document, locals, |node, world| {
         if let Some(m) = node.mesh() {
             mesh.groups.push(node.name().unwrap_or("").to_string());
+            let deform = match &posed {
+                Some(p) => Some(Deform {
+                    weights: &p.weights[node.index()],
+                    joints: match node.skin() {
+                        Some(skin) => Some(joint_matrices(path, &skin, &worlds, &buffers)?),
+                        None => None,
+                    },
+                }),
+                None => None,
+            };
             for prim in m.primitives() {
                 let place = format!("mesh {} primitive {}", m.index(), prim.index());
-                skipped += add_primitive(path, &place, &mut mesh, &prim, &buffers, world)?;
+                skipped += add_primitive(
+                    path,
+                    &place,
+                    &mut mesh,
+                    &prim,
+                    &buffers,
+                    world,
+                    deform.as_ref(),
+                )?;
             }
         }
         Ok(())
@@ -99,6 +139,7 @@ pub(super) fn document(path: &Path, bytes: &[u8]) -> Result<gltf::Gltf> {
 pub(super) fn walk(
     path: &Path,
     doc: &gltf::Document,
+    locals: Option<&[DMat4]>,
     mut visit: impl FnMut(&gltf::Node, &DMat4) -> Result<()>,
 ) -> Result<()> {
     let roots: Vec<gltf::Node> = match doc.default_scene().or_else(|| doc.scenes().next()) {
@@ -128,7 +169,10 @@ pub(super) fn walk(
                 "node hierarchy deeper than 256 levels (a cycle?)",
             ));
         }
-        let local = DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from)));
+        let local = match locals {
+            Some(l) => l[node.index()],
+            None => DMat4::from_cols_array_2d(&node.transform().matrix().map(|c| c.map(f64::from))),
+        };
         let world = parent * local;
         visit(&node, &world)?;
         for child in node.children().collect::<Vec<_>>().into_iter().rev() {
@@ -287,7 +331,12 @@ fn check_kind(path: &Path, place: &str, kind: Kind, a: &gltf::Accessor) -> Resul
 }
 
 /// Check that an accessor's elements lie inside its view and the view inside its buffer.
-fn check_accessor(path: &Path, place: &str, a: &gltf::Accessor, buffers: &[Vec<u8>]) -> Result<()> {
+pub(super) fn check_accessor(
+    path: &Path,
+    place: &str,
+    a: &gltf::Accessor,
+    buffers: &[Vec<u8>],
+) -> Result<()> {
     let bad =
         |why: String| Error::input(path, Some(&format!("{place}, accessor {}", a.index())), why);
     if a.sparse().is_some() {
@@ -327,7 +376,66 @@ fn check_accessor(path: &Path, place: &str, a: &gltf::Accessor, buffers: &[Vec<u
     }
 }
 
-/// Append one primitive in world space; returns 1 if it was skipped (points or lines).
+/// How a posed node deforms its mesh: its morph weights, and for a skinned node its joint
+/// matrices (each joint's world matrix times its inverse bind matrix).
+struct Deform<'a> {
+    weights: &'a [f64],
+    joints: Option<Vec<DMat4>>,
+}
+
+/// The joint matrices of `skin` under the nodes' world matrices `worlds`: `world(joint) *
+/// inverse_bind` (glTF 2.0 section 3.7.3; identity where the skin gives no inverse binds).
+fn joint_matrices(
+    path: &Path,
+    skin: &gltf::Skin,
+    worlds: &[DMat4],
+    buffers: &[Vec<u8>],
+) -> Result<Vec<DMat4>> {
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    let place = format!("skin {}", skin.index());
+    let joints: Vec<usize> = skin.joints().map(|n| n.index()).collect();
+    let inverse = match skin.inverse_bind_matrices() {
+        Some(a) => {
+            if a.dimensions() != D::Mat4 || a.data_type() != T::F32 {
+                return Err(Error::input(
+                    path,
+                    Some(&format!("{place}, accessor {}", a.index())),
+                    format!(
+                        "inverse bind matrices are {:?} of {:?}; they must be MAT4 of FLOAT",
+                        a.dimensions(),
+                        a.data_type()
+                    ),
+                ));
+            }
+            let v = animation::read_accessor(path, &place, &a, buffers)?;
+            if v.len() != 16 * joints.len() {
+                return Err(Error::input(
+                    path,
+                    Some(&place),
+                    format!(
+                        "{} joints need {} inverse bind matrices; accessor {} has {}",
+                        joints.len(),
+                        joints.len(),
+                        a.index(),
+                        v.len() / 16
+                    ),
+                ));
+            }
+            v.chunks_exact(16).map(DMat4::from_cols_slice).collect()
+        }
+        None => vec![DMat4::IDENTITY; joints.len()],
+    };
+    Ok(joints
+        .iter()
+        .zip(inverse)
+        .map(|(&j, ibm)| worlds[j] * ibm)
+        .collect())
+}
+
+/// Append one primitive in world space; returns 1 if it was skipped (points or lines). A
+/// `deform` adds the morph targets' deltas by their weights, then for a skinned node places
+/// each vertex by its joints' blended matrix instead of the node's world matrix (which glTF
+/// ignores for skinned meshes).
 fn add_primitive(
     path: &Path,
     place: &str,
@@ -335,6 +443,7 @@ fn add_primitive(
     prim: &gltf::Primitive,
     buffers: &[Vec<u8>],
     world: &DMat4,
+    deform: Option<&Deform>,
 ) -> Result<usize> {
     let mode = prim.mode();
     if !matches!(
@@ -354,7 +463,22 @@ fn add_primitive(
     // Place the vertices; normals go through the inverse transpose.
     let linear = DMat3::from_mat4(*world);
     let normal_m = linear.inverse().transpose();
-    let flip = linear.determinant() < 0.0;
+    let mut flip = vec![linear.determinant() < 0.0];
+    let (mut placed, mut turned): (Vec<DVec3>, Option<Vec<DVec3>>) = (
+        positions
+            .iter()
+            .map(|p| world.transform_point3(DVec3::from_array(p.map(f64::from))))
+            .collect(),
+        normals.as_ref().map(|ns| {
+            ns.iter()
+                .map(|n| normal_m * DVec3::from_array(n.map(f64::from)))
+                .collect()
+        }),
+    );
+    if let Some(d) = deform {
+        (placed, turned, flip) =
+            deformed(path, place, prim, buffers, world, d, &positions, &normals)?;
+    }
     let pos_base = mesh.positions.len() as u32;
     let nrm_base = mesh.normals.len() as u32;
     let uv_base = mesh.uvs.len() as u32;
@@ -365,15 +489,10 @@ fn add_primitive(
         }
         mesh.colors.extend_from_slice(cs);
     }
-    for p in &positions {
-        let p = world.transform_point3(glam::DVec3::from_array(p.map(f64::from)));
-        mesh.positions.push(p.as_vec3());
-    }
-    if let Some(ns) = &normals {
-        for nv in ns {
-            let v = normal_m * glam::DVec3::from_array(nv.map(f64::from));
-            mesh.normals.push(v.normalize_or_zero().as_vec3());
-        }
+    mesh.positions.extend(placed.iter().map(|p| p.as_vec3()));
+    if let Some(ns) = &turned {
+        mesh.normals
+            .extend(ns.iter().map(|n| n.normalize_or_zero().as_vec3()));
     }
     if let Some(ts) = &uvs {
         mesh.uvs.extend(ts.iter().map(|t| Vec2::new(t[0], t[1])));
@@ -396,7 +515,9 @@ fn add_primitive(
     // The node just placed (`parse` names it before its primitives).
     let group = mesh.groups.len() as u32 - 1;
     let push = |a: u32, b: u32, c: u32| {
-        let tri = if flip {
+        // One flag for the primitive, or one per vertex (skinned): a triangle turns with its
+        // first corner's matrix.
+        let tri = if flip[(a as usize).min(flip.len() - 1)] {
             [corner(a), corner(c), corner(b)]
         } else {
             [corner(a), corner(b), corner(c)]
@@ -405,6 +526,157 @@ fn add_primitive(
     };
     for_each_triangle(mode, &indices, push);
     Ok(0)
+}
+
+/// A posed primitive's vertices, normals and per-vertex winding flips: the morph targets'
+/// deltas added by `d.weights` (glTF 2.0 section 3.7.2.2), then placed by the node's `world`
+/// matrix, or for a skinned node by each vertex's blend of joint matrices, `sum w_i J_i` over
+/// `JOINTS_0`/`WEIGHTS_0` and `JOINTS_1`/`WEIGHTS_1`, the weights normalised to sum 1.
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+fn deformed(
+    path: &Path,
+    place: &str,
+    prim: &gltf::Primitive,
+    buffers: &[Vec<u8>],
+    world: &DMat4,
+    d: &Deform,
+    positions: &[[f32; 3]],
+    normals: &Option<Vec<[f32; 3]>>,
+) -> Result<(Vec<DVec3>, Option<Vec<DVec3>>, Vec<bool>)> {
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    let n = positions.len();
+    let bad = |why: String| Error::input(path, Some(place), why);
+    let mut p: Vec<DVec3> = positions
+        .iter()
+        .map(|v| DVec3::from_array(v.map(f64::from)))
+        .collect();
+    let mut nm: Option<Vec<DVec3>> = normals.as_ref().map(|ns| {
+        ns.iter()
+            .map(|v| DVec3::from_array(v.map(f64::from)))
+            .collect()
+    });
+    // Morph targets: base + sum of weight x delta.
+    let read_vec3s = |a: gltf::Accessor, what: &str| -> Result<Vec<DVec3>> {
+        let float = a.data_type() == T::F32 || a.normalized();
+        if a.dimensions() != D::Vec3 || !float {
+            return Err(bad(format!(
+                "morph target {what} (accessor {}) is {:?} of {:?}; it must be VEC3 of FLOAT or a normalized integer",
+                a.index(),
+                a.dimensions(),
+                a.data_type()
+            )));
+        }
+        let v = animation::read_accessor(path, place, &a, buffers)?;
+        if v.len() != 3 * n {
+            return Err(bad(format!(
+                "morph target {what} has {} elements; POSITION has {n}",
+                v.len() / 3
+            )));
+        }
+        Ok(v.chunks_exact(3).map(DVec3::from_slice).collect())
+    };
+    for (k, target) in prim.morph_targets().enumerate() {
+        let w = d.weights.get(k).copied().unwrap_or(0.0);
+        if w == 0.0 {
+            continue;
+        }
+        if let Some(a) = target.positions() {
+            for (q, dq) in p.iter_mut().zip(read_vec3s(a, "POSITION")?) {
+                *q += w * dq;
+            }
+        }
+        if let (Some(a), Some(ns)) = (target.normals(), nm.as_mut()) {
+            for (q, dq) in ns.iter_mut().zip(read_vec3s(a, "NORMAL")?) {
+                *q += w * dq;
+            }
+        }
+    }
+    let Some(joints) = &d.joints else {
+        let linear = DMat3::from_mat4(*world);
+        let normal_m = linear.inverse().transpose();
+        return Ok((
+            p.iter().map(|q| world.transform_point3(*q)).collect(),
+            nm.map(|ns| ns.iter().map(|q| normal_m * *q).collect()),
+            vec![linear.determinant() < 0.0],
+        ));
+    };
+    // Skinning: each vertex's matrix is the weighted sum of its joints' matrices.
+    let mut blend = vec![DMat4::ZERO; n];
+    let mut total = vec![0.0f64; n];
+    for set in 0..2u32 {
+        let (ja, wa) = (
+            prim.get(&gltf::Semantic::Joints(set)),
+            prim.get(&gltf::Semantic::Weights(set)),
+        );
+        let (ja, wa) = match (ja, wa) {
+            (Some(j), Some(w)) => (j, w),
+            (None, None) => continue,
+            _ => {
+                return Err(bad(format!(
+                    "JOINTS_{set} and WEIGHTS_{set} must come together"
+                )));
+            }
+        };
+        if ja.dimensions() != D::Vec4
+            || !matches!(ja.data_type(), T::U8 | T::U16)
+            || ja.normalized()
+        {
+            return Err(bad(format!(
+                "JOINTS_{set} (accessor {}) is {:?} of {:?}; it must be VEC4 of UNSIGNED_BYTE or UNSIGNED_SHORT",
+                ja.index(),
+                ja.dimensions(),
+                ja.data_type()
+            )));
+        }
+        let float = wa.data_type() == T::F32
+            || (wa.normalized() && matches!(wa.data_type(), T::U8 | T::U16));
+        if wa.dimensions() != D::Vec4 || !float {
+            return Err(bad(format!(
+                "WEIGHTS_{set} (accessor {}) is {:?} of {:?}; it must be VEC4 of FLOAT or normalized UNSIGNED_BYTE or UNSIGNED_SHORT",
+                wa.index(),
+                wa.dimensions(),
+                wa.data_type()
+            )));
+        }
+        let js = animation::read_accessor(path, place, &ja, buffers)?;
+        let ws = animation::read_accessor(path, place, &wa, buffers)?;
+        if js.len() != 4 * n || ws.len() != 4 * n {
+            return Err(bad(format!(
+                "JOINTS_{set} and WEIGHTS_{set} must have one element per vertex ({n})"
+            )));
+        }
+        for v in 0..n {
+            for c in 0..4 {
+                let w = ws[4 * v + c];
+                if w == 0.0 {
+                    continue;
+                }
+                let j = js[4 * v + c] as usize;
+                let m = joints.get(j).ok_or_else(|| {
+                    bad(format!(
+                        "vertex {v} names joint {j}; the skin has {}",
+                        joints.len()
+                    ))
+                })?;
+                blend[v] += *m * w;
+                total[v] += w;
+            }
+        }
+    }
+    let mut flips = Vec::with_capacity(n);
+    for v in 0..n {
+        if total[v] <= 0.0 {
+            return Err(bad(format!("vertex {v} has no joint weight")));
+        }
+        let m = blend[v] * (1.0 / total[v]);
+        p[v] = m.transform_point3(p[v]);
+        let linear = DMat3::from_mat4(m);
+        if let Some(ns) = nm.as_mut() {
+            ns[v] = linear.inverse().transpose() * ns[v];
+        }
+        flips.push(linear.determinant() < 0.0);
+    }
+    Ok((p, nm, flips))
 }
 
 /// A primitive's vertex attributes, checked, and its indices (`0..n` where it has none).
@@ -547,6 +819,33 @@ fn check_indices(path: &Path, json: &gltf::json::Root) -> Result<()> {
                         ),
                     ));
                 }
+            }
+        }
+    }
+    // The crate's validation leaves animation channels out: their target node and path.
+    for (a, animation) in json.animations.iter().enumerate() {
+        for (c, channel) in animation.channels.iter().enumerate() {
+            let place = format!("animation {a} channel {c}");
+            if channel.target.node.value() >= json.nodes.len() {
+                return Err(Error::input(
+                    path,
+                    Some(&place),
+                    format!(
+                        "target node {} does not exist (the file has {})",
+                        channel.target.node.value(),
+                        json.nodes.len()
+                    ),
+                ));
+            }
+            if matches!(
+                channel.target.path,
+                gltf::json::validation::Checked::Invalid
+            ) {
+                return Err(Error::input(
+                    path,
+                    Some(&place),
+                    "target path is not translation, rotation, scale or weights",
+                ));
             }
         }
     }

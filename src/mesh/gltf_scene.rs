@@ -79,7 +79,7 @@ pub struct GltfScene {
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<GltfScene> {
     let gltf = gltf_import::document(path, bytes)?;
     let mut scene = GltfScene::default();
-    gltf_import::walk(path, &gltf.document, |node, world| {
+    gltf_import::walk(path, &gltf.document, None, |node, world| {
         let node_place = format!("node {}", node.index());
         let frame = |what: &str| -> Result<(DVec3, DVec3, DVec3)> {
             let position = world.transform_point3(DVec3::ZERO);

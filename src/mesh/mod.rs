@@ -6,6 +6,7 @@
 //! accessor / node (glTF); non-finite coordinates are refused. This module does no terminal I/O:
 //! warnings (skipped points and lines, a missing material library) come back in `Mesh::warnings`.
 
+pub mod animation;
 mod decode;
 mod gltf_import;
 pub mod gltf_scene;
@@ -416,11 +417,33 @@ pub fn load(path: &Path) -> Result<Mesh> {
 /// A mesh from the bytes of the file `path` (its format by extension; material libraries and
 /// buffers it names resolve from its folder).
 pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Mesh> {
+    from_bytes_posed(path, bytes, None)
+}
+
+/// Load a mesh file in a pose (`animation::Pose`): a glTF file's nodes animated by the pose's
+/// clip at its time, skins and morph targets applied. The same topology, corners and UVs as
+/// `load` at every pose, so what is mapped on one pose maps the same way on the next. An OBJ
+/// file has no animations: any clip is refused, and the rest pose is `load`'s mesh.
+pub fn load_posed(path: &Path, pose: &animation::Pose) -> Result<Mesh> {
+    MeshFormat::from_path(path)?;
+    let bytes = crate::io::read_input(path)?;
+    from_bytes_posed(path, &bytes, Some(pose))
+}
+
+/// `from_bytes`, in a pose where one is given (`load_posed`).
+pub fn from_bytes_posed(path: &Path, bytes: &[u8], pose: Option<&animation::Pose>) -> Result<Mesh> {
     let format = MeshFormat::from_path(path)?;
     let mut files = vec![path.to_path_buf()];
     let mut mesh = match format {
+        MeshFormat::Obj if pose.is_some_and(|p| p.clip.is_some()) => {
+            return Err(Error::input(
+                path,
+                None,
+                "an OBJ file has no animations (animation = ... needs a glTF or GLB file)",
+            ));
+        }
         MeshFormat::Obj => obj::parse(path, bytes, &mut files)?,
-        MeshFormat::Gltf | MeshFormat::Glb => gltf_import::parse(path, bytes, &mut files)?,
+        MeshFormat::Gltf | MeshFormat::Glb => gltf_import::parse(path, bytes, &mut files, pose)?,
     };
     mesh.files = files;
     mesh.check_finite(path)?;

@@ -42,8 +42,74 @@ impl<R: BufRead> BufRead for LineCounter<R> {
     }
 }
 
+/// Refuse an element index (`f`, `l`, `p` lines: `v`, `v/vt`, `v//vn`, `v/vt/vn`) that tobj
+/// would turn into a panic: one past 2^32 in magnitude (vtex's meshes index with u32, and tobj
+/// checks indices as `i * 3 + 2 < len`, which overflows near `usize::MAX`), or a relative
+/// (negative) one reaching before the first element of its kind, which tobj wraps to such a
+/// number. Other out-of-range indices tobj refuses itself.
+fn check_element_indices(path: &Path, bytes: &[u8]) -> Result<()> {
+    let limit = u64::from(u32::MAX);
+    // Positions, texture coordinates and normals so far.
+    let mut counts = [0u64; 3];
+    for (n, line) in bytes.split(|&b| b == b'\n').enumerate() {
+        let line = line.trim_ascii_start();
+        let keyword = line
+            .split(|b| b.is_ascii_whitespace())
+            .next()
+            .unwrap_or(b"");
+        match keyword {
+            b"v" => counts[0] += 1,
+            b"vt" => counts[1] += 1,
+            b"vn" => counts[2] += 1,
+            b"f" | b"l" | b"p" => {}
+            _ => continue,
+        }
+        if keyword.len() != 1 || keyword == b"v" {
+            continue;
+        }
+        let bad = |part: &[u8], why: String| {
+            Error::input(
+                path,
+                Some(&(n + 1).to_string()),
+                format!(
+                    "element index {} {why}",
+                    crate::text::shown_str(&String::from_utf8_lossy(part))
+                ),
+            )
+        };
+        for token in line[1..].split(|b| b.is_ascii_whitespace()) {
+            for (kind, part) in token.split(|&b| b == b'/').enumerate().take(3) {
+                let (negative, digits) = match part.strip_prefix(b"-") {
+                    Some(d) => (true, d),
+                    None => (false, part.strip_prefix(b"+").unwrap_or(part)),
+                };
+                if digits.is_empty() || !digits.iter().all(u8::is_ascii_digit) {
+                    continue;
+                }
+                let value = std::str::from_utf8(digits)
+                    .ok()
+                    .and_then(|s| s.parse::<u64>().ok())
+                    .filter(|&v| v <= limit)
+                    .ok_or_else(|| bad(part, format!("is out of range (at most {limit})")))?;
+                if negative && value > counts[kind] {
+                    let name = ["v", "vt", "vn"][kind];
+                    return Err(bad(
+                        part,
+                        format!(
+                            "reaches before the first {name} (only {} so far)",
+                            counts[kind]
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Parse the OBJ text `bytes` of `path` (its material libraries resolve from `path`'s folder).
 pub(super) fn parse(path: &Path, bytes: &[u8], files: &mut Vec<PathBuf>) -> Result<Mesh> {
+    check_element_indices(path, bytes)?;
     let lines = Rc::new(Cell::new(0usize));
     let mut reader = LineCounter {
         inner: BufReader::new(std::io::Cursor::new(bytes)),
@@ -342,4 +408,36 @@ fn texture_statement(s: &str) -> std::result::Result<(String, Texture), String> 
     }
     t.transform = [scale[0], 0.0, offset[0], 0.0, scale[1], offset[1]];
     Ok((name, t))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Found by the seeded fuzz run: tobj's bounds check `vn * 3 + 2` overflowed (a panic) on a
+    /// normal index near `usize::MAX / 3`; such indices are refused first, with their line.
+    #[test]
+    fn element_indices_too_large_for_any_file_are_refused_not_panicked_on() {
+        for face in [
+            "f 1//6148914691236517206 2//1 3//1",
+            "f 1/9223372036854775807 2 3",
+            "f -99999999999999999999 2 3",
+            "l 1 4294967296",
+            "f 1//-5 2//1 3//1",
+            "f -4 2 3",
+        ] {
+            let text = format!("v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nvt 0 0\n{face}\n");
+            let e = parse(Path::new("big.obj"), text.as_bytes(), &mut Vec::new())
+                .err()
+                .unwrap_or_else(|| panic!("{face}: accepted"))
+                .to_string();
+            assert!(
+                e.contains("big.obj:6:") && e.contains("element index"),
+                "{face}: {e}"
+            );
+        }
+        // Indices up to the line count are tobj's to check (and these are fine).
+        let ok = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 1\nf 1//1 2//1 3//1\nf -3 -2 -1\n";
+        assert!(parse(Path::new("ok.obj"), ok.as_bytes(), &mut Vec::new()).is_ok());
+    }
 }

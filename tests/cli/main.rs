@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 // One module per subject; the helpers below serve them all.
+mod animation;
 mod build;
 mod build_farm;
 mod emit;

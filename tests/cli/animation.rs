@@ -1,0 +1,410 @@
+//! Animated bases (issue 31): posed glTF meshes against the formulas, evaluated here from the
+//! files' own bytes by a reader of this test's (JSON, base64 and GLB chunks, accessors), never
+//! through vtex's importer.
+use super::*;
+use glam::{DMat4, DQuat, DVec3};
+use vtex::mesh::animation::{ClipRef, Pose};
+
+/// A glTF file as this test reads it: its JSON and its buffers.
+struct File {
+    json: Value,
+    buffers: Vec<Vec<u8>>,
+}
+
+fn base64(s: &str) -> Vec<u8> {
+    let digit = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    };
+    let bytes: Vec<u8> = s.bytes().filter(|&c| c != b'=').map(digit).collect();
+    let mut out = Vec::new();
+    for chunk in bytes.chunks(4) {
+        let mut n = 0u32;
+        for (i, &d) in chunk.iter().enumerate() {
+            n |= u32::from(d) << (18 - 6 * i);
+        }
+        for i in 0..chunk.len().saturating_sub(1) {
+            out.push((n >> (16 - 8 * i)) as u8);
+        }
+    }
+    out
+}
+
+fn read_gltf(name: &str) -> File {
+    let path = asset(name);
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e} (the shared assets are ../shared/assets)",
+            path.display()
+        )
+    });
+    if bytes.starts_with(b"glTF") {
+        let u32_at = |i: usize| u32::from_le_bytes(bytes[i..i + 4].try_into().unwrap()) as usize;
+        let json_len = u32_at(12);
+        let json: Value = serde_json::from_slice(&bytes[20..20 + json_len]).expect("json");
+        let bin = 20 + json_len;
+        let bin_len = u32_at(bin);
+        File {
+            json,
+            buffers: vec![bytes[bin + 8..bin + 8 + bin_len].to_vec()],
+        }
+    } else {
+        let json: Value = serde_json::from_slice(&bytes).expect("json");
+        let buffers = json["buffers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|b| {
+                let uri = b["uri"].as_str().unwrap();
+                base64(&uri[uri.find(',').unwrap() + 1..])
+            })
+            .collect();
+        File { json, buffers }
+    }
+}
+
+impl File {
+    /// Accessor `i`'s elements as f64 components (FLOAT and UNSIGNED_SHORT, as these files use).
+    fn accessor(&self, i: usize) -> Vec<Vec<f64>> {
+        let a = &self.json["accessors"][i];
+        let view = &self.json["bufferViews"][a["bufferView"].as_u64().unwrap() as usize];
+        let buffer = &self.buffers[view["buffer"].as_u64().unwrap() as usize];
+        let comps = match a["type"].as_str().unwrap() {
+            "SCALAR" => 1,
+            "VEC2" => 2,
+            "VEC3" => 3,
+            "VEC4" => 4,
+            "MAT4" => 16,
+            t => panic!("type {t}"),
+        };
+        let (size, float) = match a["componentType"].as_u64().unwrap() {
+            5126 => (4, true),
+            5123 => (2, false),
+            t => panic!("component type {t}"),
+        };
+        let stride = view["byteStride"]
+            .as_u64()
+            .map_or(comps * size, |s| s as usize);
+        let start = view["byteOffset"].as_u64().unwrap_or(0) as usize
+            + a["byteOffset"].as_u64().unwrap_or(0) as usize;
+        (0..a["count"].as_u64().unwrap() as usize)
+            .map(|e| {
+                (0..comps)
+                    .map(|c| {
+                        let at = start + e * stride + c * size;
+                        let b = &buffer[at..at + size];
+                        if float {
+                            f64::from(f32::from_le_bytes(b.try_into().unwrap()))
+                        } else {
+                            f64::from(u16::from_le_bytes(b.try_into().unwrap()))
+                        }
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// A node's own matrix: `matrix`, or `T * R * S` from its values (glTF 2.0 section 3.5.3).
+    fn local(&self, node: usize, trs: Option<(DVec3, DQuat, DVec3)>) -> DMat4 {
+        let n = &self.json["nodes"][node];
+        let v = |key: &str, default: &[f64]| -> Vec<f64> {
+            n[key].as_array().map_or(default.to_vec(), |a| {
+                a.iter().map(|x| x.as_f64().unwrap()).collect()
+            })
+        };
+        if let Some((t, r, s)) = trs {
+            return DMat4::from_translation(t) * DMat4::from_quat(r) * DMat4::from_scale(s);
+        }
+        if n.get("matrix").is_some() {
+            return DMat4::from_cols_slice(&v("matrix", &[]));
+        }
+        let (t, r, s) = (
+            v("translation", &[0.0; 3]),
+            v("rotation", &[0.0, 0.0, 0.0, 1.0]),
+            v("scale", &[1.0; 3]),
+        );
+        DMat4::from_translation(DVec3::from_slice(&t))
+            * DMat4::from_quat(DQuat::from_xyzw(r[0], r[1], r[2], r[3]))
+            * DMat4::from_scale(DVec3::from_slice(&s))
+    }
+
+    /// Every node's parent.
+    fn parents(&self) -> Vec<Option<usize>> {
+        let nodes = self.json["nodes"].as_array().unwrap();
+        let mut parent = vec![None; nodes.len()];
+        for (i, n) in nodes.iter().enumerate() {
+            for c in n["children"].as_array().into_iter().flatten() {
+                parent[c.as_u64().unwrap() as usize] = Some(i);
+            }
+        }
+        parent
+    }
+
+    /// Node `i`'s world matrix with the locals given.
+    fn world(&self, i: usize, locals: &[DMat4]) -> DMat4 {
+        let parents = self.parents();
+        let (mut m, mut at) = (locals[i], parents[i]);
+        while let Some(p) = at {
+            m = locals[p] * m;
+            at = parents[p];
+        }
+        m
+    }
+}
+
+/// Linear interpolation of keyed values at `t` (the first or last value outside the keys);
+/// rotations by slerp along the shorter arc, written out: `sin((1-u) a) / sin a q0 +
+/// sin(u a) / sin a q1`.
+fn keyed(times: &[Vec<f64>], values: &[Vec<f64>], t: f64, rotation: bool) -> Vec<f64> {
+    let n = times.len();
+    if t <= times[0][0] {
+        return values[0].clone();
+    }
+    if t >= times[n - 1][0] {
+        return values[n - 1].clone();
+    }
+    let k = (0..n - 1).find(|&k| times[k + 1][0] > t).unwrap();
+    let u = (t - times[k][0]) / (times[k + 1][0] - times[k][0]);
+    let (a, b) = (values[k].clone(), values[k + 1].clone());
+    if !rotation {
+        return a.iter().zip(&b).map(|(x, y)| x + (y - x) * u).collect();
+    }
+    // Unit quaternions, as glTF requires rotations to be: this file's keys are off unit by up
+    // to 2e-4 (0.383, 0.924), so they are normalised before the arc is measured.
+    let unit = |q: &[f64]| -> Vec<f64> {
+        let norm = q.iter().map(|x| x * x).sum::<f64>().sqrt();
+        q.iter().map(|x| x / norm).collect()
+    };
+    let (a, mut b) = (unit(&a), unit(&b));
+    let mut dot: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+    if dot < 0.0 {
+        b.iter_mut().for_each(|x| *x = -*x);
+        dot = -dot;
+    }
+    let angle = dot.min(1.0).acos();
+    let (wa, wb) = if angle < 1e-9 {
+        (1.0 - u, u)
+    } else {
+        (
+            ((1.0 - u) * angle).sin() / angle.sin(),
+            (u * angle).sin() / angle.sin(),
+        )
+    };
+    a.iter().zip(&b).map(|(x, y)| wa * x + wb * y).collect()
+}
+
+fn posed(name: &str, clip: Option<usize>, time: f64, looping: bool) -> vtex::mesh::Mesh {
+    vtex::mesh::load_posed(
+        &asset(name),
+        &Pose {
+            clip: clip.map(ClipRef::Index),
+            time,
+            looping,
+        },
+    )
+    .expect("poses")
+}
+
+/// The skinning formula, `v' = sum_i w_i (world(joint_i) * inverse_bind_i) v` (glTF 2.0
+/// section 3.7.3: the skinned node's own transform is ignored), over node `mesh_node`'s first
+/// primitive with the nodes' local matrices `locals`.
+fn skin_formula(f: &File, mesh_node: usize, locals: &[DMat4]) -> Vec<DVec3> {
+    let node = &f.json["nodes"][mesh_node];
+    let prim = &f.json["meshes"][node["mesh"].as_u64().unwrap() as usize]["primitives"][0];
+    let skin = &f.json["skins"][node["skin"].as_u64().unwrap() as usize];
+    let at = |key: &str| prim["attributes"][key].as_u64().unwrap() as usize;
+    let (positions, joints, weights) = (
+        f.accessor(at("POSITION")),
+        f.accessor(at("JOINTS_0")),
+        f.accessor(at("WEIGHTS_0")),
+    );
+    let inverse = f.accessor(skin["inverseBindMatrices"].as_u64().unwrap() as usize);
+    let joint_m: Vec<DMat4> = skin["joints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(&inverse)
+        .map(|(j, m)| f.world(j.as_u64().unwrap() as usize, locals) * DMat4::from_cols_slice(m))
+        .collect();
+    positions
+        .iter()
+        .enumerate()
+        .map(|(v, p)| {
+            let p = DVec3::from_slice(p);
+            let total: f64 = weights[v].iter().sum();
+            (0..4)
+                .map(|c| weights[v][c] / total * joint_m[joints[v][c] as usize].transform_point3(p))
+                .sum()
+        })
+        .collect()
+}
+
+fn locals_of(f: &File) -> Vec<DMat4> {
+    (0..f.json["nodes"].as_array().unwrap().len())
+        .map(|i| f.local(i, None))
+        .collect()
+}
+
+/// Every vertex of `mesh` within `tol` of `want`.
+fn assert_near(mesh: &vtex::mesh::Mesh, want: &[DVec3], tol: f64, what: &str) {
+    assert_eq!(mesh.positions.len(), want.len(), "{what}");
+    for (v, (got, want)) in mesh.positions.iter().zip(want).enumerate() {
+        let got = got.as_dvec3();
+        assert!(
+            (got - *want).length() < tol,
+            "{what}: vertex {v} at {got} but the formula gives {want}"
+        );
+    }
+}
+
+/// SimpleSkin's joint rotated by its clip (slerped here between the file's keys): the
+/// importer's vertices are the skinning formula's. f32 storage of coordinates up to 2: 1e-6 is
+/// a few units in the last place.
+#[test]
+fn simple_skin_posed_vertices_equal_the_skinning_formula() {
+    let f = read_gltf("SimpleSkin.gltf");
+    let channel = &f.json["animations"][0]["samplers"][0];
+    let (times, rotations) = (
+        f.accessor(channel["input"].as_u64().unwrap() as usize),
+        f.accessor(channel["output"].as_u64().unwrap() as usize),
+    );
+    let end = times.last().unwrap()[0];
+    let bind = skin_formula(&f, 0, &locals_of(&f));
+    for (time, looping) in [
+        (0.0, false),
+        (1.0, false),
+        (0.7, false),
+        (2.3, false),
+        (end, false),
+        (end + 1.25, true),
+    ] {
+        let t = if time > end { time - end } else { time };
+        let r = keyed(&times, &rotations, t, true);
+        let mut locals = locals_of(&f);
+        let n2 = &f.json["nodes"][2]["translation"];
+        let translation = DVec3::new(
+            n2[0].as_f64().unwrap(),
+            n2[1].as_f64().unwrap(),
+            n2[2].as_f64().unwrap(),
+        );
+        locals[2] = f.local(
+            2,
+            Some((
+                translation,
+                DQuat::from_xyzw(r[0], r[1], r[2], r[3]),
+                DVec3::ONE,
+            )),
+        );
+        let want = skin_formula(&f, 0, &locals);
+        let mesh = posed("SimpleSkin.gltf", Some(0), time, looping);
+        assert_near(&mesh, &want, 1e-6, &format!("t {time}"));
+        if time == 2.3 {
+            // The joint is really bent there: the top vertices moved off the bind pose.
+            assert!((want[9] - bind[9]).length() > 0.1);
+        }
+    }
+}
+
+/// RiggedSimple: with no animation applied, the static import is the file's vertices under
+/// their node transforms; the rest pose is the skinning formula at the nodes' own transforms;
+/// and its clip bends it. (The two differ here: this file's inverse binds leave out the
+/// Armature node's quarter turn about the cylinder's axis, which the skin therefore does not
+/// get; glTF says the skin's joints, not the mesh node, place a skinned mesh.)
+#[test]
+fn rigged_simple_unposed_is_its_node_transforms_and_posed_is_the_skin_formula() {
+    let f = read_gltf("RiggedSimple.glb");
+    let locals = locals_of(&f);
+    let raw = f.accessor(3);
+    let under_nodes: Vec<DVec3> = raw
+        .iter()
+        .map(|p| f.world(2, &locals).transform_point3(DVec3::from_slice(p)))
+        .collect();
+    let plain = vtex::mesh::load(&asset("RiggedSimple.glb")).expect("loads");
+    assert_near(&plain, &under_nodes, 1e-6, "static import");
+    let rest = vtex::mesh::load_posed(&asset("RiggedSimple.glb"), &Pose::rest()).expect("poses");
+    assert_near(&rest, &skin_formula(&f, 2, &locals), 1e-6, "rest pose");
+    assert_eq!(rest.faces, plain.faces, "posing keeps the topology");
+    let bent = posed("RiggedSimple.glb", Some(0), 1.0, false);
+    let moved = bent
+        .positions
+        .iter()
+        .zip(&rest.positions)
+        .map(|(a, b)| (a.as_dvec3() - b.as_dvec3()).length())
+        .fold(0.0, f64::max);
+    assert!(moved > 0.1, "the clip bends the cylinder: {moved}");
+}
+
+/// Morph targets: `base + sum_k w_k delta_k`, the weights linear between the file's keys,
+/// placed by the node's matrix.
+#[test]
+fn animated_morph_cube_vertices_are_base_plus_weighted_deltas() {
+    let f = read_gltf("AnimatedMorphCube.glb");
+    let base = f.accessor(2);
+    let deltas = [f.accessor(4), f.accessor(7)];
+    let (times, weights) = (f.accessor(10), f.accessor(11));
+    let world = f.local(0, None);
+    // Two weights per key, flattened in the output accessor.
+    let per_key: Vec<Vec<f64>> = weights.chunks(2).map(|w| vec![w[0][0], w[1][0]]).collect();
+    let end = times.last().unwrap()[0];
+    for time in [0.0, 0.37 * end, 0.5 * end, 0.81 * end, end] {
+        let w = keyed(&times, &per_key, time, false);
+        assert!(w.len() == 2);
+        let mesh = posed("AnimatedMorphCube.glb", Some(0), time, false);
+        for (v, b) in base.iter().enumerate() {
+            let mut p = DVec3::from_slice(b);
+            for k in 0..2 {
+                p += w[k] * DVec3::from_slice(&deltas[k][v]);
+            }
+            let want = world.transform_point3(p);
+            let got = mesh.positions[v].as_dvec3();
+            assert!(
+                (got - want).length() < 1e-5,
+                "t {time}: vertex {v} at {got}, base + weighted deltas {want}"
+            );
+        }
+    }
+    let w = keyed(&times, &per_key, 0.5 * end, false);
+    assert!(
+        w.iter().any(|&x| x > 0.1),
+        "mid-clip the cube is morphed: {w:?}"
+    );
+}
+
+/// Names, times and files that cannot be posed are refused by `vtex map` with their place.
+#[test]
+fn bad_poses_are_refused_with_their_place() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let texel = bake_lawn(d, "8", &[]);
+    let skin = asset("SimpleSkin.gltf");
+    let map = |extra: &[&str]| {
+        let mut args = vec![
+            "map",
+            skin.to_str().unwrap(),
+            "--texel",
+            texel.to_str().unwrap(),
+            "-o",
+            "p.vpatch",
+            "--height",
+            "0.1",
+        ];
+        args.extend_from_slice(extra);
+        vtex(d, &args)
+    };
+    assert_refused(
+        &map(&["--animation", "Walk", "--time", "1"]),
+        "animation Walk does not exist; the file has 0 (unnamed)",
+    );
+    assert_refused(
+        &map(&["--animation", "0", "--time", "9"]),
+        "past the end of the clip (5.5 s)",
+    );
+    assert_refused(&map(&["--animation", "0", "--time", "-1"]), "time -1");
+    assert!(!d.join("p.vpatch").exists());
+    let out = map(&["--animation", "0", "--time", "9", "--loop"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}

@@ -75,7 +75,7 @@ pub fn mesh(data: &[u8]) {
             let pose = crate::mesh::animation::Pose {
                 clip,
                 time: 0.3,
-                looping: true,
+                past_end: crate::mesh::animation::PastEnd::Wrap,
             };
             let _ = crate::mesh::from_bytes_posed(&nowhere(name), data, Some(&pose));
         }

@@ -532,7 +532,11 @@ impl MapParams {
             (Some(a), time, looping) => Ok(Some(crate::mesh::animation::Pose {
                 clip: Some(crate::mesh::animation::ClipRef::parse(a)),
                 time: time.unwrap_or(0.0),
-                looping,
+                past_end: if looping {
+                    crate::mesh::animation::PastEnd::Wrap
+                } else {
+                    crate::mesh::animation::PastEnd::Refuse
+                },
             })),
         }
     }

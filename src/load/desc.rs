@@ -1,6 +1,7 @@
 //! What a scene file says (`formats/scene.md`), as read: every key optional where the format
 //! gives a default, unknown keys refused; and keyed values taken at a frame.
 
+use crate::mesh::animation::{ClipRef, PastEnd, Pose};
 use crate::render::medium::Lookup;
 use crate::render::settings::Footprint;
 use serde::Deserialize;
@@ -192,6 +193,83 @@ pub struct MeshDesc {
     pub kd: Option<f64>,
     pub ks: Option<f64>,
     pub shininess: Option<f64>,
+    /// A glTF mesh posed per frame (`Motion`).
+    pub animation: Option<ClipKey>,
+    pub fps: Option<f64>,
+    #[serde(rename = "loop")]
+    pub looping: Option<bool>,
+}
+
+/// An animation clip as a scene names it: `animation = "Walk"` or `animation = 0`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(untagged)]
+pub enum ClipKey {
+    Index(usize),
+    Name(String),
+}
+
+/// A glTF base posed per frame: `animation` (a clip's name or index), `fps` (default 24) and
+/// `loop` (default false: past the clip's end its last pose holds). Frame F (`--frame`, 1
+/// without one) is at `(F - 1) / fps` seconds.
+pub struct Motion<'a> {
+    pub animation: &'a Option<ClipKey>,
+    pub fps: Option<f64>,
+    pub looping: Option<bool>,
+}
+
+impl MeshDesc {
+    pub fn motion(&self) -> Motion<'_> {
+        Motion {
+            animation: &self.animation,
+            fps: self.fps,
+            looping: self.looping,
+        }
+    }
+}
+
+impl TexelDesc {
+    pub fn motion(&self) -> Motion<'_> {
+        Motion {
+            animation: &self.animation,
+            fps: self.fps,
+            looping: self.looping,
+        }
+    }
+}
+
+impl Motion<'_> {
+    /// The pose at `frame` (1 without one); `None` without an animation. `fps` must be a
+    /// positive number, frames count from 1, and `fps` and `loop` need `animation`.
+    pub fn pose(&self, frame: Option<i64>) -> std::result::Result<Option<Pose>, String> {
+        let Some(animation) = self.animation else {
+            if self.fps.is_some() || self.looping.is_some() {
+                return Err("`fps` and `loop` pose an animation: name it with `animation`".into());
+            }
+            return Ok(None);
+        };
+        let fps = self.fps.unwrap_or(24.0);
+        if !(fps.is_finite() && fps > 0.0) {
+            return Err(format!("fps = {fps}: expected frames per second above 0"));
+        }
+        let frame = frame.unwrap_or(1);
+        if frame < 1 {
+            return Err(format!(
+                "frame {frame}: an animated mesh's frames count from 1 (frame 1 is time 0)"
+            ));
+        }
+        Ok(Some(Pose {
+            clip: Some(match animation {
+                ClipKey::Index(i) => ClipRef::Index(*i),
+                ClipKey::Name(n) => ClipRef::parse(n),
+            }),
+            time: (frame - 1) as f64 / fps,
+            past_end: if self.looping.unwrap_or(false) {
+                PastEnd::Wrap
+            } else {
+                PastEnd::Hold
+            },
+        }))
+    }
 }
 
 #[derive(Debug, Deserialize)]
@@ -224,6 +302,11 @@ pub struct TexelDesc {
     /// `"base"`: the texel's albedo times the base's colour under each point (`"none"`, the
     /// default: the texel's own).
     pub tint: Option<String>,
+    /// With `mesh`: the base posed per frame (`Motion`).
+    pub animation: Option<ClipKey>,
+    pub fps: Option<f64>,
+    #[serde(rename = "loop")]
+    pub looping: Option<bool>,
     /// `"uv"` (default): `tiles` per unit of the mesh's UVs; `"patch"`: whole tiles per patch.
     pub placement: Option<crate::map::Placement>,
     /// Render the base surface under the shells as opaque geometry (default true).

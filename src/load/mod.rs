@@ -632,7 +632,12 @@ fn opaque_meshes(
     let mut looks = Looks::default();
     for (i, m) in descs.iter().enumerate() {
         let path = source.resolve(&m.path)?;
-        let mesh = crate::mesh::load(&path)?;
+        let pose = m
+            .motion()
+            .pose(source.frame)
+            .map_err(|why| at.error("mesh", Some(i), format!("mesh {i}: {why}")))?;
+        let mesh = load_mesh(&path, pose.as_ref())
+            .map_err(|e| posed_error(e, &pose, |why| at.error("mesh", Some(i), why)))?;
         files.extend(mesh.files.iter().cloned());
         let keep = match (&m.material, &m.node) {
             (None, None) => None,
@@ -722,6 +727,30 @@ fn add_opaque(
     }
 }
 
+/// An error of a posed mesh's load at its table's line (the file's own place inside the
+/// message): the table's `animation` or `fps` is the likely culprit. Unposed, as it came.
+fn posed_error(
+    e: Error,
+    pose: &Option<crate::mesh::animation::Pose>,
+    at_table: impl Fn(String) -> Error,
+) -> Error {
+    match (pose, &e) {
+        (Some(_), Error::Input { .. }) => at_table(e.to_string()),
+        _ => e,
+    }
+}
+
+/// A scene's mesh: as the file has it, or posed.
+fn load_mesh(
+    path: &Path,
+    pose: Option<&crate::mesh::animation::Pose>,
+) -> Result<crate::mesh::Mesh> {
+    match pose {
+        Some(p) => crate::mesh::load_posed(path, p),
+        None => crate::mesh::load(path),
+    }
+}
+
 /// The faces of one base mesh that `[[texel]]` tables with `material` or `node` claimed: what
 /// is left of it renders opaque.
 struct Claimed {
@@ -805,6 +834,11 @@ fn texel_surface(
                 "`material` and `node` pick faces of a `mesh` (a patch set was mapped already: `vtex map --material`)".into(),
             ));
         }
+        if t.animation.is_some() {
+            return Err(where_(
+                "`animation` poses a `mesh` (a patch set was mapped in one pose: `vtex map --animation`)".into(),
+            ));
+        }
         let (patches, texel) = patch_set(&source.resolve(p)?, files)?;
         return Ok((live(&patches), texel, None));
     }
@@ -842,10 +876,11 @@ fn texel_surface(
     };
     options.check().map_err(|e| where_(e.to_string()))?;
     let path = source.resolve(m)?;
-    // A mesh another table claimed faces of is read once.
+    let pose = t.motion().pose(source.frame).map_err(where_)?;
+    // A mesh another table claimed faces of is read once (in that table's pose).
     let mut mesh = match claims.get(&path) {
         Some(claim) => claim.mesh.clone(),
-        None => crate::mesh::load(&path)?,
+        None => load_mesh(&path, pose.as_ref()).map_err(|e| posed_error(e, &pose, where_))?,
     };
     files.extend(mesh.files.iter().cloned());
     if t.material.is_some() || t.node.is_some() {

@@ -10,7 +10,7 @@
 //! finiteness, increasing key times) before it is read, and read here byte by byte rather than
 //! through the gltf crate's readers.
 
-use super::gltf_import::check_accessor;
+use super::accessor::read_accessor;
 use crate::error::{Error, Result};
 use glam::{DMat4, DQuat, DVec3};
 use gltf::animation::{Interpolation, Property};
@@ -34,13 +34,23 @@ impl ClipRef {
 }
 
 /// The pose to place a glTF file's meshes in: a clip (or none: the file's rest pose, skins and
-/// default morph weights applied) at `time` seconds, wrapping past the clip's end when
-/// `looping`, else holding its last pose.
+/// default morph weights applied) at `time` seconds, and what a time past the clip's end means.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pose {
     pub clip: Option<ClipRef>,
     pub time: f64,
-    pub looping: bool,
+    pub past_end: PastEnd,
+}
+
+/// What a time past a clip's end gives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PastEnd {
+    /// An error: the time was asked for, and the clip does not reach it (`vtex map --time`).
+    Refuse,
+    /// The clip loops: the time wraps (`loop = true`, `--loop`).
+    Wrap,
+    /// The clip's last pose (a scene's frames past a clip that does not loop).
+    Hold,
 }
 
 impl Pose {
@@ -49,7 +59,7 @@ impl Pose {
         Pose {
             clip: None,
             time: 0.0,
-            looping: false,
+            past_end: PastEnd::Refuse,
         }
     }
 }
@@ -217,11 +227,11 @@ pub fn clip_time(path: &Path, clip: &Clip, pose: &Pose) -> Result<f64> {
     if t <= clip.end {
         return Ok(t);
     }
-    if pose.looping && clip.end > 0.0 {
-        return Ok(t.rem_euclid(clip.end));
-    }
-    if pose.looping {
-        return Ok(0.0);
+    match pose.past_end {
+        PastEnd::Wrap if clip.end > 0.0 => return Ok(t.rem_euclid(clip.end)),
+        PastEnd::Wrap => return Ok(0.0),
+        PastEnd::Hold => return Ok(clip.end),
+        PastEnd::Refuse => {}
     }
     Err(Error::input(
         path,
@@ -235,7 +245,8 @@ pub fn clip_time(path: &Path, clip: &Clip, pose: &Pose) -> Result<f64> {
 
 /// Every node's local matrix and morph weights at `pose`. Nodes no channel drives keep their
 /// own matrix (exactly as the static import reads it); driven ones are `T * R * S` from their
-/// own values with the driven ones replaced.
+/// own values with the driven ones replaced, stored as f32 and composed as the static import
+/// composes a node's TRS: so a pose is exactly the file with those values written in.
 pub(super) fn node_pose(
     path: &Path,
     doc: &gltf::Document,
@@ -295,9 +306,16 @@ pub(super) fn node_pose(
     }
     let local = doc
         .nodes()
-        .map(|n| match trs[n.index()] {
-            Some((t, r, s)) => DMat4::from_scale_rotation_translation(s, r, t),
-            None => DMat4::from_cols_array_2d(&n.transform().matrix().map(|c| c.map(f64::from))),
+        .map(|n| {
+            let transform = match trs[n.index()] {
+                Some((t, r, s)) => gltf::scene::Transform::Decomposed {
+                    translation: t.as_vec3().to_array(),
+                    rotation: r.as_quat().to_array(),
+                    scale: s.as_vec3().to_array(),
+                },
+                None => n.transform(),
+            };
+            DMat4::from_cols_array_2d(&transform.matrix().map(|c| c.map(f64::from)))
         })
         .collect();
     Ok(NodePose { local, weights })
@@ -390,59 +408,6 @@ fn read_keys(path: &Path, c: &gltf::animation::Channel, buffers: &[Vec<u8>]) -> 
     })
 }
 
-/// The components of every element of accessor `a`, checked (bounds, finiteness) and decoded:
-/// floats as they are, normalized integers to `[0, 1]` or `[-1, 1]` as glTF 2.0 section 3.11
-/// maps them, other integers as their values.
-pub(super) fn read_accessor(
-    path: &Path,
-    place: &str,
-    a: &gltf::Accessor,
-    buffers: &[Vec<u8>],
-) -> Result<Vec<f64>> {
-    use gltf::accessor::DataType as T;
-    check_accessor(path, place, a, buffers)?;
-    let view = a
-        .view()
-        .expect("check_accessor refuses an accessor without a view");
-    let buffer = &buffers[view.buffer().index()];
-    let size = a.size();
-    let stride = view.stride().unwrap_or(size);
-    let start = view.offset() + a.offset();
-    let comps = a.dimensions().multiplicity();
-    let bytes = a.data_type().size();
-    let normalized = a.normalized();
-    let mut out = Vec::with_capacity(a.count() * comps);
-    for i in 0..a.count() {
-        let e = start + i * stride;
-        for c in 0..comps {
-            let b = &buffer[e + c * bytes..e + (c + 1) * bytes];
-            let v = match a.data_type() {
-                T::F32 => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-                T::U8 if normalized => f64::from(b[0]) / 255.0,
-                T::U8 => f64::from(b[0]),
-                T::I8 if normalized => (f64::from(b[0] as i8) / 127.0).max(-1.0),
-                T::I8 => f64::from(b[0] as i8),
-                T::U16 if normalized => f64::from(u16::from_le_bytes([b[0], b[1]])) / 65535.0,
-                T::U16 => f64::from(u16::from_le_bytes([b[0], b[1]])),
-                T::I16 if normalized => {
-                    (f64::from(i16::from_le_bytes([b[0], b[1]])) / 32767.0).max(-1.0)
-                }
-                T::I16 => f64::from(i16::from_le_bytes([b[0], b[1]])),
-                T::U32 => f64::from(u32::from_le_bytes([b[0], b[1], b[2], b[3]])),
-            };
-            if !v.is_finite() {
-                return Err(Error::input(
-                    path,
-                    Some(&format!("{place}, accessor {}", a.index())),
-                    format!("element {i} is not finite"),
-                ));
-            }
-            out.push(v);
-        }
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -514,22 +479,23 @@ mod tests {
             end: 2.0,
         };
         let p = Path::new("a.glb");
-        let at = |time: f64, looping: bool| {
+        let at = |time: f64, past_end: PastEnd| {
             clip_time(
                 p,
                 &clip,
                 &Pose {
                     clip: Some(ClipRef::Index(0)),
                     time,
-                    looping,
+                    past_end,
                 },
             )
         };
-        assert_eq!(at(1.5, false).unwrap(), 1.5);
-        assert_eq!(at(2.0, false).unwrap(), 2.0);
-        assert!((at(5.5, true).unwrap() - 1.5).abs() < 1e-12);
-        let e = at(2.5, false).unwrap_err().to_string();
+        assert_eq!(at(1.5, PastEnd::Refuse).unwrap(), 1.5);
+        assert_eq!(at(2.0, PastEnd::Refuse).unwrap(), 2.0);
+        assert!((at(5.5, PastEnd::Wrap).unwrap() - 1.5).abs() < 1e-12);
+        assert_eq!(at(5.5, PastEnd::Hold).unwrap(), 2.0);
+        let e = at(2.5, PastEnd::Refuse).unwrap_err().to_string();
         assert!(e.contains("past the end"), "{e}");
-        assert!(at(-0.1, true).is_err());
+        assert!(at(-0.1, PastEnd::Wrap).is_err());
     }
 }

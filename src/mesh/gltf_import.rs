@@ -7,6 +7,7 @@
 //! Every accessor is bounds-checked here before the gltf crate reads it, because its readers
 //! index slices with unchecked arithmetic on counts from the file.
 
+use super::accessor::{check_accessor, read_accessor};
 use super::animation::{self, Pose};
 use super::texture::{self, Image, Texture, Wrap};
 use super::{AlphaMode, Corner, Material, Mesh, NONE};
@@ -330,52 +331,6 @@ fn check_kind(path: &Path, place: &str, kind: Kind, a: &gltf::Accessor) -> Resul
     ))
 }
 
-/// Check that an accessor's elements lie inside its view and the view inside its buffer.
-pub(super) fn check_accessor(
-    path: &Path,
-    place: &str,
-    a: &gltf::Accessor,
-    buffers: &[Vec<u8>],
-) -> Result<()> {
-    let bad =
-        |why: String| Error::input(path, Some(&format!("{place}, accessor {}", a.index())), why);
-    if a.sparse().is_some() {
-        return Err(bad("sparse accessors are not supported".into()));
-    }
-    let Some(view) = a.view() else {
-        return Err(bad("accessor has no buffer view".into()));
-    };
-    if a.count() == 0 {
-        return Err(bad("accessor has count 0".into()));
-    }
-    let size = a.size();
-    let stride = view.stride().unwrap_or(size);
-    if stride < size {
-        return Err(bad(format!(
-            "byteStride {stride} is smaller than the element size {size}"
-        )));
-    }
-    let end = (a.count() - 1)
-        .checked_mul(stride)
-        .and_then(|x| x.checked_add(size))
-        .and_then(|x| x.checked_add(a.offset()));
-    let buffer_len = buffers
-        .get(view.buffer().index())
-        .map(|b| b.len())
-        .unwrap_or(0);
-    let view_end = view.offset().checked_add(view.length());
-    match (end, view_end) {
-        (Some(end), Some(view_end)) if end <= view.length() && view_end <= buffer_len => Ok(()),
-        _ => Err(bad(format!(
-            "{} elements of {size} bytes (stride {stride}) at offset {} overrun buffer view {} ({} bytes)",
-            a.count(),
-            a.offset(),
-            view.index(),
-            view.length()
-        ))),
-    }
-}
-
 /// How a posed node deforms its mesh: its morph weights, and for a skinned node its joint
 /// matrices (each joint's world matrix times its inverse bind matrix).
 struct Deform<'a> {
@@ -407,7 +362,7 @@ fn joint_matrices(
                     ),
                 ));
             }
-            let v = animation::read_accessor(path, &place, &a, buffers)?;
+            let v = read_accessor(path, &place, &a, buffers)?;
             if v.len() != 16 * joints.len() {
                 return Err(Error::input(
                     path,
@@ -566,7 +521,7 @@ fn deformed(
                 a.data_type()
             )));
         }
-        let v = animation::read_accessor(path, place, &a, buffers)?;
+        let v = read_accessor(path, place, &a, buffers)?;
         if v.len() != 3 * n {
             return Err(bad(format!(
                 "morph target {what} has {} elements; POSITION has {n}",
@@ -638,8 +593,8 @@ fn deformed(
                 wa.data_type()
             )));
         }
-        let js = animation::read_accessor(path, place, &ja, buffers)?;
-        let ws = animation::read_accessor(path, place, &wa, buffers)?;
+        let js = read_accessor(path, place, &ja, buffers)?;
+        let ws = read_accessor(path, place, &wa, buffers)?;
         if js.len() != 4 * n || ws.len() != 4 * n {
             return Err(bad(format!(
                 "JOINTS_{set} and WEIGHTS_{set} must have one element per vertex ({n})"

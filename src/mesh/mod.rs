@@ -6,6 +6,7 @@
 //! accessor / node (glTF); non-finite coordinates are refused. This module does no terminal I/O:
 //! warnings (skipped points and lines, a missing material library) come back in `Mesh::warnings`.
 
+mod accessor;
 pub mod animation;
 mod decode;
 mod gltf_import;

@@ -3,7 +3,7 @@
 //! through vtex's importer.
 use super::*;
 use glam::{DMat4, DQuat, DVec3};
-use vtex::mesh::animation::{ClipRef, Pose};
+use vtex::mesh::animation::{ClipRef, PastEnd, Pose};
 
 /// A glTF file as this test reads it: its JSON and its buffers.
 struct File {
@@ -203,7 +203,11 @@ fn posed(name: &str, clip: Option<usize>, time: f64, looping: bool) -> vtex::mes
         &Pose {
             clip: clip.map(ClipRef::Index),
             time,
-            looping,
+            past_end: if looping {
+                PastEnd::Wrap
+            } else {
+                PastEnd::Refuse
+            },
         },
     )
     .expect("poses")
@@ -407,4 +411,222 @@ fn bad_poses_are_refused_with_their_place() {
     assert!(!d.join("p.vpatch").exists());
     let out = map(&["--animation", "0", "--time", "9", "--loop"]);
     assert!(out.status.success(), "{}", stderr(&out));
+}
+
+/// A GLB of `json` with `bin` as its one buffer (chunks padded to 4 bytes as the format asks).
+fn write_glb(path: &Path, json: &Value, bin: &[u8]) {
+    let mut j = serde_json::to_vec(json).unwrap();
+    while !j.len().is_multiple_of(4) {
+        j.push(b' ');
+    }
+    let mut b = bin.to_vec();
+    while !b.len().is_multiple_of(4) {
+        b.push(0);
+    }
+    let mut out = Vec::new();
+    out.extend_from_slice(b"glTF");
+    out.extend_from_slice(&2u32.to_le_bytes());
+    out.extend_from_slice(&((12 + 8 + j.len() + 8 + b.len()) as u32).to_le_bytes());
+    out.extend_from_slice(&(j.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"JSON");
+    out.extend_from_slice(&j);
+    out.extend_from_slice(&(b.len() as u32).to_le_bytes());
+    out.extend_from_slice(b"BIN\0");
+    out.extend_from_slice(&b);
+    std::fs::write(path, out).unwrap();
+}
+
+/// BoxAnimated at a frame renders byte for byte as the same file with the clip's values at
+/// that time written into its nodes (translation and rotation, interpolated here from the
+/// file's keys and stored as the f32 a file holds) and its animation removed.
+#[test]
+fn box_animated_at_a_frame_renders_as_the_static_file_with_its_node_values_written_out() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let f = read_gltf("BoxAnimated.glb");
+    // Frame 46 at 24 fps: 1.875 s, half-way through the lid's turn and the box's rise.
+    let (frame, time) = (46, 45.0 / 24.0);
+    let mut json = f.json.clone();
+    for channel in f.json["animations"][0]["channels"].as_array().unwrap() {
+        let sampler =
+            &f.json["animations"][0]["samplers"][channel["sampler"].as_u64().unwrap() as usize];
+        let (times, values) = (
+            f.accessor(sampler["input"].as_u64().unwrap() as usize),
+            f.accessor(sampler["output"].as_u64().unwrap() as usize),
+        );
+        let property = channel["target"]["path"].as_str().unwrap();
+        let v = keyed(&times, &values, time, property == "rotation");
+        let node = channel["target"]["node"].as_u64().unwrap() as usize;
+        json["nodes"][node][property] =
+            serde_json::json!(v.iter().map(|&x| x as f32).collect::<Vec<_>>());
+    }
+    json.as_object_mut().unwrap().remove("animations");
+    write_glb(&d.join("static.glb"), &json, &f.buffers[0]);
+    let scene = |mesh: &str, extra: &str| {
+        format!(
+            "[camera]\neye = [4.0, -5.0, 4.0]\ntarget = [0.0, 0.0, 1.0]\nup = [0.0, 0.0, 1.0]\nwidth = 64\nheight = 64\n[[light]]\nkind = \"directional\"\ndirection = [-0.4, 0.3, -1.0]\n[[mesh]]\npath = \"{mesh}\"\n{extra}"
+        )
+    };
+    std::fs::write(
+        d.join("animated.toml"),
+        scene(
+            &asset("BoxAnimated.glb").display().to_string(),
+            "animation = 0\nfps = 24\n",
+        ),
+    )
+    .unwrap();
+    std::fs::write(d.join("static.toml"), scene("static.glb", "")).unwrap();
+    let frame = frame.to_string();
+    for name in ["animated", "static"] {
+        let out = vtex(
+            d,
+            &[
+                "render",
+                &format!("{name}.toml"),
+                "-o",
+                &format!("{name}.png"),
+                "--frame",
+                &frame,
+            ],
+        );
+        assert!(out.status.success(), "{name}: {}", stderr(&out));
+    }
+    let (a, s) = (
+        std::fs::read(d.join("animated.png")).unwrap(),
+        std::fs::read(d.join("static.png")).unwrap(),
+    );
+    assert!(a == s, "the animated frame and the written-out file differ");
+    // And the frame is not the rest pose: frame 1 renders otherwise.
+    let out = vtex(
+        d,
+        &["render", "animated.toml", "-o", "first.png", "--frame", "1"],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        std::fs::read(d.join("first.png")).unwrap() != a,
+        "the clip moves the box"
+    );
+}
+
+/// A scene's animation keys are checked with their place.
+#[test]
+fn bad_scene_motion_keys_are_refused_by_line() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let mesh = asset("BoxAnimated.glb").display().to_string();
+    let base = "[camera]\neye = [4.0, -5.0, 4.0]\ntarget = [0.0, 0.0, 1.0]\n[[light]]\nkind = \"directional\"\ndirection = [0.0, 0.0, -1.0]\n";
+    for (keys, needle) in [
+        ("animation = \"Walk\"\n", "s.toml:7: "),
+        ("animation = \"Walk\"\n", "animation Walk does not exist"),
+        ("animation = 0\nfps = 0\n", "s.toml:7: mesh 0: fps = 0"),
+        ("fps = 30\n", "name it with `animation`"),
+        (
+            "animation = 3\n",
+            "animation 3 does not exist; the file has 0 (unnamed)",
+        ),
+    ] {
+        render_refused(
+            d,
+            &format!("{base}[[mesh]]\npath = \"{mesh}\"\n{keys}"),
+            needle,
+        );
+    }
+    // Frames count from 1.
+    std::fs::write(
+        d.join("s.toml"),
+        format!("{base}[[mesh]]\npath = \"{mesh}\"\nanimation = 0\n"),
+    )
+    .unwrap();
+    assert_refused(
+        &vtex(d, &["render", "s.toml", "-o", "x.png", "--frame", "0"]),
+        "frames count from 1",
+    );
+}
+
+/// A posed frame's patch set is the posed mesh's: each patch corner is a point of its input
+/// face in the pose (a vertex, an edge's midpoint or the face's centroid, as formats/vpatch.md
+/// defines the split), its normal the posed mesh's normal there (the file's vertex normals,
+/// skinned; interpolated to midpoints and centroids), and its top the corner plus height times
+/// that normal. RiggedSimple's cylinder bent by its clip, mapped by `vtex map --animation`.
+#[test]
+fn a_posed_frames_patch_corners_are_the_posed_mesh_plus_height_times_its_normal() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let texel = bake_lawn(d, "8", &[]);
+    let base = asset("RiggedSimple.glb");
+    let out = vtex(
+        d,
+        &[
+            "map",
+            base.to_str().unwrap(),
+            "--texel",
+            texel.to_str().unwrap(),
+            "-o",
+            "bent.vpatch",
+            "--height",
+            "0.25",
+            "--animation",
+            "0",
+            "--time",
+            "1.0",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let bytes = std::fs::read(d.join("bent.vpatch")).unwrap();
+    let set = vtex::format::vpatch::decode(&d.join("bent.vpatch"), &bytes).expect("decodes");
+    let mesh = posed("RiggedSimple.glb", Some(0), 1.0, false);
+    let rest = posed("RiggedSimple.glb", None, 0.0, false);
+    let (mut vertices, mut split, mut moved) = (0, 0, 0.0f64);
+    for (k, p) in set.patches.patches.iter().enumerate() {
+        let face = &mesh.faces[set.patches.faces[k] as usize];
+        let corners = &mesh.corners[face.first as usize..(face.first + face.count) as usize];
+        let pos = |c: &vtex::mesh::Corner| mesh.positions[c.position as usize].as_dvec3();
+        let nrm = |c: &vtex::mesh::Corner| mesh.normals[c.normal as usize].as_dvec3().normalize();
+        let n = corners.len();
+        // The candidates: vertices, edge midpoints, the centroid, each with its normal.
+        let mut points: Vec<(DVec3, DVec3)> = corners.iter().map(|c| (pos(c), nrm(c))).collect();
+        for i in 0..n {
+            let (a, b) = (&corners[i], &corners[(i + 1) % n]);
+            points.push(((pos(a) + pos(b)) * 0.5, (nrm(a) + nrm(b)).normalize()));
+        }
+        let centre = corners.iter().map(pos).sum::<DVec3>() / n as f64;
+        let centre_n = corners.iter().map(nrm).sum::<DVec3>().normalize();
+        points.push((centre, centre_n));
+        for j in 0..4 {
+            let (idx, &(q, m)) = points
+                .iter()
+                .enumerate()
+                .min_by(|a, b| {
+                    let d = |x: &(DVec3, DVec3)| (x.0 - p.p[j]).length();
+                    d(a.1).total_cmp(&d(b.1))
+                })
+                .unwrap();
+            assert!(
+                (q - p.p[j]).length() < 1e-5,
+                "patch {k} corner {j} at {} is no point of its posed face",
+                p.p[j]
+            );
+            assert!(
+                (p.n[j] - m).length() < 1e-5,
+                "patch {k} corner {j}: normal {} but the posed mesh's is {m}",
+                p.n[j]
+            );
+            assert!((p.h[j] - 0.25).abs() < 1e-6);
+            let top = p.p[j] + p.h[j] * p.n[j];
+            assert!((top - (q + 0.25 * m)).length() < 1e-5);
+            if idx < n {
+                vertices += 1;
+            } else {
+                split += 1;
+            }
+        }
+        let r = &rest.faces[set.patches.faces[k] as usize];
+        let c0 = rest.corners[r.first as usize].position as usize;
+        moved = moved.max((rest.positions[c0].as_dvec3() - pos(&corners[0])).length());
+    }
+    assert!(
+        vertices > 0 && split > 0,
+        "{vertices} vertex and {split} split corners"
+    );
+    assert!(moved > 0.1, "the pose moved the base: {moved}");
 }

@@ -200,6 +200,49 @@ pub struct MeshDesc {
     pub looping: Option<bool>,
 }
 
+/// `wind = { direction = [x, y, z], strength = s, wavelength = l, speed = v, gust = g, seed =
+/// n }`: wavelength 1, speed 1, gust 0 and seed 0 unless given.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WindDesc {
+    pub direction: [f64; 3],
+    pub strength: f64,
+    pub wavelength: Option<f64>,
+    pub speed: Option<f64>,
+    pub gust: Option<f64>,
+    pub seed: Option<u64>,
+}
+
+impl WindDesc {
+    pub fn wind(&self) -> crate::map::wind::Wind {
+        crate::map::wind::Wind {
+            direction: glam::DVec3::from_array(self.direction),
+            strength: self.strength,
+            wavelength: self.wavelength.unwrap_or(1.0),
+            speed: self.speed.unwrap_or(1.0),
+            gust: self.gust.unwrap_or(0.0),
+            seed: self.seed.unwrap_or(0),
+        }
+    }
+}
+
+impl TexelDesc {
+    /// The seconds frame `frame` stands for (1 without one), at the table's `fps`.
+    pub fn frame_time(&self, frame: Option<i64>) -> std::result::Result<f64, String> {
+        let fps = self.fps.unwrap_or(24.0);
+        if !(fps.is_finite() && fps > 0.0) {
+            return Err(format!("fps = {fps}: expected frames per second above 0"));
+        }
+        let frame = frame.unwrap_or(1);
+        if frame < 1 {
+            return Err(format!(
+                "frame {frame}: an animated texel's frames count from 1 (frame 1 is time 0)"
+            ));
+        }
+        Ok((frame - 1) as f64 / fps)
+    }
+}
+
 /// An animation clip as a scene names it: `animation = "Walk"` or `animation = 0`.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(untagged)]
@@ -215,6 +258,9 @@ pub struct Motion<'a> {
     pub animation: &'a Option<ClipKey>,
     pub fps: Option<f64>,
     pub looping: Option<bool>,
+    /// Whether something else on the table runs on the frame's time (a wind), so that `fps`
+    /// has a use without an animation.
+    pub timed: bool,
 }
 
 impl MeshDesc {
@@ -223,6 +269,7 @@ impl MeshDesc {
             animation: &self.animation,
             fps: self.fps,
             looping: self.looping,
+            timed: false,
         }
     }
 }
@@ -233,6 +280,7 @@ impl TexelDesc {
             animation: &self.animation,
             fps: self.fps,
             looping: self.looping,
+            timed: self.wind.is_some(),
         }
     }
 }
@@ -242,7 +290,7 @@ impl Motion<'_> {
     /// positive number, frames count from 1, and `fps` and `loop` need `animation`.
     pub fn pose(&self, frame: Option<i64>) -> std::result::Result<Option<Pose>, String> {
         let Some(animation) = self.animation else {
-            if self.fps.is_some() || self.looping.is_some() {
+            if (self.fps.is_some() && !self.timed) || self.looping.is_some() {
                 return Err("`fps` and `loop` pose an animation: name it with `animation`".into());
             }
             return Ok(None);
@@ -302,6 +350,8 @@ pub struct TexelDesc {
     /// `"base"`: the texel's albedo times the base's colour under each point (`"none"`, the
     /// default: the texel's own).
     pub tint: Option<String>,
+    /// The shells leaning in a travelling wind, per frame (`map::wind`; time as `Motion`'s).
+    pub wind: Option<WindDesc>,
     /// With `mesh`: the base posed per frame (`Motion`).
     pub animation: Option<ClipKey>,
     pub fps: Option<f64>,

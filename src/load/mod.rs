@@ -239,7 +239,13 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         });
         let where_ = |why: String| at.error("texel", Some(i), format!("texel {i}: {why}"));
         let found = texel_surface(t, source, &mut files, &mut claims, &mut looks, &where_)?;
-        let (patches, texel, tint) = found;
+        let (mut patches, texel, tint) = found;
+        if let Some(w) = &t.wind {
+            let wind = w.wind();
+            wind.check().map_err(where_)?;
+            let time = t.frame_time(source.frame).map_err(where_)?;
+            wind.bend(&mut patches, time);
+        }
         // A tinted texel's base shows the base's colours, unless `base_color` says otherwise.
         if let (Some(b), Some((tint, _)), None) = (base, &tint, t.base_color) {
             materials[b as usize].look = Some(tint.look);

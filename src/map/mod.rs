@@ -10,6 +10,8 @@
 //! height variation) are seeded by the welded vertex index, so the corners that meet at a vertex
 //! stay together and the shells stay joined. This module reads no files (see `format::vpatch`).
 
+pub mod wind;
+
 use crate::error::Result;
 use crate::math::Rng;
 use crate::mesh::{Mesh, NONE};

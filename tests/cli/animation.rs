@@ -630,3 +630,69 @@ fn a_posed_frames_patch_corners_are_the_posed_mesh_plus_height_times_its_normal(
     );
     assert!(moved > 0.1, "the pose moved the base: {moved}");
 }
+
+/// Wind leans the shells per frame without re-baking: a calm wind (no strength, no gust) is
+/// byte-identical to none; a wind moves the picture from frame to frame; bad values are
+/// refused with the table's line.
+#[test]
+fn wind_sways_the_shells_per_frame_and_a_calm_one_changes_nothing() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let scene = |wind: &str| {
+        format!(
+            "[camera]\neye = [0.5, -0.6, 0.7]\ntarget = [0.5, 0.5, 0.0]\nwidth = 48\nheight = 48\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.4, -1.0]\n{}",
+            on_plane(
+                "lawn.obj",
+                &format!("height = 0.25\ntiles = [2.0, 2.0]\n{wind}")
+            )
+        )
+    };
+    let render = |name: &str, text: &str, frame: &str| {
+        std::fs::write(d.join(format!("{name}.toml")), text).unwrap();
+        let out = vtex(
+            d,
+            &[
+                "render",
+                &format!("{name}.toml"),
+                "-o",
+                &format!("{name}.png"),
+                "--frame",
+                frame,
+            ],
+        );
+        assert!(out.status.success(), "{name}: {}", stderr(&out));
+        std::fs::read(d.join(format!("{name}.png"))).unwrap()
+    };
+    let still = render("still", &scene(""), "5");
+    let calm = render(
+        "calm",
+        &scene("wind = { direction = [1.0, 0.0, 0.0], strength = 0.0, wavelength = 0.5 }\n"),
+        "5",
+    );
+    assert!(still == calm, "a calm wind changed the image");
+    let windy = "wind = { direction = [1.0, 0.2, 0.0], strength = 0.6, wavelength = 0.7, speed = 0.5, gust = 0.2, seed = 3 }\nfps = 12\n";
+    let f1 = render("w1", &scene(windy), "1");
+    let f5 = render("w5", &scene(windy), "5");
+    assert!(f1 != f5, "the wind does not move from frame 1 to 5");
+    assert!(f5 != still, "the wind does not lean the shells");
+    for (keys, needle) in [
+        (
+            "wind = { direction = [0.0, 0.0, 0.0], strength = 0.5 }\n",
+            "wind direction",
+        ),
+        (
+            "wind = { direction = [1.0, 0.0, 0.0], strength = -1.0 }\n",
+            "wind strength = -1",
+        ),
+        (
+            "wind = { direction = [1.0, 0.0, 0.0], strength = 0.5, wavelength = 0.0 }\n",
+            "wind wavelength = 0",
+        ),
+        (
+            "wind = { direction = [1.0, 0.0, 0.0], strenght = 0.5 }\n",
+            "unknown field",
+        ),
+    ] {
+        render_refused(d, &scene(keys), needle);
+    }
+}

@@ -65,7 +65,7 @@ impl Wind {
         let d = self.direction.normalize();
         let l = self.wavelength;
         let wave = 0.5 * (1.0 + (TAU * (x.dot(d) - self.speed * t) / l).sin());
-        let mut rng = Rng::new(self.seed ^ 0x57_494E_44);
+        let mut rng = Rng::new(self.seed ^ 0x5749_4E44);
         let e = rng.unit_vector();
         let (a, b) = (rng.range(0.0, TAU), rng.range(0.0, TAU));
         let g = (TAU * (x.dot(e) - 0.61 * self.speed * t) / (2.3 * l) + a).sin()

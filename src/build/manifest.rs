@@ -81,7 +81,9 @@ pub enum Params {
     /// The scene inline (`None`: the scene is the `scene` input file).
     Render(RenderParams, Option<toml::Table>),
     Compare(CompareParams),
-    Montage,
+    /// Images side by side, or with `fps` the frames of an animated PNG (`fps` in hundredths
+    /// of a frame a second, so the parameters hash as integers).
+    Montage(Option<u32>),
     /// Join render bands (`vtex merge`).
     Merge,
 }
@@ -113,7 +115,8 @@ impl Params {
                 m
             }
             Params::Compare(p) => v(p),
-            Params::Montage | Params::Merge => json!({}),
+            Params::Montage(None) | Params::Merge => json!({}),
+            Params::Montage(Some(fps)) => json!({ "fps_hundredths": fps }),
         }
     }
 }
@@ -432,7 +435,7 @@ fn parse_step(
         Params::Filter(f) => f.options().map(drop),
         Params::Bake(v, f) => v.options().and_then(|_| f.options()).map(drop),
         Params::Map(p) => p.options().map(drop),
-        Params::Render(..) | Params::Compare(_) | Params::Montage | Params::Merge => Ok(()),
+        Params::Render(..) | Params::Compare(_) | Params::Montage(_) | Params::Merge => Ok(()),
     };
     checked.map_err(|e| at(None, e.to_string()))?;
     Ok(Step {
@@ -682,16 +685,36 @@ fn step_params(
             Params::Compare(CompareParams::deserialize(params_of(t)?).map_err(bad_key)?)
         }
         Kind::Montage | Kind::Merge => {
-            if let Some(k) = t.keys().next() {
-                return Err(at(
-                    Some(k),
-                    format!("unknown field `{k}`, expected `inputs` or `output`"),
-                ));
+            let mut fps = None;
+            for (k, v) in t.iter() {
+                let rate = v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
+                match (kind, k.as_str(), rate) {
+                    (Kind::Montage, "fps", Some(r)) if (0.01..=600.0).contains(&r) => {
+                        fps = Some((r * 100.0).round() as u32);
+                    }
+                    (Kind::Montage, "fps", _) => {
+                        return Err(at(
+                            Some(k),
+                            format!("fps = {v}: expected frames a second from 0.01 to 600"),
+                        ));
+                    }
+                    _ => {
+                        let expected = if kind == Kind::Montage {
+                            "`inputs`, `output` or `fps`"
+                        } else {
+                            "`inputs` or `output`"
+                        };
+                        return Err(at(
+                            Some(k),
+                            format!("unknown field `{k}`, expected {expected}"),
+                        ));
+                    }
+                }
             }
             if kind == Kind::Merge {
                 Params::Merge
             } else {
-                Params::Montage
+                Params::Montage(fps)
             }
         }
     })

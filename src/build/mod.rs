@@ -565,7 +565,7 @@ fn own_reads(
             );
             files.extend(crate::load::named_files(&source)?);
         }
-        Params::Filter(_) | Params::Compare(_) | Params::Montage | Params::Merge => {}
+        Params::Filter(_) | Params::Compare(_) | Params::Montage(_) | Params::Merge => {}
     }
     Ok(files
         .into_iter()
@@ -611,35 +611,69 @@ fn execute(m: &Manifest, index: &BTreeMap<&str, &Step>, step: &Step) -> Result<O
                 .collect();
             crate::steps::merge(&paths, out)
         }
-        Params::Montage => {
+        Params::Montage(fps) => {
             let paths: Vec<PathBuf> = step
                 .inputs
                 .iter()
                 .map(|(_, i)| resolve(m, index, i))
                 .collect();
             let refs: Vec<&Path> = paths.iter().map(|p| p.as_path()).collect();
-            crate::io::check_output(out, "output", crate::steps::IMAGE_EXT, &refs)?;
+            let extensions: &[&str] = if fps.is_some() {
+                &["png"]
+            } else {
+                crate::steps::IMAGE_EXT
+            };
+            crate::io::check_output(out, "output", extensions, &refs)?;
             let images = paths
                 .iter()
                 .map(|p| crate::render::image::read(p))
                 .collect::<Result<Vec<_>>>()?;
-            let image = crate::render::image::montage(&images)?;
-            let bytes = crate::render::image::write(out, &image)?;
+            let (json, line) = match fps {
+                // An animated PNG of the images in order.
+                Some(fps) => {
+                    let bytes = crate::render::image::encode_apng(&images, *fps)?;
+                    crate::io::write_atomic(out, &bytes)?;
+                    let (w, h, rate) = (images[0].width, images[0].height, *fps as f64 / 100.0);
+                    (
+                        json!({
+                            "output": out.display().to_string(),
+                            "frames": paths.len(),
+                            "fps": rate,
+                            "width": w,
+                            "height": h,
+                            "file_bytes": bytes.len(),
+                        }),
+                        format!(
+                            "{}: {} frames at {rate} fps, {w}x{h}",
+                            out.display(),
+                            paths.len()
+                        ),
+                    )
+                }
+                None => {
+                    let image = crate::render::image::montage(&images)?;
+                    let bytes = crate::render::image::write(out, &image)?;
+                    (
+                        json!({
+                            "output": out.display().to_string(),
+                            "images": paths.len(),
+                            "width": image.width,
+                            "height": image.height,
+                            "file_bytes": bytes,
+                        }),
+                        format!(
+                            "{}: {} images side by side, {}x{}",
+                            out.display(),
+                            paths.len(),
+                            image.width,
+                            image.height
+                        ),
+                    )
+                }
+            };
             Ok(Outcome {
-                json: json!({
-                    "output": out.display().to_string(),
-                    "images": paths.len(),
-                    "width": image.width,
-                    "height": image.height,
-                    "file_bytes": bytes,
-                }),
-                line: format!(
-                    "{}: {} images side by side, {}x{}",
-                    out.display(),
-                    paths.len(),
-                    image.width,
-                    image.height
-                ),
+                json,
+                line,
                 warnings: Vec::new(),
                 reads: paths,
                 writes: vec![out.clone()],

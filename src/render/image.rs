@@ -56,6 +56,44 @@ pub fn encode_png(img: &Image) -> Result<Vec<u8>> {
     Ok(out)
 }
 
+/// The bytes of an animated PNG (APNG, 8-bit sRGB) of `frames` in order, each shown for
+/// 100 / `fps_hundredths` seconds, looping forever. Viewers without APNG show the first frame.
+/// The frames must share one size.
+pub fn encode_apng(frames: &[Image], fps_hundredths: u32) -> Result<Vec<u8>> {
+    let Some(first) = frames.first() else {
+        return Err(Error::usage("an animation needs at least one frame"));
+    };
+    if let Some((k, f)) = frames
+        .iter()
+        .enumerate()
+        .find(|(_, f)| (f.width, f.height) != (first.width, first.height))
+    {
+        return Err(Error::usage(format!(
+            "frame {k} is {}x{}; the first is {}x{} (an animation's frames share one size)",
+            f.width, f.height, first.width, first.height
+        )));
+    }
+    let png_error = |e: png::EncodingError| Error::failure(format!("png: {e}"));
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, first.width, first.height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_source_srgb(png::SrgbRenderingIntent::Perceptual);
+        enc.set_compression(png::Compression::High);
+        enc.set_animated(frames.len() as u32, 0)
+            .map_err(png_error)?;
+        let delay = u16::try_from(fps_hundredths.max(1)).unwrap_or(u16::MAX);
+        enc.set_frame_delay(100, delay).map_err(png_error)?;
+        let mut w = enc.write_header().map_err(png_error)?;
+        for f in frames {
+            w.write_image_data(&srgb8(f)).map_err(png_error)?;
+        }
+        w.finish().map_err(png_error)?;
+    }
+    Ok(out)
+}
+
 /// The bytes of a linear f32 RGB OpenEXR (written sequentially, so byte-identical every time):
 /// the band that is the whole image.
 pub fn encode_exr(img: &Image) -> Result<Vec<u8>> {

@@ -412,3 +412,43 @@ fn render_depfile_lists_every_file_read_and_nothing_else() {
         ]
     );
 }
+
+/// A montage with `fps` writes its inputs as the frames of an animated PNG: as many frames as
+/// inputs, each shown 1/fps s, the first (what a viewer without APNG shows, and what a PNG
+/// reader decodes) the first input's pixels; a bad rate is refused at its line.
+#[test]
+fn a_montage_with_fps_is_an_animated_png_of_its_inputs() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    pipeline(d, 8);
+    let text = std::fs::read_to_string(d.join("vtex.toml")).unwrap()
+        + "\n[montage.flip]\ninputs = [\"@lawn_view\", \"@hair_view\", \"@lawn_view\"]\noutput = \"img/flip.png\"\nfps = 2.5\n";
+    std::fs::write(d.join("vtex.toml"), &text).unwrap();
+    build(d, &[]);
+    let bytes = std::fs::read(d.join("img/flip.png")).unwrap();
+    // The chunks: one acTL (frames, plays) and a fcTL per frame with its delay.
+    let (mut at, mut frames, mut delays) = (8, None, Vec::new());
+    while at + 8 <= bytes.len() {
+        let n = u32::from_be_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+        let kind = &bytes[at + 4..at + 8];
+        let body = &bytes[at + 8..at + 8 + n];
+        if kind == b"acTL" {
+            frames = Some(u32::from_be_bytes(body[0..4].try_into().unwrap()));
+        }
+        if kind == b"fcTL" {
+            let num = u16::from_be_bytes(body[20..22].try_into().unwrap());
+            let den = u16::from_be_bytes(body[22..24].try_into().unwrap());
+            delays.push(num as f64 / den as f64);
+        }
+        at += 12 + n;
+    }
+    assert_eq!(frames, Some(3));
+    assert_eq!(delays, vec![0.4; 3]);
+    let first = vtex::render::image::read(&d.join("img/flip.png")).unwrap();
+    let lawn = vtex::render::image::read(&d.join("img/lawn.png")).unwrap();
+    assert_eq!(first.pixels, lawn.pixels);
+    std::fs::write(d.join("vtex.toml"), text.replace("fps = 2.5", "fps = 0")).unwrap();
+    let out = vtex(d, &["build"]);
+    assert_refused(&out, "fps = 0: expected frames a second");
+    assert!(stderr(&out).contains("vtex.toml:"), "{}", stderr(&out));
+}

@@ -55,6 +55,12 @@ pub struct CameraDesc {
     /// set it, held before the first and after the last).
     #[serde(default)]
     pub key: Vec<CameraKey>,
+    /// With `gltf`: the file's nodes posed per frame (`Motion`), so a camera on an animated
+    /// node follows it.
+    pub animation: Option<ClipKey>,
+    pub fps: Option<f64>,
+    #[serde(rename = "loop")]
+    pub looping: Option<bool>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -80,6 +86,11 @@ pub struct LightDesc {
     pub intensity: Option<f64>,
     #[serde(default)]
     pub key: Vec<LightKey>,
+    /// With `gltf`: the file's nodes posed per frame (`Motion`).
+    pub animation: Option<ClipKey>,
+    pub fps: Option<f64>,
+    #[serde(rename = "loop")]
+    pub looping: Option<bool>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -261,6 +272,28 @@ pub struct Motion<'a> {
     /// Whether something else on the table runs on the frame's time (a wind), so that `fps`
     /// has a use without an animation.
     pub timed: bool,
+}
+
+impl CameraDesc {
+    pub fn motion(&self) -> Motion<'_> {
+        Motion {
+            animation: &self.animation,
+            fps: self.fps,
+            looping: self.looping,
+            timed: false,
+        }
+    }
+}
+
+impl LightDesc {
+    pub fn motion(&self) -> Motion<'_> {
+        Motion {
+            animation: &self.animation,
+            fps: self.fps,
+            looping: self.looping,
+            timed: false,
+        }
+    }
 }
 
 impl MeshDesc {

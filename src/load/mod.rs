@@ -188,6 +188,21 @@ pub fn named_files(source: &Source) -> Result<Vec<PathBuf>> {
     for g in gltf_files {
         files.push(rel(g)?);
     }
+    // A posed camera's or light's file reads its buffers too.
+    let posed = desc
+        .camera
+        .gltf
+        .iter()
+        .filter(|_| desc.camera.animation.is_some())
+        .chain(
+            desc.light
+                .iter()
+                .filter(|l| l.animation.is_some())
+                .filter_map(|l| l.gltf.as_ref()),
+        );
+    for g in posed {
+        files.extend(crate::mesh::load(&rel(g)?)?.files);
+    }
     for t in &desc.texel {
         if let Some(p) = &t.patches {
             let file = rel(p)?;
@@ -222,7 +237,10 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
     let mut gltf = GltfFiles::default();
     let (camera, warnings) = camera(&desc.camera, source, &at, &mut gltf)?;
     let lights = lights(&desc.light, source, &at, &mut gltf)?;
-    files.extend(gltf.0.keys().cloned());
+    let mut read = gltf.files;
+    read.sort();
+    read.dedup();
+    files.extend(read);
     let settings = settings(&desc, source.frame, path)?;
     let (mut materials, mut triangles, mut looks) =
         opaque_meshes(&desc.mesh, source, &mut files, &at)?;
@@ -319,17 +337,26 @@ impl Place<'_> {
     }
 }
 
-/// The glTF files a scene's camera and lights read, each read and parsed once.
+/// The glTF files a scene's camera and lights read, each read and parsed once per pose.
 #[derive(Default)]
-struct GltfFiles(std::collections::BTreeMap<PathBuf, crate::mesh::gltf_scene::GltfScene>);
+struct GltfFiles {
+    scenes: std::collections::BTreeMap<(PathBuf, String), crate::mesh::gltf_scene::GltfScene>,
+    /// Every file read: the glTF files, and a posed one's buffers.
+    files: Vec<PathBuf>,
+}
 
 impl GltfFiles {
-    fn read(&mut self, path: &Path) -> Result<&crate::mesh::gltf_scene::GltfScene> {
-        if !self.0.contains_key(path) {
-            let scene = crate::mesh::gltf_scene::load(path)?;
-            self.0.insert(path.to_path_buf(), scene);
+    fn read(
+        &mut self,
+        path: &Path,
+        pose: Option<&crate::mesh::animation::Pose>,
+    ) -> Result<&crate::mesh::gltf_scene::GltfScene> {
+        let key = (path.to_path_buf(), format!("{pose:?}"));
+        if !self.scenes.contains_key(&key) {
+            let scene = crate::mesh::gltf_scene::load_posed(path, pose, &mut self.files)?;
+            self.scenes.insert(key.clone(), scene);
         }
-        Ok(&self.0[path])
+        Ok(&self.scenes[&key])
     }
 }
 
@@ -360,12 +387,23 @@ fn camera(
             ));
         }
         let path = source.resolve(file)?;
-        let found = gltf.read(&path)?;
+        let pose = c
+            .motion()
+            .pose(source.frame)
+            .map_err(|why| at.error("camera", None, format!("camera: {why}")))?;
+        let found = gltf
+            .read(&path, pose.as_ref())
+            .map_err(|e| posed_error(e, &pose, |why| at.error("camera", None, why)))?;
         return gltf_camera(&found.cameras, c, &path, width, height, at);
     }
     if c.name.is_some() || c.index.is_some() {
         return refuse(
             "`name` and `index` pick a camera of a `gltf` file, and none is given".into(),
+        );
+    }
+    if c.animation.is_some() || c.fps.is_some() || c.looping.is_some() {
+        return refuse(
+            "`animation`, `fps` and `loop` pose a `gltf` file's camera, and none is given (keys move a written-out camera: [[camera.key]])".into(),
         );
     }
     let (Some(eye), Some(target)) = (c.eye, c.target) else {
@@ -524,9 +562,20 @@ fn lights(
                 ));
             }
             check_finite(at.path, &format!("light {i}"), &[intensity])?;
-            let found = gltf.read(&source.resolve(file)?)?;
+            let pose = l
+                .motion()
+                .pose(source.frame)
+                .map_err(|why| at.error("light", Some(i), format!("light {i}: {why}")))?;
+            let found = gltf
+                .read(&source.resolve(file)?, pose.as_ref())
+                .map_err(|e| posed_error(e, &pose, |why| at.error("light", Some(i), why)))?;
             lights.extend(found.lights.iter().map(|g| gltf_light(g, intensity)));
             continue;
+        }
+        if l.animation.is_some() || l.fps.is_some() || l.looping.is_some() {
+            return refuse(
+                "`animation`, `fps` and `loop` pose a `gltf` file's lights, and none is given (keys move a written-out light: [[light.key]])".into(),
+            );
         }
         let color = v3(l.color.unwrap_or([1.0; 3]));
         check_finite(

@@ -922,7 +922,7 @@ fn check_expansion(path: &Path, doc: &gltf::Document, roots: &[gltf::Node]) -> R
 /// The bytes of every buffer, loaded here rather than by the gltf crate (whose URI decoding
 /// unwraps): the GLB binary chunk, a base64 `data:` URI, or a file that must lie inside the
 /// asset's own folder tree (no absolute path, no `..` above it) and be a regular file.
-fn load_buffers(
+pub(super) fn load_buffers(
     path: &Path,
     base: &Path,
     gltf: &gltf::Gltf,

@@ -77,9 +77,34 @@ pub struct GltfScene {
 /// angles outside `0 <= inner < outer <= pi/2`, a node matrix that does not keep a view frame)
 /// are refused with their place.
 pub fn parse(path: &Path, bytes: &[u8]) -> Result<GltfScene> {
+    parse_posed(path, bytes, None, &mut Vec::new())
+}
+
+/// `parse` with the nodes in a pose (`animation::Pose`): cameras and lights on animated nodes
+/// follow the clip. The buffers the pose reads join `files`.
+pub fn parse_posed(
+    path: &Path,
+    bytes: &[u8],
+    pose: Option<&super::animation::Pose>,
+    files: &mut Vec<std::path::PathBuf>,
+) -> Result<GltfScene> {
     let gltf = gltf_import::document(path, bytes)?;
+    let posed = match pose {
+        Some(p) => {
+            let base = path.parent().unwrap_or(Path::new("."));
+            let buffers = gltf_import::load_buffers(path, base, &gltf, files)?;
+            Some(super::animation::node_pose(
+                path,
+                &gltf.document,
+                &buffers,
+                p,
+            )?)
+        }
+        None => None,
+    };
+    let locals = posed.as_ref().map(|p| &p.local[..]);
     let mut scene = GltfScene::default();
-    gltf_import::walk(path, &gltf.document, None, |node, world| {
+    gltf_import::walk(path, &gltf.document, locals, |node, world| {
         let node_place = format!("node {}", node.index());
         let frame = |what: &str| -> Result<(DVec3, DVec3, DVec3)> {
             let position = world.transform_point3(DVec3::ZERO);
@@ -192,6 +217,16 @@ pub fn parse(path: &Path, bytes: &[u8]) -> Result<GltfScene> {
 
 /// The cameras and lights of the glTF or GLB file `path`.
 pub fn load(path: &Path) -> Result<GltfScene> {
+    load_posed(path, None, &mut Vec::new())
+}
+
+/// The cameras and lights of the glTF or GLB file `path` in a pose; the files read (the file,
+/// and with a pose its buffers) join `files`.
+pub fn load_posed(
+    path: &Path,
+    pose: Option<&super::animation::Pose>,
+    files: &mut Vec<std::path::PathBuf>,
+) -> Result<GltfScene> {
     match super::MeshFormat::from_path(path)? {
         super::MeshFormat::Gltf | super::MeshFormat::Glb => {}
         super::MeshFormat::Obj => {
@@ -202,7 +237,8 @@ pub fn load(path: &Path) -> Result<GltfScene> {
             ));
         }
     }
-    parse(path, &crate::io::read_input(path)?)
+    files.push(path.to_path_buf());
+    parse_posed(path, &crate::io::read_input(path)?, pose, files)
 }
 
 #[cfg(test)]

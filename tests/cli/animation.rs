@@ -696,3 +696,93 @@ fn wind_sways_the_shells_per_frame_and_a_calm_one_changes_nothing() {
         render_refused(d, &scene(keys), needle);
     }
 }
+
+fn base64_encode(bytes: &[u8]) -> String {
+    const A: &[u8] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::new();
+    for chunk in bytes.chunks(3) {
+        let n = chunk
+            .iter()
+            .enumerate()
+            .fold(0u32, |n, (i, &b)| n | u32::from(b) << (16 - 8 * i));
+        for i in 0..4 {
+            if i <= chunk.len() {
+                out.push(A[(n >> (18 - 6 * i) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+/// Cameras and lights on animated nodes follow the clip: Cameras.gltf with its perspective
+/// camera's node moved linearly from (0.5, 0.5, 3) to (1.5, 0.5, 2) over a second, and a
+/// point light on that node too.
+#[test]
+fn a_gltf_camera_and_light_on_an_animated_node_follow_the_clip() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let mut json = read_gltf("Cameras.gltf").json;
+    let floats: Vec<f32> = vec![0.0, 1.0, 0.5, 0.5, 3.0, 1.5, 0.5, 2.0];
+    let bytes: Vec<u8> = floats.iter().flat_map(|f| f.to_le_bytes()).collect();
+    let b = json["buffers"].as_array().unwrap().len();
+    let (v, a) = (
+        json["bufferViews"].as_array().unwrap().len(),
+        json["accessors"].as_array().unwrap().len(),
+    );
+    json["buffers"]
+        .as_array_mut()
+        .unwrap()
+        .push(serde_json::json!({
+            "byteLength": bytes.len(),
+            "uri": format!("data:application/octet-stream;base64,{}", base64_encode(&bytes)),
+        }));
+    json["bufferViews"].as_array_mut().unwrap().extend([
+        serde_json::json!({ "buffer": b, "byteOffset": 0, "byteLength": 8 }),
+        serde_json::json!({ "buffer": b, "byteOffset": 8, "byteLength": 24 }),
+    ]);
+    json["accessors"].as_array_mut().unwrap().extend([
+        serde_json::json!({ "bufferView": v, "componentType": 5126, "count": 2, "type": "SCALAR", "min": [0.0], "max": [1.0] }),
+        serde_json::json!({ "bufferView": v + 1, "componentType": 5126, "count": 2, "type": "VEC3" }),
+    ]);
+    json["animations"] = serde_json::json!([{
+        "name": "Dolly",
+        "channels": [{ "sampler": 0, "target": { "node": 1, "path": "translation" } }],
+        "samplers": [{ "input": a, "output": a + 1, "interpolation": "LINEAR" }],
+    }]);
+    json["extensionsUsed"] = serde_json::json!(["KHR_lights_punctual"]);
+    json["extensions"] = serde_json::json!({ "KHR_lights_punctual": { "lights": [{ "type": "point", "intensity": 2.0 }] } });
+    json["nodes"][1]["extensions"] = serde_json::json!({ "KHR_lights_punctual": { "light": 0 } });
+    std::fs::write(d.join("dolly.gltf"), serde_json::to_vec(&json).unwrap()).unwrap();
+    std::fs::write(
+        d.join("s.toml"),
+        "[camera]\ngltf = \"dolly.gltf\"\nindex = 0\nanimation = \"Dolly\"\nfps = 10\n[[light]]\ngltf = \"dolly.gltf\"\nanimation = 0\nfps = 10\n",
+    )
+    .unwrap();
+    for (frame, t) in [(1, 0.0), (4, 0.3), (11, 1.0), (30, 1.0)] {
+        let mut source = vtex::load::Source::file(&d.join("s.toml"));
+        source.frame = Some(frame);
+        let scene = vtex::load::load_source(&source).expect("loads").scene;
+        let want = DVec3::new(0.5, 0.5, 3.0).lerp(DVec3::new(1.5, 0.5, 2.0), t);
+        assert!(
+            (scene.camera.eye - want).length() < 1e-6,
+            "frame {frame}: the camera at {} should be at {want}",
+            scene.camera.eye
+        );
+        let light = match scene.lights[0].kind {
+            vtex::render::scene::LightKind::Point(p) => p,
+            _ => panic!("a point light"),
+        };
+        assert!(
+            (light - want).length() < 1e-6,
+            "frame {frame}: light at {light}"
+        );
+    }
+    // Without a `gltf` file the keys have nothing to pose.
+    render_refused(
+        d,
+        "[camera]\neye = [0.0, -1.0, 1.0]\ntarget = [0.0, 0.0, 0.0]\nanimation = 0\n",
+        "pose a `gltf` file's camera",
+    );
+}

@@ -238,6 +238,8 @@ enum BenchWhat {
     Build,
     /// The render cost model behind --max-core-seconds: per-unit costs fitted on half the render scenes, the error of the pilot's estimate on the other half (about 10 minutes on 2 cores at --repeat 1).
     Cost,
+    /// Temporal stability: frame-to-frame flicker of vtex's frames (1 and 16 spp, per-frame and fixed seed) against the converged truth's, on a slow camera move over the lawn and bush fields.
+    Temporal,
 }
 
 #[derive(Args)]
@@ -841,6 +843,7 @@ fn bench(
         BenchWhat::Fidelity => vtex::bench::fidelity(inputs, work, views)?,
         BenchWhat::Build => vtex::bench::build(inputs, work, repeat)?,
         BenchWhat::Cost => vtex::bench::cost(inputs, work, repeat)?,
+        BenchWhat::Temporal => vtex::bench::temporal(inputs, work)?,
     };
     if common.json {
         emit(&serde_json::Value::Array(report.iter().map(|r| r.to_json()).collect()).to_string());

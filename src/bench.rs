@@ -738,6 +738,124 @@ pub fn cost(inputs: &Inputs, dir: &Path, repeat: u32) -> Result<Vec<BenchResult>
     Ok(out)
 }
 
+/// Frames of the temporal-stability measure's slow camera move, and its image size.
+const TEMPORAL_FRAMES: i64 = 8;
+const TEMPORAL_SIZE: u32 = 160;
+/// Samples per pixel of its converged truth frames (`--reference`).
+const TEMPORAL_TRUTH_SPP: u32 = 256;
+
+/// Temporal stability on a slow camera move (a sideways dolly of 2% of the view's distance over
+/// `TEMPORAL_FRAMES` frames, under half a pixel a frame) over the lawn and the bush fields:
+/// per view, the flicker of each sequence, the RMSE between consecutive frames averaged over
+/// the move, for vtex at 1 spp (noise-free: at 1 spp a pixel's sample is its centre, so what
+/// changes is the picture and its aliasing), at 16 spp with the per-frame seed and with one
+/// seed for every frame (`frame_seed = false`), and for the converged truth (`--reference` at
+/// `TEMPORAL_TRUTH_SPP` spp, whose own noise is reported beside: half the RMSE between two
+/// seeds of the first frame, so its flicker holds about 1.4 times that on top of the motion).
+pub fn temporal(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
+    prepare(inputs, dir)?;
+    let soil = [0.2, 0.15, 0.08];
+    let views: [(&str, [f64; 3], [f64; 3], String); 2] = [
+        (
+            "lawn-middle",
+            [2.6, -0.6, 0.9],
+            [2.6, 1.4, 0.0],
+            texel_on("terrain1404.obj", "lawn128.vtex", 0.08, (6.0, 6.0), soil),
+        ),
+        (
+            "bush-middle",
+            [2.5, -1.0, 1.2],
+            [2.5, 3.0, 0.0],
+            texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
+        ),
+    ];
+    let mut out = Vec::new();
+    for (name, eye, target, texel) in views {
+        let distance = (0..3)
+            .map(|k| (target[k] - eye[k]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let end = [eye[0] + 0.02 * distance, eye[1], eye[2]];
+        // `frame_seed` is a top-level key: before the first table.
+        let scene_text = |seeded: bool| {
+            format!(
+                "frame_seed = {seeded}\n{SKY}{}{SUN}{texel}[[camera.key]]\nframe = 1\neye = [{}, {}, {}]\n[[camera.key]]\nframe = {TEMPORAL_FRAMES}\neye = [{}, {}, {}]\n",
+                camera(eye, target, 40.0, TEMPORAL_SIZE),
+                eye[0],
+                eye[1],
+                eye[2],
+                end[0],
+                end[1],
+                end[2]
+            )
+        };
+        let mut flicker = Vec::new();
+        for (what, spp, reference, seeded) in [
+            ("vtex_1spp", 1, false, true),
+            ("vtex_16spp", 16, false, true),
+            ("vtex_16spp_fixed_seed", 16, false, false),
+            ("truth", TEMPORAL_TRUTH_SPP, true, true),
+        ] {
+            let scene = dir.join(format!("temporal-{name}-{what}.toml"));
+            crate::io::write_atomic(&scene, scene_text(seeded).as_bytes())?;
+            let mut frames = Vec::new();
+            for f in 1..=TEMPORAL_FRAMES {
+                let img = dir.join(format!("temporal-{name}-{what}.{f}.exr"));
+                let params = crate::steps::RenderParams {
+                    spp: Some(spp),
+                    reference,
+                    frame: Some(f),
+                    ..Default::default()
+                };
+                render_with(&scene, &img, &params)?;
+                frames.push(crate::render::image::read(&img)?);
+            }
+            let mut sum = 0.0;
+            for k in 1..frames.len() {
+                sum += crate::render::image::compare(&frames[k - 1], &frames[k])?.rmse;
+            }
+            flicker.push((what, sum / (frames.len() - 1) as f64));
+        }
+        // The truth's own noise: frame 1 under two seeds.
+        let reseeded = dir.join(format!("temporal-{name}-truth-b.toml"));
+        crate::io::write_atomic(
+            &reseeded,
+            format!("seed = 77\n{}", scene_text(true)).as_bytes(),
+        )?;
+        let (a, b) = (
+            dir.join(format!("temporal-{name}-truth.1.exr")),
+            dir.join(format!("temporal-{name}-truth-b.1.exr")),
+        );
+        let params = crate::steps::RenderParams {
+            spp: Some(TEMPORAL_TRUTH_SPP),
+            reference: true,
+            frame: Some(1),
+            ..Default::default()
+        };
+        render_with(&reseeded, &b, &params)?;
+        let noise = crate::render::image::compare(
+            &crate::render::image::read(&a)?,
+            &crate::render::image::read(&b)?,
+        )?
+        .rmse
+            / 2.0;
+        let truth = flicker.last().map_or(0.0, |f| f.1);
+        let mut values = Map::new();
+        for (what, f) in &flicker {
+            values.insert(format!("flicker_{what}"), json!(f));
+            if *what != "truth" {
+                values.insert(format!("ratio_{what}"), json!(f / truth.max(1e-12)));
+            }
+        }
+        values.insert("truth_noise".into(), json!(noise));
+        out.push(BenchResult {
+            case: format!("temporal {name}"),
+            values,
+        });
+    }
+    Ok(out)
+}
+
 /// Samples per pixel of the converged reference: two independent halves of this many each.
 const TRUTH_HALF_SPP: u32 = 512;
 /// Sub-pixel camera offsets of the shift-variance measure: a 4 x 4 grid over the pixel, at

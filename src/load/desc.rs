@@ -21,6 +21,9 @@ pub struct SceneFile {
     pub tau: Option<f64>,
     pub spp: Option<u32>,
     pub seed: Option<u64>,
+    /// Whether the frame mixes into the sampling seed (default true: every frame its own
+    /// noise); `false` keeps one seed for every frame, so noise above 1 spp does not flicker.
+    pub frame_seed: Option<bool>,
     pub lod_bias: Option<f64>,
     pub max_level: Option<f64>,
     pub shadow_lod_bias: Option<f64>,

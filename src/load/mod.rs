@@ -654,8 +654,10 @@ fn settings(desc: &SceneFile, frame: Option<i64>, path: &Path) -> Result<RenderS
     let settings = RenderSettings {
         spp: desc.camera.spp.or(desc.spp).unwrap_or(d.spp),
         seed: match frame {
-            Some(f) => seed ^ (f as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-            None => seed,
+            Some(f) if desc.frame_seed.unwrap_or(true) => {
+                seed ^ (f as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            }
+            _ => seed,
         },
         lod_bias: desc.lod_bias.unwrap_or(d.lod_bias),
         max_level: desc.max_level.unwrap_or(d.max_level),

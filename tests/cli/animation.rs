@@ -786,3 +786,30 @@ fn a_gltf_camera_and_light_on_an_animated_node_follow_the_clip() {
         "pose a `gltf` file's camera",
     );
 }
+
+/// `frame_seed = false` keeps one sampling seed for every frame: a still scene renders the same
+/// bytes at every frame above 1 spp, where by default each frame has its own noise.
+#[test]
+fn frame_seed_false_keeps_the_noise_still_from_frame_to_frame() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let body = format!(
+        "[camera]\neye = [0.5, -0.6, 0.7]\ntarget = [0.5, 0.5, 0.0]\nwidth = 24\nheight = 24\nspp = 4\n[[light]]\nkind = \"directional\"\ndirection = [-0.3, 0.4, -1.0]\n{}",
+        on_plane("lawn.obj", "height = 0.25\n")
+    );
+    let frames = |text: &str| -> Vec<Vec<u8>> {
+        std::fs::write(d.join("s.toml"), text).unwrap();
+        ["2", "3"]
+            .iter()
+            .map(|f| {
+                let out = vtex(d, &["render", "s.toml", "-o", "f.exr", "--frame", f]);
+                assert!(out.status.success(), "{}", stderr(&out));
+                std::fs::read(d.join("f.exr")).unwrap()
+            })
+            .collect()
+    };
+    let fixed = frames(&format!("frame_seed = false\n{body}"));
+    assert!(fixed[0] == fixed[1], "one seed, one image");
+    let own = frames(&body);
+    assert!(own[0] != own[1], "each frame its own noise");
+}

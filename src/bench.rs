@@ -751,7 +751,9 @@ const TEMPORAL_TRUTH_SPP: u32 = 256;
 /// changes is the picture and its aliasing), at 16 spp with the per-frame seed and with one
 /// seed for every frame (`frame_seed = false`), and for the converged truth (`--reference` at
 /// `TEMPORAL_TRUTH_SPP` spp, whose own noise is reported beside: half the RMSE between two
-/// seeds of the first frame, so its flicker holds about 1.4 times that on top of the motion).
+/// seeds of the first frame, so its flicker holds about 1.4 times that on top of the motion);
+/// and each sequence's temporal error, the RMS of its frame-to-frame changes minus the truth's
+/// (what it flickers that the truth does not; the truth's noise is in it too).
 pub fn temporal(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
     prepare(inputs, dir)?;
     let soil = [0.2, 0.15, 0.08];
@@ -790,6 +792,7 @@ pub fn temporal(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
             )
         };
         let mut flicker = Vec::new();
+        let mut sequences = Vec::new();
         for (what, spp, reference, seeded) in [
             ("vtex_1spp", 1, false, true),
             ("vtex_16spp", 16, false, true),
@@ -815,7 +818,29 @@ pub fn temporal(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
                 sum += crate::render::image::compare(&frames[k - 1], &frames[k])?.rmse;
             }
             flicker.push((what, sum / (frames.len() - 1) as f64));
+            sequences.push(frames);
         }
+        // Against the truth's own changes: the RMS over pixels and frame pairs of
+        // `(v[k+1] - v[k]) - (t[k+1] - t[k])`, what a sequence flickers that the truth does not.
+        let truth_frames = sequences.last().cloned().unwrap_or_default();
+        let temporal_error = |v: &[crate::render::image::Image]| -> f64 {
+            let (mut se, mut n) = (0.0f64, 0usize);
+            for k in 1..v.len() {
+                let px = v[k].pixels.iter().zip(&v[k - 1].pixels);
+                let tx = truth_frames[k]
+                    .pixels
+                    .iter()
+                    .zip(&truth_frames[k - 1].pixels);
+                for ((a, b), (c, d)) in px.zip(tx) {
+                    for ch in 0..3 {
+                        let e = f64::from(a[ch] - b[ch]) - f64::from(c[ch] - d[ch]);
+                        se += e * e;
+                        n += 1;
+                    }
+                }
+            }
+            (se / n.max(1) as f64).sqrt()
+        };
         // The truth's own noise: frame 1 under two seeds.
         let reseeded = dir.join(format!("temporal-{name}-truth-b.toml"));
         crate::io::write_atomic(
@@ -841,10 +866,14 @@ pub fn temporal(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
             / 2.0;
         let truth = flicker.last().map_or(0.0, |f| f.1);
         let mut values = Map::new();
-        for (what, f) in &flicker {
+        for ((what, f), frames) in flicker.iter().zip(&sequences) {
             values.insert(format!("flicker_{what}"), json!(f));
             if *what != "truth" {
                 values.insert(format!("ratio_{what}"), json!(f / truth.max(1e-12)));
+                values.insert(
+                    format!("temporal_error_{what}"),
+                    json!(temporal_error(frames)),
+                );
             }
         }
         values.insert("truth_noise".into(), json!(noise));

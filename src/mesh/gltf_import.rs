@@ -498,9 +498,7 @@ fn deformed(
     positions: &[[f32; 3]],
     normals: &Option<Vec<[f32; 3]>>,
 ) -> Result<(Vec<DVec3>, Option<Vec<DVec3>>, Vec<bool>)> {
-    use gltf::accessor::{DataType as T, Dimensions as D};
     let n = positions.len();
-    let bad = |why: String| Error::input(path, Some(place), why);
     let mut p: Vec<DVec3> = positions
         .iter()
         .map(|v| DVec3::from_array(v.map(f64::from)))
@@ -510,7 +508,51 @@ fn deformed(
             .map(|v| DVec3::from_array(v.map(f64::from)))
             .collect()
     });
-    // Morph targets: base + sum of weight x delta.
+    morph(
+        path,
+        place,
+        prim,
+        buffers,
+        d.weights,
+        &mut p,
+        nm.as_deref_mut(),
+    )?;
+    let Some(joints) = &d.joints else {
+        let linear = DMat3::from_mat4(*world);
+        let normal_m = linear.inverse().transpose();
+        return Ok((
+            p.iter().map(|q| world.transform_point3(*q)).collect(),
+            nm.map(|ns| ns.iter().map(|q| normal_m * *q).collect()),
+            vec![linear.determinant() < 0.0],
+        ));
+    };
+    let blend = skin_blends(path, place, prim, buffers, joints, n)?;
+    let mut flips = Vec::with_capacity(n);
+    for (v, &m) in blend.iter().enumerate() {
+        p[v] = m.transform_point3(p[v]);
+        let linear = DMat3::from_mat4(m);
+        if let Some(ns) = nm.as_mut() {
+            ns[v] = linear.inverse().transpose() * ns[v];
+        }
+        flips.push(linear.determinant() < 0.0);
+    }
+    Ok((p, nm, flips))
+}
+
+/// Add the morph targets' deltas by their `weights` (glTF 2.0 section 3.7.2.2) to the
+/// positions `p` and, where given, the normals `nm`.
+fn morph(
+    path: &Path,
+    place: &str,
+    prim: &gltf::Primitive,
+    buffers: &[Vec<u8>],
+    weights: &[f64],
+    p: &mut [DVec3],
+    mut nm: Option<&mut [DVec3]>,
+) -> Result<()> {
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    let n = p.len();
+    let bad = |why: String| Error::input(path, Some(place), why);
     let read_vec3s = |a: gltf::Accessor, what: &str| -> Result<Vec<DVec3>> {
         let float = a.data_type() == T::F32 || a.normalized();
         if a.dimensions() != D::Vec3 || !float {
@@ -531,7 +573,7 @@ fn deformed(
         Ok(v.chunks_exact(3).map(DVec3::from_slice).collect())
     };
     for (k, target) in prim.morph_targets().enumerate() {
-        let w = d.weights.get(k).copied().unwrap_or(0.0);
+        let w = weights.get(k).copied().unwrap_or(0.0);
         if w == 0.0 {
             continue;
         }
@@ -540,22 +582,27 @@ fn deformed(
                 *q += w * dq;
             }
         }
-        if let (Some(a), Some(ns)) = (target.normals(), nm.as_mut()) {
+        if let (Some(a), Some(ns)) = (target.normals(), nm.as_deref_mut()) {
             for (q, dq) in ns.iter_mut().zip(read_vec3s(a, "NORMAL")?) {
                 *q += w * dq;
             }
         }
     }
-    let Some(joints) = &d.joints else {
-        let linear = DMat3::from_mat4(*world);
-        let normal_m = linear.inverse().transpose();
-        return Ok((
-            p.iter().map(|q| world.transform_point3(*q)).collect(),
-            nm.map(|ns| ns.iter().map(|q| normal_m * *q).collect()),
-            vec![linear.determinant() < 0.0],
-        ));
-    };
-    // Skinning: each vertex's matrix is the weighted sum of its joints' matrices.
+    Ok(())
+}
+
+/// Each vertex's skinning matrix: the blend `sum w_i J_i` of its joints' matrices over
+/// `JOINTS_0`/`WEIGHTS_0` and `JOINTS_1`/`WEIGHTS_1`, the weights normalised to sum 1.
+fn skin_blends(
+    path: &Path,
+    place: &str,
+    prim: &gltf::Primitive,
+    buffers: &[Vec<u8>],
+    joints: &[DMat4],
+    n: usize,
+) -> Result<Vec<DMat4>> {
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    let bad = |why: String| Error::input(path, Some(place), why);
     let mut blend = vec![DMat4::ZERO; n];
     let mut total = vec![0.0f64; n];
     for set in 0..2u32 {
@@ -618,20 +665,17 @@ fn deformed(
             }
         }
     }
-    let mut flips = Vec::with_capacity(n);
-    for v in 0..n {
-        if total[v] <= 0.0 {
-            return Err(bad(format!("vertex {v} has no joint weight")));
-        }
-        let m = blend[v] * (1.0 / total[v]);
-        p[v] = m.transform_point3(p[v]);
-        let linear = DMat3::from_mat4(m);
-        if let Some(ns) = nm.as_mut() {
-            ns[v] = linear.inverse().transpose() * ns[v];
-        }
-        flips.push(linear.determinant() < 0.0);
-    }
-    Ok((p, nm, flips))
+    blend
+        .iter()
+        .zip(&total)
+        .enumerate()
+        .map(|(v, (m, &t))| {
+            if t <= 0.0 {
+                return Err(bad(format!("vertex {v} has no joint weight")));
+            }
+            Ok(*m * (1.0 / t))
+        })
+        .collect()
 }
 
 /// A primitive's vertex attributes, checked, and its indices (`0..n` where it has none).

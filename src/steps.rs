@@ -487,7 +487,11 @@ pub struct MapParams {
     /// morph targets and node animation applied; the same patches, corners and tiling at every
     /// pose, so the texel stays glued to the surface.
     #[arg(long)]
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "name_or_index"
+    )]
     pub animation: Option<String>,
     /// With --animation: the clip's time in seconds (default 0).
     #[arg(long, allow_hyphen_values = true)]
@@ -501,6 +505,21 @@ pub struct MapParams {
 
 fn is_false(b: &bool) -> bool {
     !*b
+}
+
+/// A clip named by its name or by its index (`animation = "Walk"`, `animation = 0`), kept as
+/// the text `--animation` takes.
+fn name_or_index<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Option<String>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Clip {
+        Index(u64),
+        Name(String),
+    }
+    Ok(Option::<Clip>::deserialize(d)?.map(|c| match c {
+        Clip::Index(i) => i.to_string(),
+        Clip::Name(n) => n,
+    }))
 }
 
 fn is_uv_placement(p: &crate::map::Placement) -> bool {

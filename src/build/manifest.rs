@@ -288,6 +288,17 @@ pub fn parse(text: &str, path: &Path, dir: &Path, out: &Path) -> Result<Manifest
                 for (sub, kind, t) in expand_render(&name, t, &at)? {
                     entries.push((name.clone(), sub, kind, t));
                 }
+            } else if declared_kind == Kind::Map && t.contains_key("frames") {
+                let at = |key: Option<&str>, why: String| {
+                    Error::input(
+                        path,
+                        Some(&line_of(text, "map", &name, key).to_string()),
+                        format!("step {:?}: {why}", crate::text::shown_str(&name)),
+                    )
+                };
+                for (sub, t) in expand_map(&name, t, &at)? {
+                    entries.push((name.clone(), sub, Kind::Map, t));
+                }
             } else {
                 entries.push((name.clone(), name, declared_kind, t));
             }
@@ -825,6 +836,75 @@ fn expand_render(
         }
     }
     Ok(steps)
+}
+
+/// A map table with `frames = "A..B"` (and `fps`, default 24) as one map step per frame,
+/// `NAME-F`, posing the base at `time = (F - 1) / fps` of its `animation`, its output the `#`
+/// pattern numbered.
+fn expand_map(
+    name: &str,
+    mut t: toml::Table,
+    at: &dyn Fn(Option<&str>, String) -> Error,
+) -> Result<Vec<(String, toml::Table)>> {
+    let range = t
+        .remove("frames")
+        .and_then(|v| v.as_str().map(str::to_string))
+        .ok_or_else(|| at(Some("frames"), "`frames` must be a string \"A..B\"".into()))?
+        .parse::<crate::steps::FrameRange>()
+        .map_err(|e| at(Some("frames"), format!("frames {e}")))?;
+    let fps = match t.remove("fps") {
+        None => 24.0,
+        Some(v) => match v.as_float().or_else(|| v.as_integer().map(|i| i as f64)) {
+            Some(f) if f.is_finite() && f > 0.0 => f,
+            _ => {
+                return Err(at(
+                    Some("fps"),
+                    format!("fps = {v}: expected frames a second above 0"),
+                ));
+            }
+        },
+    };
+    if !t.contains_key("animation") {
+        return Err(at(
+            Some("frames"),
+            "`frames` poses the base per frame: name its clip with `animation`".into(),
+        ));
+    }
+    if t.contains_key("time") {
+        return Err(at(Some("time"), "give `frames` or `time`, not both".into()));
+    }
+    if range.first < 1 {
+        return Err(at(
+            Some("frames"),
+            "frames count from 1 (frame 1 is time 0)".into(),
+        ));
+    }
+    let count = (range.last - range.first + 1) as u64;
+    if count > MAX_EXPANDED_STEPS {
+        return Err(at(
+            None,
+            format!("{count} steps from frames, more than {MAX_EXPANDED_STEPS}"),
+        ));
+    }
+    let output = t
+        .get("output")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| at(None, "a map step needs `output`".into()))?
+        .to_string();
+    (range.first..=range.last)
+        .map(|f| {
+            let out = crate::steps::frame_path(Path::new(&output), f).ok_or_else(|| {
+                at(
+                    Some("output"),
+                    "with `frames`, the output needs a run of # for the frame number (out.####.vpatch)".into(),
+                )
+            })?;
+            let mut one = t.clone();
+            one.insert("output".into(), toml::Value::String(out.display().to_string()));
+            one.insert("time".into(), toml::Value::Float((f - 1) as f64 / fps));
+            Ok((format!("{name}-{f}"), one))
+        })
+        .collect()
 }
 
 /// The steps ordered so that each comes after the steps it needs (ties by manifest order), or

@@ -813,3 +813,61 @@ fn frame_seed_false_keeps_the_noise_still_from_frame_to_frame() {
     let own = frames(&body);
     assert!(own[0] != own[1], "each frame its own noise");
 }
+
+/// A map step with `frames` is one map step per frame, each posing the base at `(F - 1) / fps`:
+/// byte for byte what `vtex map --animation --time` writes for that time.
+#[test]
+fn a_map_step_with_frames_maps_each_pose_as_vtex_map_does() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    bake_lawn(d, "8", &[]);
+    let base = asset("RiggedSimple.glb");
+    std::fs::write(
+        d.join("vtex.toml"),
+        format!(
+            "[map.bent]\ninput = \"{}\"\ntexel = \"t.vtex\"\noutput = \"out/bent.##.vpatch\"\nheight = 0.2\nanimation = 0\nframes = \"1..3\"\nfps = 2\n",
+            base.display()
+        ),
+    )
+    .unwrap();
+    let out = vtex(d, &["build"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    for f in 1..=3 {
+        let time = format!("{}", (f - 1) as f64 / 2.0);
+        let alone = format!("alone{f}.vpatch");
+        let o = vtex(
+            d,
+            &[
+                "map",
+                base.to_str().unwrap(),
+                "--texel",
+                "t.vtex",
+                "-o",
+                &alone,
+                "--height",
+                "0.2",
+                "--animation",
+                "0",
+                "--time",
+                &time,
+            ],
+        );
+        assert!(o.status.success(), "{}", stderr(&o));
+        // The texel is named relative to each patch set: put both side by side.
+        let built = std::fs::read(d.join(format!("out/bent.0{f}.vpatch"))).unwrap();
+        let set = vtex::format::vpatch::decode(Path::new("b.vpatch"), &built).unwrap();
+        let alone = vtex::format::vpatch::decode(
+            Path::new("a.vpatch"),
+            &std::fs::read(d.join(&alone)).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(set.patches.patches, alone.patches.patches, "frame {f}");
+    }
+    // Without `animation` the frames have nothing to pose.
+    std::fs::write(
+        d.join("vtex.toml"),
+        "[map.bent]\ninput = \"t.vtex\"\ntexel = \"t.vtex\"\noutput = \"out/b.##.vpatch\"\nheight = 0.2\nframes = \"1..3\"\n",
+    )
+    .unwrap();
+    assert_refused(&vtex(d, &["build"]), "name its clip with `animation`");
+}

@@ -509,7 +509,9 @@ fn is_false(b: &bool) -> bool {
 
 /// A clip named by its name or by its index (`animation = "Walk"`, `animation = 0`), kept as
 /// the text `--animation` takes.
-fn name_or_index<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Option<String>, D::Error> {
+fn name_or_index<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> std::result::Result<Option<String>, D::Error> {
     #[derive(Deserialize)]
     #[serde(untagged)]
     enum Clip {

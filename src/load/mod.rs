@@ -235,7 +235,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
             .map_err(|(table, index, why)| at.error(&table, index, why))?;
     }
     let mut gltf = GltfFiles::default();
-    let (camera, warnings) = camera(&desc.camera, source, &at, &mut gltf)?;
+    let (camera, mut warnings) = camera(&desc.camera, source, &at, &mut gltf)?;
     let lights = lights(&desc.light, source, &at, &mut gltf)?;
     let mut read = gltf.files;
     read.sort();
@@ -257,7 +257,17 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         });
         let where_ = |why: String| at.error("texel", Some(i), format!("texel {i}: {why}"));
         let found = texel_surface(t, source, &mut files, &mut claims, &mut looks, &where_)?;
-        let (mut patches, texel, tint) = found;
+        let (mut patches, texel, tint, folded) = found;
+        // A pose can fold shells a rest pose does not (a bent elbow): say so per frame.
+        if folded > 0 && t.animation.is_some() {
+            warnings.push(format!(
+                "{}: texel {i}: {folded} of {} shells fold over themselves in frame {}'s pose (height {} too large for the bend)",
+                crate::text::shown(path),
+                patches.len(),
+                source.frame.unwrap_or(1),
+                t.height.unwrap_or(0.0)
+            ));
+        }
         if let Some(w) = &t.wind {
             let wind = w.wind();
             wind.check().map_err(where_)?;
@@ -857,7 +867,8 @@ fn patch_set(file: &Path, files: &mut Vec<PathBuf>) -> Result<(Patches, Texel)> 
 
 /// A texel surface as loaded: its live patches, its texel, and its tint with the base UVs at
 /// each live patch's corners (empty where the base has no UVs).
-type TexelSurface = (Vec<Patch>, Texel, Option<(Tint, Vec<[DVec2; 4]>)>);
+/// And how many of the patches fold (mapped here; 0 for a patch set).
+type TexelSurface = (Vec<Patch>, Texel, Option<(Tint, Vec<[DVec2; 4]>)>, usize);
 
 /// One `[[texel]]` table's live patches and texel: a patch set (its texel checked against the
 /// hash it was mapped with), or a base mesh mapped on the fly with a texel read or a sample
@@ -897,7 +908,7 @@ fn texel_surface(
             ));
         }
         let (patches, texel) = patch_set(&source.resolve(p)?, files)?;
-        return Ok((live(&patches), texel, None));
+        return Ok((live(&patches), texel, None, 0));
     }
     let Some(m) = &t.mesh else {
         return Err(where_(
@@ -959,10 +970,10 @@ fn texel_surface(
         None
     };
     let placement = t.placement.unwrap_or_default();
-    let (set, _) = crate::map::build_patches_placed(&mesh, &options, placement)?;
+    let (set, stats) = crate::map::build_patches_placed(&mesh, &options, placement)?;
     // The base UVs of the live patches, for the tint.
     let tint = tint.map(|t| (t, live_of(&set.base_uvs, &set.flags)));
-    Ok((live(&set), texel, tint))
+    Ok((live(&set), texel, tint, stats.folded))
 }
 
 /// The tint a base mesh gives the texel mapped on it (`tint = "base"`): its one material's

@@ -871,3 +871,28 @@ fn a_map_step_with_frames_maps_each_pose_as_vtex_map_does() {
     .unwrap();
     assert_refused(&vtex(d, &["build"]), "name its clip with `animation`");
 }
+
+/// Shells a pose folds are counted and reported per frame, and the frame still renders:
+/// RiggedFigure's hair at height 0.15 folds 6 of its 768 shells at the walk's first frame
+/// (`vtex map --animation 0 --time 0` counts the same), none at 0.9 s.
+#[test]
+fn shells_a_pose_folds_are_reported_per_frame_and_the_frame_renders() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let text = format!(
+        "[camera]\neye = [2.4, 1.3, 2.6]\ntarget = [0.0, 0.72, 0.0]\nup = [0.0, 1.0, 0.0]\nwidth = 24\nheight = 24\n[[light]]\nkind = \"directional\"\ndirection = [-0.4, -0.9, -0.5]\n[[texel]]\nmesh = \"{}\"\nsample = \"{}\"\nresolution = 8\nheight = 0.15\nplacement = \"patch\"\nanimation = 0\nfps = 10\n",
+        asset("RiggedFigure.glb").display(),
+        fixture("samples/hair.obj").display()
+    );
+    std::fs::write(d.join("s.toml"), text).unwrap();
+    let out = vtex(d, &["render", "s.toml", "-o", "f.png", "--frame", "1"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("texel 0: 6 of 768 shells fold over themselves in frame 1's pose"),
+        "{}",
+        stderr(&out)
+    );
+    let out = vtex(d, &["render", "s.toml", "-o", "f.png", "--frame", "10"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("fold"), "{}", stderr(&out));
+}

@@ -285,6 +285,7 @@ pub fn map(inputs: &Inputs, repeat: u32) -> Result<Vec<BenchResult>> {
                 path: "t.vtex".into(),
                 hash: [0; 32],
             },
+            base: None,
         };
         let (encode_seconds, bytes) = best_of(repeat, || encode(&set))?;
         out.push(BenchResult::new(

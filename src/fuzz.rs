@@ -167,8 +167,28 @@ pub fn seeds(fixtures: &Path, target: &str) -> crate::Result<Vec<Vec<u8>>> {
                     path: "t.vtex".into(),
                     hash: [1; 32],
                 },
+                base: None,
             };
-            vec![raw(crate::format::vpatch::encode(&set)?)?]
+            // And a version-2 set with its base's UVs and material (the torus has UVs).
+            let torus = crate::mesh::load(&fixtures.join("bases/torus.obj"))?;
+            let (patches, _) = crate::map::build_patches(&torus, &Default::default())?;
+            let based = crate::format::vpatch::PatchSet {
+                patches,
+                options: Default::default(),
+                texel: set.texel.clone(),
+                base: Some(crate::format::vpatch::BaseRef {
+                    file: crate::format::vpatch::TexelRef {
+                        path: "torus.obj".into(),
+                        hash: [2; 32],
+                    },
+                    material: 0,
+                    lod: 1.5,
+                }),
+            };
+            vec![
+                raw(crate::format::vpatch::encode(&set)?)?,
+                raw(crate::format::vpatch::encode(&based)?)?,
+            ]
         }
         "scene" => vec![
             read("scenes/lawn.toml")?,

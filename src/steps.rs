@@ -827,10 +827,22 @@ pub fn map(input: &Path, texel: &Path, output: &Path, params: &MapParams) -> Res
         mesh.retain_faces(&keep);
     }
     let (patches, stats) = crate::map::build_patches_placed(&mesh, &options, params.placement)?;
+    // A base with UVs at every corner whose mapped faces share one material can tint the
+    // texel later (`tint = "base"` on a `patches` table): its file, material and texture level
+    // go with the patches.
+    let base = match (patches.base_uvs.is_empty(), crate::load::tint_source(&mesh)) {
+        (false, Ok((material, lod))) => Some(crate::format::vpatch::BaseRef {
+            file: crate::format::vpatch::file_ref(input, &crate::io::read_input(input)?, output),
+            material,
+            lod,
+        }),
+        _ => None,
+    };
     let set = crate::format::vpatch::PatchSet {
         patches,
         options,
         texel: texel_ref,
+        base,
     };
     let bytes = crate::format::vpatch::encode(&set)?;
     // What is written must read back: a patch set vtex itself would refuse is never written.
@@ -852,6 +864,7 @@ pub fn map(input: &Path, texel: &Path, output: &Path, params: &MapParams) -> Res
         "folded": stats.folded,
         "degenerate": stats.degenerate,
         "uses_uvs": set.patches.uses_uvs,
+        "base_material": set.base.as_ref().map(|b| b.material),
         "file_bytes": bytes.len(),
         "seconds": seconds,
     });

@@ -10,9 +10,11 @@ use glam::{DVec2, DVec3};
 use std::path::Path;
 
 pub const MAGIC: [u8; 8] = *b"VTEXPTCH";
-/// Version 1 ("patches-1"): the first release.
-pub const VERSION: u32 = 1;
-pub const HISTORY: &str = "1 = patches-1, the first";
+/// Version 2 ("patches-2"): optional sections `BUVS` and `BASE`, the base mesh's own UVs at
+/// each corner and its material, so that a patch set can be tinted by its base. Version 1
+/// ("patches-1", the first release) is still read.
+pub const VERSION: u32 = 2;
+pub const HISTORY: &str = "1 = patches-1, the first; 2 = patches-2, the base's UVs and material";
 pub const FIXED_BYTES: usize = 96;
 
 pub const FLAG_UVS: u32 = 1;
@@ -27,6 +29,8 @@ const TEXCOORDS: [u8; 4] = *b"TEXC";
 const FACES: [u8; 4] = *b"FACE";
 const PATCH_FLAGS: [u8; 4] = *b"FLAG";
 const TEXEL: [u8; 4] = *b"TEXL";
+const BASE_UVS: [u8; 4] = *b"BUVS";
+const BASE: [u8; 4] = *b"BASE";
 
 /// The texel a patch set carries: its path (relative to the patch file's folder where it could
 /// be made so) and the BLAKE3 hash of its bytes.
@@ -36,12 +40,24 @@ pub struct TexelRef {
     pub hash: [u8; 32],
 }
 
-/// A patch set as stored.
+/// The base mesh a patch set was mapped from, for a tint: its file (by path and hash, as the
+/// texel), the one material its mapped faces share (an index into the materials vtex imports
+/// from it), and `log2` of that material's texture texels per world unit over the faces.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BaseRef {
+    pub file: TexelRef,
+    pub material: u32,
+    pub lod: f32,
+}
+
+/// A patch set as stored. `base` and `patches.base_uvs` are written together, where the base
+/// has UVs at every corner and its mapped faces share one material.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PatchSet {
     pub patches: Patches,
     pub options: MapOptions,
     pub texel: TexelRef,
+    pub base: Option<BaseRef>,
 }
 
 /// The bytes of a `.vpatch` file.
@@ -58,6 +74,26 @@ pub fn encode(set: &PatchSet) -> Result<Vec<u8>> {
     let flags = set.patches.flags.clone();
     let mut texel = set.texel.hash.to_vec();
     texel.extend_from_slice(set.texel.path.as_bytes());
+    let base_uvs = put_f32(
+        &set.patches
+            .base_uvs
+            .iter()
+            .flat_map(|c| c.iter().flat_map(|v| v.to_array()))
+            .map(|v| v as f32)
+            .collect::<Vec<_>>(),
+    );
+    let base = set.base.as_ref().map(|b| {
+        let mut out = b.file.hash.to_vec();
+        out.extend_from_slice(&b.material.to_le_bytes());
+        out.extend_from_slice(&b.lod.to_le_bytes());
+        out.extend_from_slice(b.file.path.as_bytes());
+        out
+    });
+    if set.base.is_some() && set.patches.base_uvs.len() != p.len() {
+        return Err(Error::failure(
+            "a patch set's base is written with its base UVs, one per patch (a bug)",
+        ));
+    }
 
     let o = &set.options;
     let mut fixed = Vec::with_capacity(FIXED_BYTES);
@@ -86,20 +122,25 @@ pub fn encode(set: &PatchSet) -> Result<Vec<u8>> {
     if o.comb.is_some() {
         flag_bits |= FLAG_COMB;
     }
+    let mut sections: Vec<([u8; 4], &[u8])> = vec![
+        (POSITIONS, &positions),
+        (NORMALS, &normals),
+        (HEIGHTS, &heights),
+        (TEXCOORDS, &texcoords),
+        (FACES, &faces),
+        (PATCH_FLAGS, &flags),
+        (TEXEL, &texel),
+    ];
+    if let Some(b) = &base {
+        sections.push((BASE_UVS, &base_uvs));
+        sections.push((BASE, b));
+    }
     Writer {
         magic: MAGIC,
         version: VERSION,
         flags: flag_bits,
         fixed,
-        sections: vec![
-            (POSITIONS, &positions),
-            (NORMALS, &normals),
-            (HEIGHTS, &heights),
-            (TEXCOORDS, &texcoords),
-            (FACES, &faces),
-            (PATCH_FLAGS, &flags),
-            (TEXEL, &texel),
-        ],
+        sections,
     }
     .to_bytes()
 }
@@ -112,12 +153,17 @@ fn le<const K: usize>(b: &[u8], at: usize) -> [u8; K] {
 
 /// Read a whole `.vpatch` file, every field checked.
 pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
+    // Version 1 files are read as they are (they have no base sections).
+    let version = match bytes.get(8..12) {
+        Some(v) if v == 1u32.to_le_bytes() => 1,
+        _ => VERSION,
+    };
     let r = Reader::open(
         path,
         bytes,
         &MAGIC,
         "vtex patch set",
-        VERSION,
+        version,
         HISTORY,
         FIXED_BYTES,
     )?;
@@ -192,6 +238,7 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
     check_coincident(&r, &patches)?;
     let mut hash = [0u8; 32];
     hash.copy_from_slice(&texel[..32]);
+    let (base, base_uvs) = read_base(&r, n)?;
     Ok(PatchSet {
         patches: Patches {
             patches,
@@ -199,14 +246,75 @@ pub fn decode(path: &Path, bytes: &[u8]) -> Result<PatchSet> {
             flags,
             input_faces: input_faces as usize,
             uses_uvs: r.flags & FLAG_UVS != 0,
-            base_uvs: Vec::new(),
+            base_uvs,
         },
         options,
         texel: TexelRef {
             path: texel_path.to_string(),
             hash,
         },
+        base,
     })
+}
+
+/// The optional base sections (version 2): both or neither, the UVs finite and bounded, the
+/// level of detail finite.
+fn read_base(r: &Reader, n: usize) -> Result<(Option<BaseRef>, Vec<[DVec2; 4]>)> {
+    let has = |id: &[u8; 4]| r.sections.iter().any(|s| &s.id == id);
+    match (has(&BASE_UVS), has(&BASE)) {
+        (false, false) => return Ok((None, Vec::new())),
+        (true, true) => {}
+        _ => {
+            return Err(r.section_error(
+                &BASE,
+                "sections BUVS and BASE come together: the file has one of them",
+            ));
+        }
+    }
+    let uvs = r.f32_column(&BASE_UVS, n, 8, "patches")?;
+    if let Some(i) = uvs
+        .iter()
+        .position(|v| !v.is_finite() || v.abs() > MAX_COORDINATE as f32)
+    {
+        return Err(r.section_error(
+            &BASE_UVS,
+            format!(
+                "patch {}: a base UV is not finite or beyond {MAX_COORDINATE:e}",
+                i / 8
+            ),
+        ));
+    }
+    let base_uvs = uvs
+        .chunks_exact(8)
+        .map(|c| [0, 1, 2, 3].map(|k| DVec2::new(c[2 * k] as f64, c[2 * k + 1] as f64)))
+        .collect();
+    let raw = r.section(&BASE)?;
+    if raw.len() < 40 {
+        return Err(r.section_error(
+            &BASE,
+            "shorter than its 40 bytes of hash, material and level",
+        ));
+    }
+    let material = u32::from_le_bytes(le(&raw, 32));
+    let lod = f32::from_le_bytes(le(&raw, 36));
+    if !lod.is_finite() {
+        return Err(r.section_error(&BASE, format!("level of detail {lod} is not finite")));
+    }
+    let file = std::str::from_utf8(&raw[40..])
+        .map_err(|_| r.section_error(&BASE, "base mesh path is not UTF-8"))?;
+    let mut hash = [0u8; 32];
+    hash.copy_from_slice(&raw[..32]);
+    Ok((
+        Some(BaseRef {
+            file: TexelRef {
+                path: file.to_string(),
+                hash,
+            },
+            material,
+            lod,
+        }),
+        base_uvs,
+    ))
 }
 
 /// The decoded columns of a patch set: per patch 12 position, 12 normal, 4 height and 8
@@ -313,14 +421,20 @@ pub fn relative_path(target: &Path, from_dir: &Path) -> String {
 pub fn texel_ref(texel: &Path, output: &Path) -> Result<TexelRef> {
     let bytes = crate::io::read_input(texel)?;
     super::vtex::decode(texel, &bytes)?;
+    Ok(file_ref(texel, &bytes, output))
+}
+
+/// A file named from the patch set `output`: its path relative to the patch set's folder
+/// where it can be made so, and the BLAKE3 hash of its `bytes`.
+pub fn file_ref(file: &Path, bytes: &[u8], output: &Path) -> TexelRef {
     let out_dir = match output.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
     };
-    Ok(TexelRef {
-        path: relative_path(texel, out_dir),
-        hash: *blake3::hash(&bytes).as_bytes(),
-    })
+    TexelRef {
+        path: relative_path(file, out_dir),
+        hash: *blake3::hash(bytes).as_bytes(),
+    }
 }
 
 #[cfg(test)]
@@ -341,20 +455,34 @@ mod tests {
             seed: 3,
             ..Default::default()
         };
-        let (mut patches, _) = build_patches(&mesh, &options).expect("maps");
-        // The base UVs live in memory only: the format does not carry them.
-        patches.base_uvs.clear();
-        let set = PatchSet {
+        let (patches, _) = build_patches(&mesh, &options).expect("maps");
+        assert!(!patches.base_uvs.is_empty(), "the torus has UVs");
+        let mut set = PatchSet {
             patches,
             options,
             texel: TexelRef {
                 path: "../lawn.vtex".into(),
                 hash: [7; 32],
             },
+            base: Some(BaseRef {
+                file: TexelRef {
+                    path: "torus.obj".into(),
+                    hash: [9; 32],
+                },
+                material: 0,
+                lod: 3.25,
+            }),
         };
         let bytes = encode(&set).expect("encodes");
         let name = Path::new("t.vpatch");
         assert_eq!(decode(name, &bytes).expect("decodes"), set);
+        // Without a base the base UVs are not written: they come back empty.
+        let mut plain = set.clone();
+        plain.base = None;
+        let read = decode(name, &encode(&plain).expect("encodes")).expect("decodes");
+        set.base = None;
+        set.patches.base_uvs.clear();
+        assert_eq!(read, set);
         let step = (bytes.len() / 120).max(1);
         for at in (0..bytes.len()).step_by(step) {
             assert_eq!(

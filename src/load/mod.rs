@@ -208,6 +208,11 @@ pub fn named_files(source: &Source) -> Result<Vec<PathBuf>> {
             let file = rel(p)?;
             let set = crate::format::vpatch::decode(&file, &crate::io::read_input(&file)?)?;
             files.push(crate::io::parent_dir(&file).join(&set.texel.path));
+            // A tinted set reads its base mesh and what that names.
+            if let (Some("base"), Some(b)) = (t.tint.as_deref(), &set.base) {
+                let base = crate::io::parent_dir(&file).join(&b.file.path);
+                files.extend(crate::mesh::load(&base)?.files);
+            }
             files.push(file);
         }
         if let Some(m) = &t.mesh {
@@ -843,7 +848,10 @@ fn live_of<T: Copy>(items: &[T], flags: &[u8]) -> Vec<T> {
 
 /// A patch set from `vtex map` and its texel, checked against the hash it was mapped with;
 /// both files join `files`.
-fn patch_set(file: &Path, files: &mut Vec<PathBuf>) -> Result<(Patches, Texel)> {
+fn patch_set(
+    file: &Path,
+    files: &mut Vec<PathBuf>,
+) -> Result<(crate::format::vpatch::PatchSet, Texel)> {
     let bytes = crate::io::read_input(file)?;
     let set = crate::format::vpatch::decode(file, &bytes)?;
     files.push(file.to_path_buf());
@@ -862,7 +870,45 @@ fn patch_set(file: &Path, files: &mut Vec<PathBuf>) -> Result<(Patches, Texel)> 
         ));
     }
     let texel = crate::format::vtex::decode(&texel_path, &tb)?;
-    Ok((set.patches, texel))
+    Ok((set, texel))
+}
+
+/// The tint a patch set's base gives its texel (`tint = "base"` on a `patches` table): the
+/// base mesh the set names (checked against the hash it was mapped with; its files join
+/// `files`), the material and texture level the map recorded.
+fn patch_set_tint(
+    file: &Path,
+    set: &crate::format::vpatch::PatchSet,
+    files: &mut Vec<PathBuf>,
+    looks: &mut Looks,
+) -> std::result::Result<Tint, String> {
+    let Some(base) = &set.base else {
+        return Err("`tint = \"base\"` needs the base's material, which this patch set does not carry: its base has no UVs at every corner, or its mapped faces use several materials (map one with `vtex map --material`), or it was mapped by a vtex before patch sets carried them (map again)".into());
+    };
+    let mesh_file = crate::io::parent_dir(file).join(&base.file.path);
+    let bytes = crate::io::read_input(&mesh_file).map_err(|e| format!("its base mesh: {e}"))?;
+    if *blake3::hash(&bytes).as_bytes() != base.file.hash {
+        return Err(format!(
+            "base mesh {} changed since it was mapped (content hash differs): map again",
+            crate::text::shown(&mesh_file)
+        ));
+    }
+    let mesh = crate::mesh::from_bytes(&mesh_file, &bytes).map_err(|e| e.to_string())?;
+    files.extend(mesh.files.iter().cloned());
+    let material = mesh.materials.get(base.material as usize).ok_or_else(|| {
+        format!(
+            "base material {} does not exist: {} has {}",
+            base.material,
+            crate::text::shown(&mesh_file),
+            mesh.materials.len()
+        )
+    })?;
+    let pyramid = looks.pyramid_for(&mesh_file, &mesh);
+    looks.materials.push((material.clone(), pyramid));
+    Ok(Tint {
+        look: looks.materials.len() as u32 - 1,
+        lod: base.lod,
+    })
 }
 
 /// A texel surface as loaded: its live patches, its texel, and its tint with the base UVs at
@@ -892,11 +938,6 @@ fn texel_surface(
         }
     };
     if let Some(p) = &t.patches {
-        if tinted {
-            return Err(where_(
-                "`tint = \"base\"` needs the base mesh (`mesh`): a patch set does not carry its base's material".into(),
-            ));
-        }
         if t.material.is_some() || t.node.is_some() {
             return Err(where_(
                 "`material` and `node` pick faces of a `mesh` (a patch set was mapped already: `vtex map --material`)".into(),
@@ -907,8 +948,15 @@ fn texel_surface(
                 "`animation` poses a `mesh` (a patch set was mapped in one pose: `vtex map --animation`)".into(),
             ));
         }
-        let (patches, texel) = patch_set(&source.resolve(p)?, files)?;
-        return Ok((live(&patches), texel, None, 0));
+        let file = source.resolve(p)?;
+        let (set, texel) = patch_set(&file, files)?;
+        let tint = if tinted {
+            let tint = patch_set_tint(&file, &set, files, looks).map_err(where_)?;
+            Some((tint, live_of(&set.patches.base_uvs, &set.patches.flags)))
+        } else {
+            None
+        };
+        return Ok((live(&set.patches), texel, tint, 0));
     }
     let Some(m) = &t.mesh else {
         return Err(where_(
@@ -983,6 +1031,21 @@ fn base_tint(
     (file, mesh): (&Path, &crate::mesh::Mesh),
     looks: &mut Looks,
 ) -> std::result::Result<Tint, String> {
+    let (material, lod) = tint_source(mesh)?;
+    let pyramid = looks.pyramid_for(file, mesh);
+    looks
+        .materials
+        .push((mesh.materials[material as usize].clone(), pyramid));
+    Ok(Tint {
+        look: looks.materials.len() as u32 - 1,
+        lod,
+    })
+}
+
+/// What a base mesh tints a texel with: the one material its faces share (its index), and
+/// `log2` of that material's texture texels per world unit over the faces (0 without a
+/// texture or UVs); an error naming the materials where the faces use several.
+pub fn tint_source(mesh: &crate::mesh::Mesh) -> std::result::Result<(u32, f32), String> {
     let mut used: Vec<u32> = mesh.faces.iter().map(|f| f.material).collect();
     used.sort_unstable();
     used.dedup();
@@ -1021,12 +1084,7 @@ fn base_tint(
         }
         lod = crate::render::texture::texel_lod(uv_area, world, &mesh.images[t.image as usize]);
     }
-    let pyramid = looks.pyramid_for(file, mesh);
-    looks.materials.push((m.clone(), pyramid));
-    Ok(Tint {
-        look: looks.materials.len() as u32 - 1,
-        lod,
-    })
+    Ok((used[0], lod))
 }
 
 /// Bake a sample mesh into a texel in memory (voxelize + filter with default rules).

@@ -179,7 +179,9 @@ pub fn build_patches_placed(
             patches.push(p);
             faces.push(f);
             if base_uvs {
-                uvs.push(uv);
+                // Stored as f32, as every value of a patch set is: the same in a scene as in
+                // a `.vpatch`.
+                uvs.push(uv.map(|v| v.as_vec2().as_dvec2()));
             }
         }
     }

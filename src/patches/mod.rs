@@ -120,7 +120,7 @@ pub struct Patches {
     /// Whether texel coordinates came from the mesh's UVs.
     pub uses_uvs: bool,
     /// Per patch, the base mesh's own UVs at its corners, where every corner of the mesh has
-    /// one (empty otherwise): what a tint reads. In memory only (a `.vpatch` does not carry
-    /// them yet).
+    /// one (empty otherwise): what a tint reads. A `.vpatch` carries them (section `BUVS`)
+    /// with its base's material.
     pub base_uvs: Vec<[glam::DVec2; 4]>,
 }

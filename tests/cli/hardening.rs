@@ -505,6 +505,9 @@ fn cpu_bombs_are_refused() {
         p.patches.push(p.patches[0]);
         p.faces.push(p.faces[0]);
         p.flags.push(p.flags[0]);
+        if let Some(&uv) = p.base_uvs.first() {
+            p.base_uvs.push(uv);
+        }
     }
     let bytes = vtex::format::vpatch::encode(&forged).expect("encodes");
     std::fs::write(d.join("p.vpatch"), bytes).expect("write");

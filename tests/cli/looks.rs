@@ -313,7 +313,7 @@ fn a_texel_tinted_by_its_base_takes_the_base_texture_at_every_level() {
         ],
     ));
     assert_eq!(out["uses_uvs"], false);
-    // A patch set carries no base material: refused with the reason.
+    // A patch set carries its base's material (`.vpatch` version 2): it tints too.
     let out = vtex(
         d,
         &[
@@ -321,9 +321,87 @@ fn a_texel_tinted_by_its_base_takes_the_base_texture_at_every_level() {
         ],
     );
     assert!(out.status.success(), "{}", stderr(&out));
-    render_refused(
+    let (tinted, _) = render_exr(
         d,
         &format!("{head}[[texel]]\npatches = \"b.vpatch\"\ntint = \"base\"\n"),
-        "`tint = \"base\"` needs the base mesh",
+        "b-tinted.exr",
+    );
+    let (plain, _) = render_exr(
+        d,
+        &format!("{head}[[texel]]\npatches = \"b.vpatch\"\n"),
+        "b-plain.exr",
+    );
+    assert_ne!(tinted.pixels, plain.pixels);
+}
+
+/// A patch set carries its base's UVs and material (`.vpatch` version 2), so a `patches`
+/// table tints as the same base mapped in the scene does: the fox's fur, byte for byte; a set
+/// whose base cannot tint is refused, with why.
+#[test]
+fn a_tinted_patch_set_renders_as_the_base_mapped_in_the_scene() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let d = dir.path();
+    let texel = bake_lawn(d, "16", &[]);
+    let fox = asset("animal-fox.obj");
+    let out = vtex(
+        d,
+        &[
+            "map",
+            fox.to_str().unwrap(),
+            "--texel",
+            texel.to_str().unwrap(),
+            "-o",
+            "fox.vpatch",
+            "--height",
+            "0.07",
+            "--tiles",
+            "2,2",
+            "--placement",
+            "patch",
+            "--json",
+        ],
+    );
+    let v = json(&out);
+    assert!(v["base_material"].is_u64(), "{v}");
+    let view = "[camera]\neye = [3.5, 1.9, 1.9]\ntarget = [0.0, 0.6, -0.35]\nup = [0.0, 1.0, 0.0]\nfov = 38.0\nwidth = 40\nheight = 40\n[[light]]\nkind = \"directional\"\ndirection = [-0.5, -0.8, -0.4]\n";
+    let (mapped, _) = render_exr(
+        d,
+        &format!(
+            "{view}[[texel]]\nmesh = \"{}\"\ntexel = \"t.vtex\"\nheight = 0.07\ntiles = [2.0, 2.0]\nplacement = \"patch\"\ntint = \"base\"\n",
+            fox.display()
+        ),
+        "mapped.exr",
+    );
+    let (set, _) = render_exr(
+        d,
+        &format!("{view}[[texel]]\npatches = \"fox.vpatch\"\ntint = \"base\"\n"),
+        "set.exr",
+    );
+    assert_eq!(mapped.pixels, set.pixels, "the patch set tints otherwise");
+    let (plain, _) = render_exr(
+        d,
+        &format!("{view}[[texel]]\npatches = \"fox.vpatch\"\n"),
+        "plain.exr",
+    );
+    assert_ne!(plain.pixels, set.pixels, "the tint changes the picture");
+    // Cubes without UVs carry no base to tint by.
+    let out = vtex(
+        d,
+        &[
+            "map",
+            fixture("bases/cubes.obj").to_str().unwrap(),
+            "--texel",
+            "t.vtex",
+            "-o",
+            "cubes.vpatch",
+            "--height",
+            "0.1",
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    render_refused(
+        d,
+        &format!("{view}[[texel]]\npatches = \"cubes.vpatch\"\ntint = \"base\"\n"),
+        "does not carry",
     );
 }

@@ -445,7 +445,14 @@ fn parse_step(
         Params::Voxelize(v) => v.options().map(drop),
         Params::Filter(f) => f.options().map(drop),
         Params::Bake(v, f) => v.options().and_then(|_| f.options()).map(drop),
-        Params::Map(p) => p.options().map(drop),
+        Params::Map(p) => p.options().and_then(|_| {
+            // A pose of a file base is checked against the file's clips now (a clip it does
+            // not have, a time past the end of one that does not loop).
+            match (p.pose()?, inputs.iter().find(|(k, _)| k == "input")) {
+                (Some(pose), Some((_, Input::File(base)))) => crate::mesh::check_pose(base, &pose),
+                _ => Ok(()),
+            }
+        }),
         Params::Render(..) | Params::Compare(_) | Params::Montage(_) | Params::Merge => Ok(()),
     };
     checked.map_err(|e| at(None, e.to_string()))?;

@@ -184,7 +184,7 @@ pub(super) fn clips(path: &Path, doc: &gltf::Document, buffers: &[Vec<u8>]) -> R
 }
 
 /// The clip `r` names, or an error that lists the file's clips.
-fn find_clip<'a>(path: &Path, clips: &'a [Clip], r: &ClipRef) -> Result<&'a Clip> {
+pub(super) fn find_clip<'a>(path: &Path, clips: &'a [Clip], r: &ClipRef) -> Result<&'a Clip> {
     let found = match r {
         ClipRef::Index(i) => clips.get(*i),
         ClipRef::Name(n) => clips.iter().find(|c| &c.name == n),

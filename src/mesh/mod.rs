@@ -431,6 +431,28 @@ pub fn load_posed(path: &Path, pose: &animation::Pose) -> Result<Mesh> {
     from_bytes_posed(path, &bytes, Some(pose))
 }
 
+/// Whether `pose` can be taken by the file `path`: its clip exists and its time is inside the
+/// clip or wraps (a build checks a map step's pose so before any step runs). No clip: yes.
+pub fn check_pose(path: &Path, pose: &animation::Pose) -> Result<()> {
+    let Some(clip) = &pose.clip else {
+        return Ok(());
+    };
+    if MeshFormat::from_path(path)? == MeshFormat::Obj {
+        return Err(Error::input(
+            path,
+            None,
+            "an OBJ file has no animations (animation = ... needs a glTF or GLB file)",
+        ));
+    }
+    let bytes = crate::io::read_input(path)?;
+    let gltf = gltf_import::document(path, &bytes)?;
+    let base = path.parent().unwrap_or(Path::new("."));
+    let buffers = gltf_import::load_buffers(path, base, &gltf, &mut Vec::new())?;
+    let clips = animation::clips(path, &gltf.document, &buffers)?;
+    let clip = animation::find_clip(path, &clips, clip)?;
+    animation::clip_time(path, clip, pose).map(drop)
+}
+
 /// `from_bytes`, in a pose where one is given (`load_posed`).
 pub fn from_bytes_posed(path: &Path, bytes: &[u8], pose: Option<&animation::Pose>) -> Result<Mesh> {
     let format = MeshFormat::from_path(path)?;

@@ -411,6 +411,33 @@ fn bad_poses_are_refused_with_their_place() {
     assert!(!d.join("p.vpatch").exists());
     let out = map(&["--animation", "0", "--time", "9", "--loop"]);
     assert!(out.status.success(), "{}", stderr(&out));
+    // In a manifest, before any step runs, at the step's line.
+    for (keys, needle) in [
+        ("animation = \"Walk\"\n", "animation Walk does not exist"),
+        ("animation = 0\ntime = 9.0\n", "past the end of the clip"),
+        ("time = 1.0\n", "name it with --animation"),
+    ] {
+        std::fs::write(
+            d.join("vtex.toml"),
+            format!(
+                "[bake.other]\ninput = \"{}\"\noutput = \"o.vtex\"\nresolution = 8\n\n[map.pose]\ninput = \"{}\"\ntexel = \"t.vtex\"\noutput = \"p.vpatch\"\nheight = 0.1\n{keys}",
+                fixture("samples/lawn.obj").display(),
+                skin.display()
+            ),
+        )
+        .unwrap();
+        let out = vtex(d, &["build"]);
+        assert_refused(&out, needle);
+        assert!(
+            stderr(&out).contains("vtex.toml:6: step \"pose\""),
+            "{}",
+            stderr(&out)
+        );
+        assert!(
+            !d.join("o.vtex").exists(),
+            "a step ran before the manifest was refused"
+        );
+    }
 }
 
 /// A GLB of `json` with `bin` as its one buffer (chunks padded to 4 bytes as the format asks).

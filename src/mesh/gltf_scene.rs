@@ -123,36 +123,7 @@ pub fn parse_posed(
             Ok((position, forward, up))
         };
         if let Some(c) = node.camera() {
-            let place = format!("camera {}", c.index());
-            let bad = |why: String| Error::input(path, Some(&place), why);
-            let projection = match c.projection() {
-                gltf::camera::Projection::Perspective(p) => {
-                    let yfov = p.yfov() as f64;
-                    if !(yfov > 0.0 && yfov < std::f64::consts::PI) {
-                        return Err(bad(format!("yfov {yfov}: expected radians in (0, pi)")));
-                    }
-                    let aspect_ratio = p.aspect_ratio().map(f64::from);
-                    if aspect_ratio.is_some_and(|a| !(a > 0.0 && a.is_finite())) {
-                        return Err(bad(format!(
-                            "aspectRatio {:?}: expected a positive number",
-                            aspect_ratio.unwrap_or(0.0)
-                        )));
-                    }
-                    GltfProjection::Perspective { yfov, aspect_ratio }
-                }
-                gltf::camera::Projection::Orthographic(o) => {
-                    let (xmag, ymag) = (o.xmag() as f64, o.ymag() as f64);
-                    if !(xmag.is_finite() && ymag.is_finite() && xmag != 0.0 && ymag != 0.0) {
-                        return Err(bad(format!(
-                            "xmag {xmag}, ymag {ymag}: expected finite, non-zero"
-                        )));
-                    }
-                    GltfProjection::Orthographic {
-                        xmag: xmag.abs(),
-                        ymag: ymag.abs(),
-                    }
-                }
-            };
+            let projection = projection(path, &c)?;
             let (eye, forward, up) = frame("camera")?;
             scene.cameras.push(GltfCamera {
                 index: c.index(),
@@ -165,39 +136,7 @@ pub fn parse_posed(
             });
         }
         if let Some(l) = node.light() {
-            use gltf::khr_lights_punctual::Kind;
-            let place = format!("light {}", l.index());
-            let bad = |why: String| Error::input(path, Some(&place), why);
-            let color = l.color().map(f64::from);
-            let intensity = l.intensity() as f64;
-            if !(color.iter().all(|c| c.is_finite() && *c >= 0.0)
-                && intensity.is_finite()
-                && intensity >= 0.0)
-            {
-                return Err(bad(format!(
-                    "color {color:?}, intensity {intensity}: expected finite, not negative"
-                )));
-            }
-            let range = l.range().map(f64::from);
-            if range.is_some_and(|r| r <= 0.0 || r.is_nan()) {
-                return Err(bad(format!("range {}: expected > 0", range.unwrap_or(0.0))));
-            }
-            let kind = match l.kind() {
-                Kind::Directional => GltfLightKind::Directional,
-                Kind::Point => GltfLightKind::Point,
-                Kind::Spot {
-                    inner_cone_angle,
-                    outer_cone_angle,
-                } => {
-                    let (inner, outer) = (inner_cone_angle as f64, outer_cone_angle as f64);
-                    if !(0.0 <= inner && inner < outer && outer <= std::f64::consts::FRAC_PI_2) {
-                        return Err(bad(format!(
-                            "cone angles {inner}, {outer}: expected 0 <= inner < outer <= pi/2"
-                        )));
-                    }
-                    GltfLightKind::Spot { inner, outer }
-                }
-            };
+            let (color, intensity, range, kind) = light_values(path, &l)?;
             let (position, direction, _) = frame("light")?;
             scene.lights.push(GltfLight {
                 index: l.index(),
@@ -213,6 +152,81 @@ pub fn parse_posed(
         Ok(())
     })?;
     Ok(scene)
+}
+
+/// A camera's projection, the values the specification forbids refused.
+fn projection(path: &Path, c: &gltf::Camera) -> Result<GltfProjection> {
+    let place = format!("camera {}", c.index());
+    let bad = |why: String| Error::input(path, Some(&place), why);
+    Ok(match c.projection() {
+        gltf::camera::Projection::Perspective(p) => {
+            let yfov = p.yfov() as f64;
+            if !(yfov > 0.0 && yfov < std::f64::consts::PI) {
+                return Err(bad(format!("yfov {yfov}: expected radians in (0, pi)")));
+            }
+            let aspect_ratio = p.aspect_ratio().map(f64::from);
+            if aspect_ratio.is_some_and(|a| !(a > 0.0 && a.is_finite())) {
+                return Err(bad(format!(
+                    "aspectRatio {:?}: expected a positive number",
+                    aspect_ratio.unwrap_or(0.0)
+                )));
+            }
+            GltfProjection::Perspective { yfov, aspect_ratio }
+        }
+        gltf::camera::Projection::Orthographic(o) => {
+            let (xmag, ymag) = (o.xmag() as f64, o.ymag() as f64);
+            if !(xmag.is_finite() && ymag.is_finite() && xmag != 0.0 && ymag != 0.0) {
+                return Err(bad(format!(
+                    "xmag {xmag}, ymag {ymag}: expected finite, non-zero"
+                )));
+            }
+            GltfProjection::Orthographic {
+                xmag: xmag.abs(),
+                ymag: ymag.abs(),
+            }
+        }
+    })
+}
+
+/// A light's colour, intensity, range and kind, the values the specification forbids refused.
+fn light_values(
+    path: &Path,
+    l: &gltf::khr_lights_punctual::Light,
+) -> Result<([f64; 3], f64, Option<f64>, GltfLightKind)> {
+    use gltf::khr_lights_punctual::Kind;
+    let place = format!("light {}", l.index());
+    let bad = |why: String| Error::input(path, Some(&place), why);
+    let color = l.color().map(f64::from);
+    let intensity = l.intensity() as f64;
+    if !(color.iter().all(|c| c.is_finite() && *c >= 0.0)
+        && intensity.is_finite()
+        && intensity >= 0.0)
+    {
+        return Err(bad(format!(
+            "color {color:?}, intensity {intensity}: expected finite, not negative"
+        )));
+    }
+    let range = l.range().map(f64::from);
+    if range.is_some_and(|r| r <= 0.0 || r.is_nan()) {
+        return Err(bad(format!("range {}: expected > 0", range.unwrap_or(0.0))));
+    }
+    let kind = match l.kind() {
+        Kind::Directional => GltfLightKind::Directional,
+        Kind::Point => GltfLightKind::Point,
+        Kind::Spot {
+            inner_cone_angle,
+            outer_cone_angle,
+        } => {
+            let (inner, outer) = (inner_cone_angle as f64, outer_cone_angle as f64);
+            if !(0.0 <= inner && inner < outer && outer <= std::f64::consts::FRAC_PI_2) {
+                return Err(bad(format!(
+                    "cone angles {inner}, {outer}: expected 0 <= inner < outer <= pi/2"
+                )));
+            }
+            GltfLightKind::Spot { inner, outer }
+        }
+    };
+    Ok((color, intensity, range, kind))
 }
 
 /// The cameras and lights of the glTF or GLB file `path`.

@@ -772,118 +772,128 @@ pub fn temporal(inputs: &Inputs, dir: &Path) -> Result<Vec<BenchResult>> {
             texel_on("strip.obj", "bush256.vtex", 0.1, (10.0, 10.0), soil),
         ),
     ];
-    let mut out = Vec::new();
-    for (name, eye, target, texel) in views {
-        let distance = (0..3)
-            .map(|k| (target[k] - eye[k]).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        let end = [eye[0] + 0.02 * distance, eye[1], eye[2]];
-        // `frame_seed` is a top-level key: before the first table.
-        let scene_text = |seeded: bool| {
-            format!(
-                "frame_seed = {seeded}\n{SKY}{}{SUN}{texel}[[camera.key]]\nframe = 1\neye = [{}, {}, {}]\n[[camera.key]]\nframe = {TEMPORAL_FRAMES}\neye = [{}, {}, {}]\n",
-                camera(eye, target, 40.0, TEMPORAL_SIZE),
-                eye[0],
-                eye[1],
-                eye[2],
-                end[0],
-                end[1],
-                end[2]
-            )
-        };
-        let mut flicker = Vec::new();
-        let mut sequences = Vec::new();
-        for (what, spp, reference, seeded) in [
-            ("vtex_1spp", 1, false, true),
-            ("vtex_16spp", 16, false, true),
-            ("vtex_16spp_fixed_seed", 16, false, false),
-            ("truth", TEMPORAL_TRUTH_SPP, true, true),
-        ] {
-            let scene = dir.join(format!("temporal-{name}-{what}.toml"));
-            crate::io::write_atomic(&scene, scene_text(seeded).as_bytes())?;
-            let mut frames = Vec::new();
-            for f in 1..=TEMPORAL_FRAMES {
-                let img = dir.join(format!("temporal-{name}-{what}.{f}.exr"));
-                let params = crate::steps::RenderParams {
-                    spp: Some(spp),
-                    reference,
-                    frame: Some(f),
-                    ..Default::default()
-                };
-                render_with(&scene, &img, &params)?;
-                frames.push(crate::render::image::read(&img)?);
-            }
-            let mut sum = 0.0;
-            for k in 1..frames.len() {
-                sum += crate::render::image::compare(&frames[k - 1], &frames[k])?.rmse;
-            }
-            flicker.push((what, sum / (frames.len() - 1) as f64));
-            sequences.push(frames);
+    views
+        .into_iter()
+        .map(|(name, eye, target, texel)| temporal_view(dir, name, eye, target, &texel))
+        .collect()
+}
+
+/// One view of `temporal`: its four sequences rendered, their flicker and temporal error.
+fn temporal_view(
+    dir: &Path,
+    name: &str,
+    eye: [f64; 3],
+    target: [f64; 3],
+    texel: &str,
+) -> Result<BenchResult> {
+    let distance = (0..3)
+        .map(|k| (target[k] - eye[k]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let end = [eye[0] + 0.02 * distance, eye[1], eye[2]];
+    // `frame_seed` is a top-level key: before the first table.
+    let scene_text = |seeded: bool| {
+        format!(
+            "frame_seed = {seeded}\n{SKY}{}{SUN}{texel}[[camera.key]]\nframe = 1\neye = [{}, {}, {}]\n[[camera.key]]\nframe = {TEMPORAL_FRAMES}\neye = [{}, {}, {}]\n",
+            camera(eye, target, 40.0, TEMPORAL_SIZE),
+            eye[0],
+            eye[1],
+            eye[2],
+            end[0],
+            end[1],
+            end[2]
+        )
+    };
+    let mut flicker = Vec::new();
+    let mut sequences = Vec::new();
+    for (what, spp, reference, seeded) in [
+        ("vtex_1spp", 1, false, true),
+        ("vtex_16spp", 16, false, true),
+        ("vtex_16spp_fixed_seed", 16, false, false),
+        ("truth", TEMPORAL_TRUTH_SPP, true, true),
+    ] {
+        let scene = dir.join(format!("temporal-{name}-{what}.toml"));
+        crate::io::write_atomic(&scene, scene_text(seeded).as_bytes())?;
+        let mut frames = Vec::new();
+        for f in 1..=TEMPORAL_FRAMES {
+            let img = dir.join(format!("temporal-{name}-{what}.{f}.exr"));
+            let params = crate::steps::RenderParams {
+                spp: Some(spp),
+                reference,
+                frame: Some(f),
+                ..Default::default()
+            };
+            render_with(&scene, &img, &params)?;
+            frames.push(crate::render::image::read(&img)?);
         }
-        // Against the truth's own changes: the RMS over pixels and frame pairs of
-        // `(v[k+1] - v[k]) - (t[k+1] - t[k])`, what a sequence flickers that the truth does not.
-        let truth_frames = sequences.last().cloned().unwrap_or_default();
-        let temporal_error = |v: &[crate::render::image::Image]| -> f64 {
-            let (mut se, mut n) = (0.0f64, 0usize);
-            for k in 1..v.len() {
-                let px = v[k].pixels.iter().zip(&v[k - 1].pixels);
-                let tx = truth_frames[k]
-                    .pixels
-                    .iter()
-                    .zip(&truth_frames[k - 1].pixels);
-                for ((a, b), (c, d)) in px.zip(tx) {
-                    for ch in 0..3 {
-                        let e = f64::from(a[ch] - b[ch]) - f64::from(c[ch] - d[ch]);
-                        se += e * e;
-                        n += 1;
-                    }
+        let mut sum = 0.0;
+        for k in 1..frames.len() {
+            sum += crate::render::image::compare(&frames[k - 1], &frames[k])?.rmse;
+        }
+        flicker.push((what, sum / (frames.len() - 1) as f64));
+        sequences.push(frames);
+    }
+    // Against the truth's own changes: the RMS over pixels and frame pairs of
+    // `(v[k+1] - v[k]) - (t[k+1] - t[k])`, what a sequence flickers that the truth does not.
+    let truth_frames = sequences.last().cloned().unwrap_or_default();
+    let temporal_error = |v: &[crate::render::image::Image]| -> f64 {
+        let (mut se, mut n) = (0.0f64, 0usize);
+        for k in 1..v.len() {
+            let px = v[k].pixels.iter().zip(&v[k - 1].pixels);
+            let tx = truth_frames[k]
+                .pixels
+                .iter()
+                .zip(&truth_frames[k - 1].pixels);
+            for ((a, b), (c, d)) in px.zip(tx) {
+                for ch in 0..3 {
+                    let e = f64::from(a[ch] - b[ch]) - f64::from(c[ch] - d[ch]);
+                    se += e * e;
+                    n += 1;
                 }
             }
-            (se / n.max(1) as f64).sqrt()
-        };
-        // The truth's own noise: frame 1 under two seeds.
-        let reseeded = dir.join(format!("temporal-{name}-truth-b.toml"));
-        crate::io::write_atomic(
-            &reseeded,
-            format!("seed = 77\n{}", scene_text(true)).as_bytes(),
-        )?;
-        let (a, b) = (
-            dir.join(format!("temporal-{name}-truth.1.exr")),
-            dir.join(format!("temporal-{name}-truth-b.1.exr")),
-        );
-        let params = crate::steps::RenderParams {
-            spp: Some(TEMPORAL_TRUTH_SPP),
-            reference: true,
-            frame: Some(1),
-            ..Default::default()
-        };
-        render_with(&reseeded, &b, &params)?;
-        let noise = crate::render::image::compare(
-            &crate::render::image::read(&a)?,
-            &crate::render::image::read(&b)?,
-        )?
-        .rmse
-            / 2.0;
-        let truth = flicker.last().map_or(0.0, |f| f.1);
-        let mut values = Map::new();
-        for ((what, f), frames) in flicker.iter().zip(&sequences) {
-            values.insert(format!("flicker_{what}"), json!(f));
-            if *what != "truth" {
-                values.insert(format!("ratio_{what}"), json!(f / truth.max(1e-12)));
-                values.insert(
-                    format!("temporal_error_{what}"),
-                    json!(temporal_error(frames)),
-                );
-            }
         }
-        values.insert("truth_noise".into(), json!(noise));
-        out.push(BenchResult {
-            case: format!("temporal {name}"),
-            values,
-        });
+        (se / n.max(1) as f64).sqrt()
+    };
+    // The truth's own noise: frame 1 under two seeds.
+    let reseeded = dir.join(format!("temporal-{name}-truth-b.toml"));
+    crate::io::write_atomic(
+        &reseeded,
+        format!("seed = 77\n{}", scene_text(true)).as_bytes(),
+    )?;
+    let (a, b) = (
+        dir.join(format!("temporal-{name}-truth.1.exr")),
+        dir.join(format!("temporal-{name}-truth-b.1.exr")),
+    );
+    let params = crate::steps::RenderParams {
+        spp: Some(TEMPORAL_TRUTH_SPP),
+        reference: true,
+        frame: Some(1),
+        ..Default::default()
+    };
+    render_with(&reseeded, &b, &params)?;
+    let noise = crate::render::image::compare(
+        &crate::render::image::read(&a)?,
+        &crate::render::image::read(&b)?,
+    )?
+    .rmse
+        / 2.0;
+    let truth = flicker.last().map_or(0.0, |f| f.1);
+    let mut values = Map::new();
+    for ((what, f), frames) in flicker.iter().zip(&sequences) {
+        values.insert(format!("flicker_{what}"), json!(f));
+        if *what != "truth" {
+            values.insert(format!("ratio_{what}"), json!(f / truth.max(1e-12)));
+            values.insert(
+                format!("temporal_error_{what}"),
+                json!(temporal_error(frames)),
+            );
+        }
     }
-    Ok(out)
+    values.insert("truth_noise".into(), json!(noise));
+    Ok(BenchResult {
+        case: format!("temporal {name}"),
+        values,
+    })
 }
 
 /// Samples per pixel of the converged reference: two independent halves of this many each.

@@ -703,32 +703,7 @@ fn step_params(
             Params::Compare(CompareParams::deserialize(params_of(t)?).map_err(bad_key)?)
         }
         Kind::Montage | Kind::Merge => {
-            let mut fps = None;
-            for (k, v) in t.iter() {
-                let rate = v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
-                match (kind, k.as_str(), rate) {
-                    (Kind::Montage, "fps", Some(r)) if (0.01..=600.0).contains(&r) => {
-                        fps = Some((r * 100.0).round() as u32);
-                    }
-                    (Kind::Montage, "fps", _) => {
-                        return Err(at(
-                            Some(k),
-                            format!("fps = {v}: expected frames a second from 0.01 to 600"),
-                        ));
-                    }
-                    _ => {
-                        let expected = if kind == Kind::Montage {
-                            "`inputs`, `output` or `fps`"
-                        } else {
-                            "`inputs` or `output`"
-                        };
-                        return Err(at(
-                            Some(k),
-                            format!("unknown field `{k}`, expected {expected}"),
-                        ));
-                    }
-                }
-            }
+            let fps = image_list_params(kind, &t, at)?;
             if kind == Kind::Merge {
                 Params::Merge
             } else {
@@ -736,6 +711,38 @@ fn step_params(
             }
         }
     })
+}
+
+/// A montage's or merge's parameters: none but a montage's `fps` (in hundredths, so that it
+/// hashes as an integer).
+fn image_list_params(kind: Kind, t: &toml::Table, at: At) -> Result<Option<u32>> {
+    let mut fps = None;
+    for (k, v) in t.iter() {
+        let rate = v.as_float().or_else(|| v.as_integer().map(|i| i as f64));
+        match (kind, k.as_str(), rate) {
+            (Kind::Montage, "fps", Some(r)) if (0.01..=600.0).contains(&r) => {
+                fps = Some((r * 100.0).round() as u32);
+            }
+            (Kind::Montage, "fps", _) => {
+                return Err(at(
+                    Some(k),
+                    format!("fps = {v}: expected frames a second from 0.01 to 600"),
+                ));
+            }
+            _ => {
+                let expected = if kind == Kind::Montage {
+                    "`inputs`, `output` or `fps`"
+                } else {
+                    "`inputs` or `output`"
+                };
+                return Err(at(
+                    Some(k),
+                    format!("unknown field `{k}`, expected {expected}"),
+                ));
+            }
+        }
+    }
+    Ok(fps)
 }
 
 /// The most steps one render table may expand into (frames x bands).

@@ -1446,11 +1446,17 @@ pub fn resolve(scene: &Scene, options: &RenderOptions) -> Result<(Camera, u32)> 
 /// Pixels along each side of the pilot's grid (`pilot`).
 const PILOT_SIDE: u32 = 32;
 
+/// What the pilot traced: per pilot pixel `(x, y)` the radiance of its centre ray and the work
+/// it took, which a 1-spp render uses for those pixels instead of tracing them again (the same
+/// ray, cone and tables: the same value to the bit).
+type PilotRays = std::collections::BTreeMap<(u32, u32), (DVec3, RenderStats)>;
+
 /// The work of a render of `samples` samples over rows `y0..y1`, estimated before it runs:
-/// one ray through the middle of each cell of a grid of up to `PILOT_SIDE` x `PILOT_SIDE`
-/// pixels, traced with the render's own cone and tables, its counts scaled by samples over
-/// rays. Returns the pilot's rays and the scaled counts (`RenderStats::counts` order).
-/// Deterministic: the same scene and options give the same counts at any thread count.
+/// one ray through the centre of a pixel in each cell of a grid of up to `PILOT_SIDE` x
+/// `PILOT_SIDE`, traced with the render's own cone and tables, its counts scaled by samples
+/// over rays. Returns the pilot's rays, the scaled counts (`RenderStats::counts` order) and the
+/// rays themselves. Deterministic: the same scene and options give the same counts at any
+/// thread count.
 fn pilot(
     tracer: &Tracer,
     camera: &Camera,
@@ -1458,31 +1464,39 @@ fn pilot(
     (ox, oy): (f64, f64),
     cone: (f64, f64),
     samples: u64,
-) -> (u64, [u64; 9]) {
+) -> (u64, [u64; 9], PilotRays) {
     let gx = camera.width.min(PILOT_SIDE);
     let gy = (y1 - y0).min(PILOT_SIDE);
-    let counted: Vec<RenderStats> = (0..gy)
+    // The pixel of cell k of `g` across `n` pixels (distinct cells, distinct pixels: n >= g).
+    let pixel = |k: u32, g: u32, n: u32| ((k as u64 * 2 + 1) * n as u64 / (2 * g as u64)) as u32;
+    type Traced = ((u32, u32), (DVec3, RenderStats));
+    let rows: Vec<Vec<Traced>> = (0..gy)
         .into_par_iter()
         .map_init(Scratch::new, |scratch, j| {
-            let mut stats = RenderStats::default();
-            let y = y0 as f64 + (j as f64 + 0.5) * (y1 - y0) as f64 / gy as f64;
-            for i in 0..gx {
-                let x = (i as f64 + 0.5) * camera.width as f64 / gx as f64;
-                let (o, d) = camera.ray(x + ox, y + oy);
-                tracer.trace(o, d, cone, scratch, &mut stats);
-            }
-            stats
+            let y = y0 + pixel(j, gy, y1 - y0);
+            (0..gx)
+                .map(|i| {
+                    let x = pixel(i, gx, camera.width);
+                    let mut stats = RenderStats::default();
+                    // As the render's 1-spp sample of the pixel: its centre.
+                    let (o, d) = camera.ray(x as f64 + 0.5 + ox, y as f64 + 0.5 + oy);
+                    let c = tracer.trace(o, d, cone, scratch, &mut stats);
+                    ((x, y), (c, stats))
+                })
+                .collect()
         })
         .collect();
     let mut total = RenderStats::default();
-    for s in &counted {
-        total.add(s);
+    let mut traced = PilotRays::new();
+    for (at, (c, s)) in rows.into_iter().flatten() {
+        total.add(&s);
+        traced.insert(at, (c, s));
     }
     let rays = (gx as u64 * gy as u64).max(1);
     let scaled = total
         .counts()
         .map(|n| (n as u128 * samples as u128 / rays as u128).min(u64::MAX as u128) as u64);
-    (rays, scaled)
+    (rays, scaled, traced)
 }
 
 /// Render the scene.
@@ -1516,7 +1530,10 @@ pub fn render(
         }
         Mode::Reference | Mode::ReferenceWorld => (0.0, 0.0),
     };
-    let (pilot_rays, estimate) = pilot(&tracer, &camera, (y0, y1), options.offset, cone, samples);
+    let (pilot_rays, estimate, traced) =
+        pilot(&tracer, &camera, (y0, y1), options.offset, cone, samples);
+    // At 1 spp the pilot's rays are the render's own for their pixels.
+    let reuse = (spp == 1).then_some(&traced);
     let price = crate::render::cost::core_seconds(&estimate);
     if price > crate::limits::max_core_seconds() {
         return Err(Error::usage(format!(
@@ -1535,25 +1552,31 @@ pub fn render(
                 let pixel = y as u64 * width as u64 + x as u64;
                 let mut rng =
                     Rng::new(scene.settings.seed ^ pixel.wrapping_mul(0xD134_2543_DE82_EF95));
-                for k in 0..spp {
-                    let (jx, jy) = if spp == 1 {
-                        (0.5, 0.5)
-                    } else {
-                        // Stratified over a sqrt(spp) grid where spp is a square, jittered.
-                        let (r1, r2) = (rng.next_f64(), rng.next_f64());
-                        let g = (spp as f64).sqrt().round() as u32;
-                        if g * g == spp {
-                            (
-                                ((k % g) as f64 + r1) / g as f64,
-                                ((k / g) as f64 + r2) / g as f64,
-                            )
+                // A 1-spp render takes the pilot's ray where the pilot traced the pixel.
+                if let Some((c, s)) = reuse.and_then(|r| r.get(&(x, y))) {
+                    sum += *c;
+                    stats.add(s);
+                } else {
+                    for k in 0..spp {
+                        let (jx, jy) = if spp == 1 {
+                            (0.5, 0.5)
                         } else {
-                            (r1, r2)
-                        }
-                    };
-                    let (ox, oy) = options.offset;
-                    let (o, d) = camera.ray(x as f64 + jx + ox, y as f64 + jy + oy);
-                    sum += tracer.trace(o, d, cone, scratch, &mut stats);
+                            // Stratified over a sqrt(spp) grid where spp is a square, jittered.
+                            let (r1, r2) = (rng.next_f64(), rng.next_f64());
+                            let g = (spp as f64).sqrt().round() as u32;
+                            if g * g == spp {
+                                (
+                                    ((k % g) as f64 + r1) / g as f64,
+                                    ((k / g) as f64 + r2) / g as f64,
+                                )
+                            } else {
+                                (r1, r2)
+                            }
+                        };
+                        let (ox, oy) = options.offset;
+                        let (o, d) = camera.ray(x as f64 + jx + ox, y as f64 + jy + oy);
+                        sum += tracer.trace(o, d, cone, scratch, &mut stats);
+                    }
                 }
                 let c = sum / spp as f64;
                 row.push([c.x as f32, c.y as f32, c.z as f32]);

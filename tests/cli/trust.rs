@@ -952,37 +952,28 @@ fn a_render_is_priced_by_a_pilot_and_refused_over_its_core_second_budget() {
     .expect("write");
     // The counters' names are the JSON keys of `render --json`.
     let counters = vtex::render::cost::COUNTERS;
-    // At 1 spp on an image no larger than the pilot's 32 x 32 grid, the pilot traces the very
-    // rays of the render (pixel centres, the same cone): its counts are the render's.
-    let v = json(&render_json(d, 32, 1, &[]));
-    for (k, c) in counters.iter().enumerate() {
-        assert_eq!(
-            v["estimate_counts"][k], v[c],
-            "{c}: the pilot's against the render's"
-        );
+    // The pilot sees one pixel in 9 (a 32 x 32 grid of 96 x 96 at 1 spp, whose rays the render
+    // then takes for those pixels and traces the other 8 in 9 itself) or one ray in 64 (128 x
+    // 128 at 4 spp, a quarter of the cone); its counts scaled up estimate the render's: the
+    // primary rays exactly, the others within 15% (the bush covers about a third of the
+    // pilot's pixels: a sampling error of a few percent).
+    let mut v = Value::Null;
+    for (size, spp) in [(96, 1), (128, 4)] {
+        v = json(&render_json(d, size, spp, &[]));
+        assert!(v["voxel_steps"].as_u64() > Some(1000), "the bush is walked: {v}");
+        assert_eq!(v["estimate_counts"][0], v["primary_rays"]);
+        for (k, c) in counters.iter().enumerate().skip(1) {
+            let (est, got) = (
+                v["estimate_counts"][k].as_f64().unwrap(),
+                v[c].as_f64().unwrap(),
+            );
+            assert!(
+                (est - got).abs() <= 0.15 * got,
+                "{size}^2 at {spp} spp, {c}: the pilot estimates {est}, the render counts {got}"
+            );
+        }
     }
-    assert!(
-        v["voxel_steps"].as_u64() > Some(1000),
-        "the bush is walked: {v}"
-    );
-    // On a larger image at 4 spp the pilot sees one ray in 32 (a 32 x 32 grid of a 128 x 128
-    // image, a quarter of the cone): its counts scaled by 32 estimate the render's. The primary
-    // rays exactly; the others within 15% (the bush covers about 350 of the pilot's 1024 pixels;
-    // a sampling error of a few percent, and the finer cone at 4 spp walks the same levels as
-    // the pilot's).
-    let v = json(&render_json(d, 128, 4, &[]));
-    assert_eq!(v["estimate_counts"][0], v["primary_rays"]);
-    for (k, c) in counters.iter().enumerate().skip(1) {
-        let (est, got) = (
-            v["estimate_counts"][k].as_f64().unwrap(),
-            v[c].as_f64().unwrap(),
-        );
-        assert!(
-            (est - got).abs() <= 0.15 * got,
-            "{c}: the pilot estimates {est}, the render counts {got}"
-        );
-    }
-    // The gate is that estimate, priced: a budget just above it lets the render run, one just
+    // The gate is that estimate (of the 128 x 128 render), priced: a budget just above it lets the render run, one just
     // below refuses it before any work, with the price named, and writes nothing.
     let price = v["estimated_core_seconds"].as_f64().unwrap();
     assert!(price > 0.0, "the work is priced: {v}");
@@ -1002,9 +993,8 @@ fn a_render_is_priced_by_a_pilot_and_refused_over_its_core_second_budget() {
         !d.join("c.png").exists(),
         "a refused render wrote its image"
     );
-    // The case: 16,384 spp on 32 x 32 is priced at about 16,384 times the 1-spp
-    // render (finer cones walk deeper, so at least that) and refused under a budget of a
-    // second, at once.
+    // The case, 16,384 spp on 32 x 32 (over a minute of work), refused under a budget
+    // of a second before it starts.
     let out = render_json(d, 32, 16384, &["--max-core-seconds", "1"]);
     assert_refused(&out, "more than the limit of 1 ");
     // A budget must be a positive number of seconds.

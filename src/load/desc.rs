@@ -240,21 +240,20 @@ impl WindDesc {
     }
 }
 
-impl TexelDesc {
-    /// The seconds frame `frame` stands for (1 without one), at the table's `fps`.
-    pub fn frame_time(&self, frame: Option<i64>) -> std::result::Result<f64, String> {
-        let fps = self.fps.unwrap_or(24.0);
-        if !(fps.is_finite() && fps > 0.0) {
-            return Err(format!("fps = {fps}: expected frames per second above 0"));
-        }
-        let frame = frame.unwrap_or(1);
-        if frame < 1 {
-            return Err(format!(
-                "frame {frame}: an animated texel's frames count from 1 (frame 1 is time 0)"
-            ));
-        }
-        Ok((frame - 1) as f64 / fps)
+/// The seconds frame `frame` (1 without one) stands for at `fps` frames a second (24 without
+/// one): `(frame - 1) / fps`; `fps` must be above 0 and frames count from 1.
+pub fn frame_time(fps: Option<f64>, frame: Option<i64>) -> std::result::Result<f64, String> {
+    let fps = fps.unwrap_or(24.0);
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(format!("fps = {fps}: expected frames per second above 0"));
     }
+    let frame = frame.unwrap_or(1);
+    if frame < 1 {
+        return Err(format!(
+            "frame {frame}: an animated table's frames count from 1 (frame 1 is time 0)"
+        ));
+    }
+    Ok((frame - 1) as f64 / fps)
 }
 
 /// An animation clip as a scene names it: `animation = "Walk"` or `animation = 0`.
@@ -277,48 +276,29 @@ pub struct Motion<'a> {
     pub timed: bool,
 }
 
-impl CameraDesc {
-    pub fn motion(&self) -> Motion<'_> {
-        Motion {
-            animation: &self.animation,
-            fps: self.fps,
-            looping: self.looping,
-            timed: false,
+/// `motion()` of the tables that pose a glTF file (their `animation`, `fps` and `loop`), and
+/// whether something else on the table runs on the frame's time.
+macro_rules! motion_of {
+    ($($table:ty => $timed:expr),* $(,)?) => {$(
+        impl $table {
+            pub fn motion(&self) -> Motion<'_> {
+                let timed: fn(&$table) -> bool = $timed;
+                Motion {
+                    animation: &self.animation,
+                    fps: self.fps,
+                    looping: self.looping,
+                    timed: timed(self),
+                }
+            }
         }
-    }
+    )*};
 }
 
-impl LightDesc {
-    pub fn motion(&self) -> Motion<'_> {
-        Motion {
-            animation: &self.animation,
-            fps: self.fps,
-            looping: self.looping,
-            timed: false,
-        }
-    }
-}
-
-impl MeshDesc {
-    pub fn motion(&self) -> Motion<'_> {
-        Motion {
-            animation: &self.animation,
-            fps: self.fps,
-            looping: self.looping,
-            timed: false,
-        }
-    }
-}
-
-impl TexelDesc {
-    pub fn motion(&self) -> Motion<'_> {
-        Motion {
-            animation: &self.animation,
-            fps: self.fps,
-            looping: self.looping,
-            timed: self.wind.is_some(),
-        }
-    }
+motion_of! {
+    CameraDesc => |_| false,
+    LightDesc => |_| false,
+    MeshDesc => |_| false,
+    TexelDesc => |t| t.wind.is_some(),
 }
 
 impl Motion<'_> {
@@ -331,22 +311,12 @@ impl Motion<'_> {
             }
             return Ok(None);
         };
-        let fps = self.fps.unwrap_or(24.0);
-        if !(fps.is_finite() && fps > 0.0) {
-            return Err(format!("fps = {fps}: expected frames per second above 0"));
-        }
-        let frame = frame.unwrap_or(1);
-        if frame < 1 {
-            return Err(format!(
-                "frame {frame}: an animated mesh's frames count from 1 (frame 1 is time 0)"
-            ));
-        }
         Ok(Some(Pose {
             clip: Some(match animation {
                 ClipKey::Index(i) => ClipRef::Index(*i),
                 ClipKey::Name(n) => ClipRef::parse(n),
             }),
-            time: (frame - 1) as f64 / fps,
+            time: frame_time(self.fps, frame)?,
             past_end: if self.looping.unwrap_or(false) {
                 PastEnd::Wrap
             } else {

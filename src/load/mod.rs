@@ -201,7 +201,9 @@ pub fn named_files(source: &Source) -> Result<Vec<PathBuf>> {
                 .filter_map(|l| l.gltf.as_ref()),
         );
     for g in posed {
-        files.extend(crate::mesh::load(&rel(g)?)?.files);
+        // Any pose reads every buffer: the rest pose lists them without decoding a mesh.
+        let rest = crate::mesh::animation::Pose::rest();
+        crate::mesh::gltf_scene::load_posed(&rel(g)?, Some(&rest), &mut files)?;
     }
     for t in &desc.texel {
         if let Some(p) = &t.patches {
@@ -276,7 +278,7 @@ pub fn load_source(source: &Source) -> Result<Loaded> {
         if let Some(w) = &t.wind {
             let wind = w.wind();
             wind.check().map_err(where_)?;
-            let time = t.frame_time(source.frame).map_err(where_)?;
+            let time = desc::frame_time(t.fps, source.frame).map_err(where_)?;
             wind.bend(&mut patches, time);
         }
         // A tinted texel's base shows the base's colours, unless `base_color` says otherwise.

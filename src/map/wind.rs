@@ -60,14 +60,22 @@ impl Wind {
         Ok(())
     }
 
+    /// The gusts' direction `e` and phases `a`, `b`, drawn from the seed.
+    fn gusts(&self) -> (DVec3, f64, f64) {
+        let mut rng = Rng::new(self.seed ^ 0x5749_4E44);
+        let e = rng.unit_vector();
+        (e, rng.range(0.0, TAU), rng.range(0.0, TAU))
+    }
+
     /// The vector added to a normal at `x`, time `t`.
     pub fn at(&self, x: DVec3, t: f64) -> DVec3 {
+        self.at_with(self.gusts(), x, t)
+    }
+
+    fn at_with(&self, (e, a, b): (DVec3, f64, f64), x: DVec3, t: f64) -> DVec3 {
         let d = self.direction.normalize();
         let l = self.wavelength;
         let wave = 0.5 * (1.0 + (TAU * (x.dot(d) - self.speed * t) / l).sin());
-        let mut rng = Rng::new(self.seed ^ 0x5749_4E44);
-        let e = rng.unit_vector();
-        let (a, b) = (rng.range(0.0, TAU), rng.range(0.0, TAU));
         let g = (TAU * (x.dot(e) - 0.61 * self.speed * t) / (2.3 * l) + a).sin()
             * (TAU * (x.dot(d) - 1.7 * self.speed * t) / (3.1 * l) + b).sin();
         d * (self.strength * wave + self.gust * g)
@@ -79,10 +87,11 @@ impl Wind {
         if self.strength == 0.0 && self.gust == 0.0 {
             return;
         }
+        let gusts = self.gusts();
         for p in patches {
             for k in 0..4 {
                 let n = p.n[k];
-                let bent = (n + self.at(p.p[k], t)).normalize_or(n);
+                let bent = (n + self.at_with(gusts, p.p[k], t)).normalize_or(n);
                 p.n[k] = bent.as_vec3().as_dvec3();
             }
         }

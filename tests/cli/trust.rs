@@ -960,7 +960,10 @@ fn a_render_is_priced_by_a_pilot_and_refused_over_its_core_second_budget() {
     let mut v = Value::Null;
     for (size, spp) in [(96, 1), (128, 4)] {
         v = json(&render_json(d, size, spp, &[]));
-        assert!(v["voxel_steps"].as_u64() > Some(1000), "the bush is walked: {v}");
+        assert!(
+            v["voxel_steps"].as_u64() > Some(1000),
+            "the bush is walked: {v}"
+        );
         assert_eq!(v["estimate_counts"][0], v["primary_rays"]);
         for (k, c) in counters.iter().enumerate().skip(1) {
             let (est, got) = (
